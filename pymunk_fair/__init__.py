@@ -1,0 +1,1 @@
+"""pymunk-fair: fair multi-agent navigation on a pymunk world."""

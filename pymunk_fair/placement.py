@@ -1,0 +1,260 @@
+"""Random placement of obstacles, walls, landmarks, agents and goals for one episode.
+
+Order and rules follow the reference (obstacles and goals in 0.8 x arena, agents anywhere,
+rejection sampling with minimum spacings), with two fixes: bodies keep a real clearance from
+walls (surface gap, not a centre box that lets an agent spawn inside a wall), and every group
+gives up after a bounded number of tries with a one-line error instead of looping forever.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import formation as formation_mod
+from .geometry import closest_points_on_segments, pairwise_distances
+from .scenario import Scenario, ScenarioError
+
+__all__ = ["Layout", "PlacementError", "place", "MAX_TRIES_PER_BODY"]
+
+#: Candidate draws allowed for one body before placement gives up.
+MAX_TRIES_PER_BODY = 2000
+_BLOCK = 64  # candidates drawn and tested at once
+
+
+class PlacementError(ScenarioError):
+    """The requested bodies do not fit their region with the requested spacings."""
+
+
+@dataclass
+class Layout:
+    """Positions of everything at the start of an episode (world units).
+
+    agents (N, 2); targets (G, 2): goals, or a formation's expected positions;
+    landmarks (L, 2): a formation's landmarks (L = 0 in navigation); obstacles (O, 2):
+    obstacle centres (for moving obstacles, the motion's anchor); wall_starts, wall_ends (W, 2)
+    and wall_thickness (W,).
+    """
+
+    agents: np.ndarray
+    targets: np.ndarray
+    landmarks: np.ndarray
+    obstacles: np.ndarray
+    wall_starts: np.ndarray
+    wall_ends: np.ndarray
+    wall_thickness: np.ndarray
+
+
+def _region(scenario: Scenario, block, default_scale: float | None = None) -> np.ndarray:
+    if block.region is not None:
+        return np.asarray(block.region, dtype=np.float64)
+    scale = block.region_scale if default_scale is None else default_scale
+    h = scenario.half_size * scale
+    return np.array([[-h, -h], [h, h]])
+
+
+def _sample(
+    rng: np.random.Generator,
+    count: int,
+    region: np.ndarray,
+    ok: callable,
+    min_spacing: float,
+    what: str,
+) -> np.ndarray:
+    """Rejection-sample ``count`` points in ``region`` that pass ``ok`` and keep ``min_spacing``."""
+    placed = np.zeros((0, 2))
+    for _ in range(count):
+        tries = 0
+        while True:
+            if tries >= MAX_TRIES_PER_BODY:
+                lo, hi = region.tolist()
+                raise PlacementError(
+                    f"{what}: could not place {count} bodies in region {lo}..{hi} with "
+                    f"min_spacing {min_spacing:g} ({len(placed)} placed, gave up after "
+                    f"{MAX_TRIES_PER_BODY} tries for one body); enlarge the region or reduce "
+                    "the count or spacing"
+                )
+            cand = rng.uniform(region[0], region[1], size=(_BLOCK, 2))
+            tries += _BLOCK
+            good = ok(cand)
+            if len(placed) and min_spacing > 0:
+                good &= (pairwise_distances(cand, placed) >= min_spacing).all(axis=1)
+            hit = np.flatnonzero(good)
+            if hit.size:
+                placed = np.vstack([placed, cand[hit[0]]])
+                break
+    return placed
+
+
+def _fixed(points, what: str) -> np.ndarray:
+    arr = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+    if not np.isfinite(arr).all():
+        raise PlacementError(f"{what}: points must be finite")
+    return arr
+
+
+def _random_walls(
+    scenario: Scenario, rng: np.random.Generator
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    cfg = scenario.walls
+    h = scenario.half_size
+    starts, ends = [], []
+    for k in range(cfg.random_count):
+        if k % 2 == 0:  # walls come in mirrored pairs at +wp and -wp (reference)
+            wp = rng.uniform(*cfg.position) * h
+        axis = wp if k % 2 == 0 else -wp
+        half = rng.uniform(*cfg.half_length) * h
+        if rng.random() < 0.5:  # horizontal: spans x in [-L, L] at y = axis
+            starts.append((-half, axis))
+            ends.append((half, axis))
+        else:  # vertical: spans y in [-L, L] at x = axis
+            starts.append((axis, -half))
+            ends.append((axis, half))
+    thickness = np.full(len(starts), cfg.thickness)
+    return np.array(starts).reshape(-1, 2), np.array(ends).reshape(-1, 2), thickness
+
+
+def _bound_walls(scenario: Scenario) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    if scenario.world.bounds != "walls":
+        return np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0)
+    t = scenario.world.bound_thickness
+    c = scenario.half_size + t / 2.0  # inner surface on the arena edge
+    corners = np.array([[-c, -c], [c, -c], [c, c], [-c, c]])
+    return corners, np.roll(corners, -1, axis=0), np.full(4, t)
+
+
+def place(scenario: Scenario, rng: np.random.Generator) -> Layout:
+    """Draw one episode's layout from ``rng``.
+
+    Raises
+    ------
+    PlacementError
+        A group does not fit (one line naming the group, region and spacing).
+    """
+    # Walls first so every body can keep clear of them.
+    listed_s = np.array([s.start for s in scenario.walls.segments]).reshape(-1, 2)
+    listed_e = np.array([s.end for s in scenario.walls.segments]).reshape(-1, 2)
+    listed_t = np.array([s.thickness for s in scenario.walls.segments])
+    rs, re, rt = _random_walls(scenario, rng)
+    bs, be, bt = _bound_walls(scenario)
+    wall_starts = np.vstack([listed_s, rs, bs])
+    wall_ends = np.vstack([listed_e, re, be])
+    wall_thickness = np.concatenate([listed_t, rt, bt])
+    gap = scenario.walls.clearance
+
+    def clear_of_walls(radius: float):
+        def ok(cand: np.ndarray) -> np.ndarray:
+            if len(wall_starts) == 0:
+                return np.ones(len(cand), dtype=bool)
+            _, dist = closest_points_on_segments(cand, wall_starts, wall_ends)
+            return (dist >= radius + wall_thickness[None, :] / 2.0 + gap).all(axis=1)
+
+        return ok
+
+    def clear_of(points: np.ndarray, distance: float, base):
+        def ok(cand: np.ndarray) -> np.ndarray:
+            good = base(cand)
+            if len(points) and distance > 0:
+                good &= (pairwise_distances(cand, points) >= distance).all(axis=1)
+            return good
+
+        return ok
+
+    # Obstacles.
+    obs_cfg = scenario.obstacles
+    n_obs = scenario.n_obstacles
+    if obs_cfg.points is not None:
+        obstacles = _fixed(obs_cfg.points, "obstacles")
+    elif n_obs == 0:
+        obstacles = np.zeros((0, 2))
+    else:
+        obstacles = _sample(
+            rng, n_obs, _region(scenario, obs_cfg), clear_of_walls(obs_cfg.radius),
+            obs_cfg.min_spacing, "obstacles",
+        )
+
+    # Formation landmarks.
+    form = scenario.formation
+    agent_r = scenario.agents.radius
+    if form is None:
+        landmarks = np.zeros((0, 2))
+    else:
+        n_land = formation_mod.landmark_count(form)
+        if form.landmarks is not None:
+            landmarks = _fixed(form.landmarks, "formation.landmarks")
+            if len(landmarks) != n_land:
+                raise PlacementError(
+                    f"formation.landmarks: {form.shape} needs {n_land} landmark(s), "
+                    f"got {len(landmarks)}"
+                )
+        else:
+            h = scenario.half_size * form.landmark_region_scale
+            region = np.array([[-h, -h], [h, h]])
+            start = getattr(form, "start", None)
+            if n_land == 1:
+                landmarks = _sample(
+                    rng, 1, region, clear_of_walls(agent_r), 0.0, "formation.landmarks"
+                )
+            else:
+                # A line: its far end must fit in the arena; a random start near the centre may
+                # fit no direction, so draw starts until one does (bounded like every group).
+                for _ in range(MAX_TRIES_PER_BODY):
+                    first = (
+                        _fixed([start], "formation.start")
+                        if start is not None
+                        else _sample(rng, 1, region, clear_of_walls(agent_r), 0.0,
+                                     "formation.landmarks")
+                    )
+                    try:
+                        second = formation_mod.second_landmark(
+                            form, first[0], rng, scenario.half_size
+                        )
+                        break
+                    except ValueError as exc:
+                        if start is not None:
+                            raise PlacementError(f"formation: {exc}") from None
+                else:
+                    raise PlacementError(
+                        f"formation: no line start in the landmark region fits a line of length "
+                        f"{form.length} after {MAX_TRIES_PER_BODY} tries"
+                    )
+                landmarks = np.vstack([first, second[None, :]])
+
+    # Agents.
+    ag_cfg = scenario.agents
+    n_agents = scenario.n_agents
+    if ag_cfg.points is not None:
+        agents = _fixed(ag_cfg.points, "agents")
+    else:
+        agents = _sample(
+            rng, n_agents, _region(scenario, ag_cfg),
+            clear_of(obstacles, ag_cfg.obstacle_clearance, clear_of_walls(agent_r)),
+            ag_cfg.min_spacing, "agents",
+        )
+
+    # Goals, or the formation's expected positions.
+    if form is None:
+        g_cfg = scenario.goals
+        if g_cfg.points is not None:
+            targets = _fixed(g_cfg.points, "goals")
+        else:
+            targets = _sample(
+                rng, scenario.n_goals, _region(scenario, g_cfg),
+                clear_of(obstacles, g_cfg.obstacle_clearance, clear_of_walls(agent_r)),
+                g_cfg.min_spacing, "goals",
+            )
+    else:
+        targets = np.asarray(
+            formation_mod.expected_positions(form, landmarks, n_agents, rng, agents),
+            dtype=np.float64,
+        )
+    return Layout(
+        agents=agents,
+        targets=targets,
+        landmarks=landmarks,
+        obstacles=obstacles,
+        wall_starts=wall_starts,
+        wall_ends=wall_ends,
+        wall_thickness=wall_thickness,
+    )

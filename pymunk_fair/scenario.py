@@ -1,0 +1,509 @@
+"""Scenario DSL: a typed YAML schema that describes one scenario completely.
+
+A scenario file has the top-level blocks ``world``, ``agents``, ``goals``, ``obstacles``,
+``walls``, ``formation``, ``observation``, ``reward``, ``collision``, ``episode`` and an
+optional ``train`` block that belongs to the trainer (``agents`` package) and is kept here
+as a plain mapping. Every block and field has a default, so ``{}`` is a valid scenario
+(three agents, three goals, three obstacles: the paper's training setting).
+
+Errors are :class:`ScenarioError` with one line ``FILE: field.path: what is wrong
+(expected ...)``; YAML syntax errors carry the line and column.
+"""
+
+from __future__ import annotations
+
+import copy
+import importlib.resources
+import math
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any, Literal
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from .formation import FormationConfig
+
+__all__ = [
+    "AgentsConfig",
+    "CollisionConfig",
+    "EpisodeConfig",
+    "GoalsConfig",
+    "MotionConfig",
+    "REWARD_VARIANTS",
+    "ObservationConfig",
+    "ObstaclesConfig",
+    "RewardConfig",
+    "Scenario",
+    "ScenarioError",
+    "WallSegment",
+    "WallsConfig",
+    "WorldConfig",
+    "bundled_scenarios",
+    "load_scenario",
+    "parse_set_option",
+]
+
+Point = tuple[float, float]
+Box = tuple[Point, Point]
+
+
+class ScenarioError(ValueError):
+    """A scenario that cannot be loaded, validated or placed; the message is one line."""
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", validate_assignment=False, frozen=False)
+
+
+def _check_box(box: Box | None, what: str) -> None:
+    if box is not None and not (box[0][0] < box[1][0] and box[0][1] < box[1][1]):
+        raise ValueError(f"{what} must be [[x_low, y_low], [x_high, y_high]] with low < high")
+
+
+def _check_finite(values: Any, what: str) -> None:
+    flat: list[float] = []
+
+    def walk(v: Any) -> None:
+        if isinstance(v, (list, tuple)):
+            for x in v:
+                walk(x)
+        elif isinstance(v, float):
+            flat.append(v)
+
+    walk(values)
+    if any(not math.isfinite(x) for x in flat):
+        raise ValueError(f"{what} must be finite numbers")
+
+
+class WorldConfig(_Strict):
+    size: float = Field(2.0, gt=0, description="Arena side length; the arena is [-size/2, size/2]^2.")
+    dt: float = Field(0.1, gt=0, description="Duration of one env step in seconds.")
+    substeps: int = Field(4, ge=1, le=64, description="Physics substeps per env step (no tunnelling).")
+    damping: float = Field(
+        0.25, ge=0, lt=1, description="Fraction of velocity lost per env step (reference 0.25)."
+    )
+    max_speed: float = Field(2.0, gt=0, description="Speed clamp in world units per second.")
+    force: float = Field(
+        5.0, gt=0, description="Force per unit action and unit mass (reference sensitivity 5)."
+    )
+    bounds: Literal["none", "walls"] = Field(
+        "none", description="'walls' closes the arena with four static walls; 'none' is unbounded."
+    )
+    bound_thickness: float = Field(0.1, gt=0, description="Thickness of the boundary walls.")
+
+
+class MotionConfig(_Strict):
+    """Motion of a kinematic (moving) obstacle, relative to its placed position."""
+
+    kind: Literal["static", "linear", "circular", "waypoints"] = Field(
+        "static", description="static; linear (constant velocity, bounces off the arena edge); "
+        "circular (orbit around the placed position); waypoints (loop through points)."
+    )
+    velocity: Point = Field((0.0, 0.0), description="linear: velocity in world units per second.")
+    radius: float = Field(0.2, gt=0, description="circular: orbit radius.")
+    period: float = Field(5.0, gt=0, description="circular: seconds per revolution.")
+    random_phase: bool = Field(True, description="circular: start at a random angle.")
+    points: list[Point] = Field(default_factory=list, description="waypoints: absolute points.")
+    speed: float = Field(0.5, gt=0, description="waypoints: speed along the path.")
+
+    @model_validator(mode="after")
+    def _check(self) -> MotionConfig:
+        if self.kind == "waypoints" and len(self.points) < 2:
+            raise ValueError("waypoints motion needs at least 2 points")
+        _check_finite([self.velocity, self.points], "motion values")
+        return self
+
+
+class _Placed(_Strict):
+    count: int | None = Field(None, ge=1, description="Number of bodies; defaults per block.")
+    points: list[Point] | None = Field(None, description="Fixed positions instead of random ones.")
+    region: Box | None = Field(
+        None, description="Random placement box [[x0, y0], [x1, y1]] in world units."
+    )
+    region_scale: float = Field(
+        1.0, gt=0, description="Without 'region': the box is region_scale x the arena."
+    )
+    radius: float = Field(0.05, gt=0, description="Body radius in world units.")
+    min_spacing: float = Field(0.0, ge=0, description="Minimum centre distance between two of them.")
+
+    @model_validator(mode="after")
+    def _check(self) -> _Placed:
+        _check_box(self.region, "region")
+        _check_finite([self.points, self.region], "points and region")
+        if self.points is not None:
+            if len(self.points) == 0:
+                raise ValueError("points must not be empty")
+            if self.count is not None and self.count != len(self.points):
+                raise ValueError(
+                    f"count {self.count} does not match the {len(self.points)} listed points"
+                )
+        return self
+
+    def resolved_count(self, default: int) -> int:
+        if self.points is not None:
+            return len(self.points)
+        return default if self.count is None else self.count
+
+
+class AgentsConfig(_Placed):
+    count: int | None = Field(3, ge=1, description="Number of agents.")
+    mass: float = Field(1.0, gt=0, description="Agent mass.")
+    min_spacing: float = Field(0.105, ge=0, description="Minimum spawn distance between agents.")
+    obstacle_clearance: float = Field(
+        0.2, ge=0, description="Minimum spawn distance from an obstacle centre (reference 0.2)."
+    )
+    action: Literal["discrete", "continuous"] = Field(
+        "discrete", description="discrete: 5 actions (no-op, +x, -x, +y, -y); continuous: Box(-1,1,(2,))."
+    )
+
+
+class GoalsConfig(_Placed):
+    count: int | None = Field(
+        None, ge=1, description="Number of goals; defaults to the number of agents."
+    )
+    region_scale: float = Field(0.8, gt=0, description="Goals lie in 0.8 x arena (reference).")
+    min_spacing: float = Field(0.12, ge=0, description="Minimum distance between goals (reference 1.2*2r).")
+    obstacle_clearance: float = Field(0.2, ge=0, description="Minimum distance from an obstacle centre.")
+    threshold: float = Field(
+        0.05, gt=0, description="An agent within this distance of a goal has reached it."
+    )
+
+
+class ObstaclesConfig(_Placed):
+    count: int | None = Field(3, ge=0, description="Number of obstacles (0 for none).")
+    region_scale: float = Field(0.8, gt=0, description="Obstacles lie in 0.8 x arena (reference).")
+    motion: MotionConfig = Field(default_factory=MotionConfig, description="static or moving.")
+
+
+class WallSegment(_Strict):
+    start: Point = Field(description="Segment start in world units.")
+    end: Point = Field(description="Segment end in world units.")
+    thickness: float = Field(0.1, gt=0, description="Wall thickness.")
+
+    @model_validator(mode="after")
+    def _check(self) -> WallSegment:
+        _check_finite([self.start, self.end], "wall start and end")
+        if self.start == self.end:
+            raise ValueError("wall start and end must differ")
+        return self
+
+
+class WallsConfig(_Strict):
+    random_count: int = Field(
+        0, ge=0, description="Random walls as in the paper's congestion setting (reference: 2)."
+    )
+    position: tuple[float, float] = Field(
+        (0.2, 0.9), description="Random walls sit at +-U(a, b) x half-size across the arena."
+    )
+    half_length: tuple[float, float] = Field(
+        (0.1, 0.4), description="Random wall half-length U(a, b) x half-size."
+    )
+    thickness: float = Field(0.1, gt=0, description="Random wall thickness.")
+    segments: list[WallSegment] = Field(default_factory=list, description="Listed static walls.")
+    clearance: float = Field(
+        0.01, ge=0, description="Gap kept between a spawned body's surface and any wall."
+    )
+
+    @model_validator(mode="after")
+    def _check(self) -> WallsConfig:
+        for name in ("position", "half_length"):
+            lo, hi = getattr(self, name)
+            if not (0 <= lo <= hi):
+                raise ValueError(f"{name} must be [low, high] with 0 <= low <= high")
+        return self
+
+
+class ObservationConfig(_Strict):
+    sensing_radius: float = Field(1.0, gt=0, description="Entities closer than this are graph nodes.")
+    ego_goals: int = Field(2, ge=1, le=8, description="Nearest goals in the ego vector.")
+    mode: Literal["dict", "flat"] = Field(
+        "dict", description="dict: padded graph arrays + ego + action_mask; flat: one Box."
+    )
+
+
+#: The paper's four model variants (§3.2.5) as (assignment, fairness_reward).
+REWARD_VARIANTS = {
+    "RA": ("random", False),
+    "OA": ("optimal", False),
+    "FA": ("fair", False),
+    "FA+FR": ("fair", True),
+}
+
+
+class RewardConfig(_Strict):
+    variant: Literal["RA", "OA", "FA", "FA+FR"] | None = Field(
+        None, description="Paper model variant; sets assignment and fairness_reward together."
+    )
+    assignment: Literal["random", "optimal", "fair", "none"] = Field(
+        "fair", description="RA, OA, FA; 'none': distance to the nearest free goal (ablation)."
+    )
+    fairness_reward: bool = Field(True, description="Add R_fair = lambda*tanh(F - tau0) (FA+FR).")
+    fairness_lambda: float = Field(1.0, description="lambda, scale of the fairness reward.")
+    fairness_shift: float = Field(5.0, description="tau0, shift of the fairness reward.")
+    fairness_epsilon: float = Field(1e-4, gt=0, description="epsilon in F = mean/(std + epsilon).")
+    goal_reward: float = Field(30.0, description="R_goal, paid once when an agent finishes.")
+    collision_penalty: float = Field(30.0, description="C, penalty when an agent collides.")
+    collision_mode: Literal["any", "count"] = Field(
+        "any", description="any: kappa in {0,1} (paper); count: one C per collision (reference)."
+    )
+    distance_scale: float = Field(1.0, description="Scale of the -distance-to-assigned-goal term.")
+    clip: tuple[float, float] | None = Field(
+        None, description="Optional [low, high] clip of the total reward (reference [-60, 31])."
+    )
+
+    @model_validator(mode="before")
+    @classmethod
+    def _apply_variant(cls, data: Any) -> Any:
+        if not isinstance(data, dict) or data.get("variant") is None:
+            return data
+        variant = data["variant"]
+        if variant not in REWARD_VARIANTS:
+            return data  # the Literal check reports it
+        assignment, fair_reward = REWARD_VARIANTS[variant]
+        for key, want in (("assignment", assignment), ("fairness_reward", fair_reward)):
+            if key in data and data[key] != want:
+                raise ValueError(
+                    f"variant {variant} means {key}={want!r}, but {key} is {data[key]!r};"
+                    f" set one of them"
+                )
+        return {**data, "assignment": assignment, "fairness_reward": fair_reward}
+
+    @property
+    def variant_name(self) -> str:
+        """RA, OA, FA, FA+FR, or a description of a non-paper combination."""
+        for name, (assignment, fair_reward) in REWARD_VARIANTS.items():
+            if (self.assignment, self.fairness_reward) == (assignment, fair_reward):
+                return name
+        return f"{self.assignment}{'+FR' if self.fairness_reward else ''}"
+
+    @model_validator(mode="after")
+    def _check(self) -> RewardConfig:
+        if self.clip is not None and not self.clip[0] < self.clip[1]:
+            raise ValueError("clip must be [low, high] with low < high")
+        return self
+
+
+class CollisionConfig(_Strict):
+    agent_factor: float = Field(
+        1.05, gt=0, description="Agents collide when closer than factor x (r_i + r_j)."
+    )
+    obstacle_factor: float = Field(
+        2.0, gt=0, description="Agent-obstacle collision when closer than factor x (r_a + r_o)."
+    )
+    wall_margin: float = Field(
+        0.001, ge=0, description="Agent-wall contact when the surface gap is below this."
+    )
+
+
+class EpisodeConfig(_Strict):
+    length: int = Field(25, ge=1, description="Steps per episode (truncation).")
+    finish_on: Literal["assigned", "any_free_goal"] = Field(
+        "assigned",
+        description="assigned: training semantics; any_free_goal: evaluation semantics (paper 3.3).",
+    )
+    remove_finished: bool = Field(
+        False, description="Remove finished agents from env.agents (default: masked to no-op)."
+    )
+
+
+class Scenario(_Strict):
+    """A complete scenario. Build with :func:`load_scenario`; every field has a default."""
+
+    name: str = Field("custom", description="Scenario name.")
+    description: str = Field("", description="One-line description.")
+    world: WorldConfig = Field(default_factory=WorldConfig)
+    agents: AgentsConfig = Field(default_factory=AgentsConfig)
+    goals: GoalsConfig = Field(default_factory=GoalsConfig)
+    obstacles: ObstaclesConfig = Field(default_factory=ObstaclesConfig)
+    walls: WallsConfig = Field(default_factory=WallsConfig)
+    formation: FormationConfig | None = Field(
+        None, description="Formation shape; when set, expected positions replace goals."
+    )
+    observation: ObservationConfig = Field(default_factory=ObservationConfig)
+    reward: RewardConfig = Field(default_factory=RewardConfig)
+    collision: CollisionConfig = Field(default_factory=CollisionConfig)
+    episode: EpisodeConfig = Field(default_factory=EpisodeConfig)
+    train: dict[str, Any] | None = Field(
+        None, description="Trainer settings, validated by the agents package."
+    )
+
+    @model_validator(mode="after")
+    def _check(self) -> Scenario:
+        n_agents = self.n_agents
+        if self.formation is None:
+            if self.n_goals < n_agents:
+                raise ValueError(
+                    f"goals.count {self.n_goals} is smaller than agents.count {n_agents}"
+                    " (each agent needs its own goal)"
+                )
+        else:
+            if self.goals.count is not None or self.goals.points is not None:
+                raise ValueError(
+                    "goals.count/points cannot be set with a formation: expected positions"
+                    " (one per agent) are the goals"
+                )
+            points = getattr(self.formation, "points", None)
+            if self.formation.shape == "points" and points is not None and len(points) != n_agents:
+                raise ValueError(
+                    f"formation.points has {len(points)} points but agents.count is {n_agents}"
+                )
+        return self
+
+    # Derived sizes used by the env to build fixed-shape spaces.
+    @property
+    def n_agents(self) -> int:
+        return self.agents.resolved_count(3)
+
+    @property
+    def n_goals(self) -> int:
+        """Number of targets agents must cover (goals, or expected positions of a formation)."""
+        if self.formation is not None:
+            return self.n_agents
+        return self.goals.resolved_count(self.n_agents)
+
+    @property
+    def n_obstacles(self) -> int:
+        return self.obstacles.resolved_count(3)
+
+    @property
+    def n_walls(self) -> int:
+        bounds = 4 if self.world.bounds == "walls" else 0
+        return self.walls.random_count + len(self.walls.segments) + bounds
+
+    @property
+    def half_size(self) -> float:
+        return self.world.size / 2.0
+
+    def override(self, **overrides: Any) -> Scenario:
+        """A copy with overrides applied (``reward__assignment='optimal'`` or dotted keys)."""
+        data = self.model_dump(mode="python", exclude_unset=False)
+        _apply_overrides(data, overrides)
+        return _validate(data, f"<{self.name}>")
+
+
+# ---------------------------------------------------------------------------------------------
+# Loading
+
+
+def bundled_scenarios() -> list[str]:
+    """Names of the scenarios shipped with the package (``load_scenario(name)`` loads them)."""
+    root = importlib.resources.files("pymunk_fair.scenarios")
+    return sorted(p.name[:-5] for p in root.iterdir() if p.name.endswith(".yaml"))
+
+
+def _resolve(path_or_name: str | Path) -> tuple[str, str]:
+    """Return (label for messages, YAML text)."""
+    candidate = Path(path_or_name)
+    if candidate.suffix in (".yaml", ".yml") or candidate.exists():
+        if not candidate.is_file():
+            raise ScenarioError(f"{candidate}: no such scenario file")
+        return str(candidate), candidate.read_text(encoding="utf-8")
+    name = str(path_or_name)
+    resource = importlib.resources.files("pymunk_fair.scenarios").joinpath(f"{name}.yaml")
+    if not resource.is_file():
+        known = ", ".join(bundled_scenarios())
+        raise ScenarioError(f"{name}: no such scenario file or bundled scenario (bundled: {known})")
+    return name, resource.read_text(encoding="utf-8")
+
+
+def _parse_yaml(text: str, label: str) -> dict[str, Any]:
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
+        where = f"line {mark.line + 1}, column {mark.column + 1}: " if mark is not None else ""
+        raise ScenarioError(f"{label}: {where}YAML syntax error: {problem}") from None
+    if data is None:
+        return {}
+    if not isinstance(data, dict):
+        raise ScenarioError(
+            f"{label}: top level: expected a mapping of blocks, got {type(data).__name__}"
+        )
+    return data
+
+
+def _format_error(exc: ValidationError, label: str) -> str:
+    errors = exc.errors(include_url=False)
+    first = errors[0]
+    # Drop pydantic's union-branch tags (e.g. 'circle') only when they are not real keys.
+    loc = ".".join(str(p) for p in first["loc"]) or "top level"
+    msg = first["msg"]
+    kind = first["type"]
+    if kind == "extra_forbidden":
+        msg = "unknown key (expected one of the documented fields)"
+    elif kind == "missing":
+        msg = "required field is missing"
+    elif "input" in first and kind not in ("value_error", "assertion_error"):
+        shown = repr(first["input"])
+        if len(shown) > 40:
+            shown = shown[:37] + "..."
+        msg = f"{msg} (got {shown})"
+    msg = msg.replace("Value error, ", "")
+    more = f" (+{len(errors) - 1} more)" if len(errors) > 1 else ""
+    return f"{label}: {loc}: {msg}{more}"
+
+
+def _validate(data: dict[str, Any], label: str) -> Scenario:
+    try:
+        return Scenario.model_validate(data)
+    except ValidationError as exc:
+        raise ScenarioError(_format_error(exc, label)) from None
+
+
+def _apply_overrides(data: dict[str, Any], overrides: Mapping[str, Any]) -> None:
+    for key, value in overrides.items():
+        path = key.replace("__", ".").split(".")
+        node: Any = data
+        for part in path[:-1]:
+            child = node.get(part) if isinstance(node, dict) else None
+            if child is None:
+                child = {}
+                node[part] = child
+            if not isinstance(child, dict):
+                raise ScenarioError(f"override {key}: {part} is not a block")
+            node = child
+        if isinstance(value, Mapping) and isinstance(node.get(path[-1]), dict):
+            merged = copy.deepcopy(node[path[-1]])
+            _apply_overrides(merged, value)
+            node[path[-1]] = merged
+        else:
+            node[path[-1]] = copy.deepcopy(value)
+
+
+def parse_set_option(text: str) -> tuple[str, Any]:
+    """Parse a CLI ``--set key.path=value`` into (key, value); the value is read as YAML."""
+    if "=" not in text:
+        raise ScenarioError(f"--set {text}: expected key.path=value")
+    key, raw = text.split("=", 1)
+    key = key.strip()
+    if not key:
+        raise ScenarioError(f"--set {text}: empty key")
+    try:
+        value = yaml.safe_load(raw) if raw.strip() else ""
+    except yaml.YAMLError:
+        value = raw
+    return key, value
+
+
+def load_scenario(path_or_name: str | Path | Scenario, **overrides: Any) -> Scenario:
+    """Load a scenario by bundled name (``"nav3"``) or YAML path, applying overrides.
+
+    Overrides are keyword arguments with ``__`` or ``.`` between field names, e.g.
+    ``load_scenario("nav3", reward__assignment="optimal")`` or
+    ``load_scenario("nav3", **{"agents.count": 5})``; a mapping value merges into a block.
+
+    Raises
+    ------
+    ScenarioError
+        One line ``FILE: field.path: what is wrong``.
+    """
+    if isinstance(path_or_name, Scenario):
+        return path_or_name.override(**overrides) if overrides else path_or_name
+    label, text = _resolve(path_or_name)
+    data = _parse_yaml(text, label)
+    if overrides:
+        _apply_overrides(data, overrides)
+    scenario = _validate(data, label)
+    return scenario

@@ -1,0 +1,19 @@
+# Goal coverage with 7 agents, 7 goals and 3 static obstacles (paper §4.1), FA+FR by default.
+# Other paper variants are one override away: --set reward.variant=RA|OA|FA
+name: nav7
+description: "7 agents cover 7 goals among 3 obstacles in [-1, 1]^2; fair assignment + fairness reward"
+world: {size: 2.0, dt: 0.1, substeps: 4, damping: 0.25, max_speed: 2.0, force: 5.0}
+agents: {count: 7, radius: 0.05, mass: 1.0, min_spacing: 0.105, obstacle_clearance: 0.2}
+goals: {count: 7, region_scale: 0.8, min_spacing: 0.12, obstacle_clearance: 0.2, threshold: 0.05}
+obstacles: {count: 3, radius: 0.05, region_scale: 0.8}
+observation: {sensing_radius: 1.0, ego_goals: 2, mode: dict}
+reward:
+  variant: FA+FR          # RA | OA | FA | FA+FR (paper §3.2.5)
+  fairness_lambda: 1.0
+  fairness_shift: 5.0
+  fairness_epsilon: 1.0e-4
+  goal_reward: 30.0
+  collision_penalty: 30.0
+  distance_scale: 1.0
+collision: {agent_factor: 1.05, obstacle_factor: 2.0}
+episode: {length: 25, finish_on: assigned}

@@ -1,0 +1,471 @@
+"""Formation shapes: expected positions, success tests and config validation."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from pydantic import BaseModel, ValidationError
+
+from pymunk_fair.formation import (
+    ArrowFormation,
+    CircleFormation,
+    CurveFormation,
+    FormationConfig,
+    InfinityFormation,
+    LineFormation,
+    PointsFormation,
+    check_agent_count,
+    compile_expression,
+    expected_positions,
+    infinity_lobes,
+    landmark_count,
+    parse_formation,
+    second_landmark,
+    shape_success,
+)
+
+N_AGENTS = [1, 3, 5, 7, 10]
+HALF_SIZE = 1.0  # default arena [-1, 1]^2
+
+
+def _landmarks(cfg: FormationConfig, rng: np.random.Generator) -> np.ndarray:
+    """What the env does, minus obstacle checks: fixed points, or a draw in the region."""
+    if cfg.landmarks is not None:
+        return np.asarray(cfg.landmarks, dtype=float)
+    if isinstance(cfg, LineFormation):
+        start = np.asarray(cfg.start, dtype=float)
+        return np.stack([start, second_landmark(cfg, start, rng, HALF_SIZE)])
+    return rng.uniform(-1.0, 1.0, (1, 2)) * cfg.landmark_region_scale * HALF_SIZE
+
+
+def _episode(cfg: FormationConfig, n: int, seed: int = 0):
+    rng = np.random.default_rng(seed)
+    landmarks = _landmarks(cfg, rng)
+    agents = rng.uniform(-1.0, 1.0, (n, 2))
+    expected = expected_positions(cfg, landmarks, n, rng, agents)
+    return landmarks, agents, expected
+
+
+def _success(cfg, landmarks, positions, expected):
+    ok = shape_success(cfg, landmarks, positions, expected=expected)
+    assert ok.dtype == bool and ok.shape == (len(positions),)
+    return ok
+
+
+def _points_cfg(n: int) -> PointsFormation:
+    pts = [(0.1 * i, -0.05 * i * i) for i in range(n)]
+    return PointsFormation(points=pts)
+
+
+# ------------------------------------------------------------------------------------ circle
+
+
+@pytest.mark.parametrize("n", N_AGENTS)
+def test_circle_positions_on_ring_and_succeed(n: int) -> None:
+    cfg = CircleFormation()
+    landmarks, agents, expected = _episode(cfg, n, seed=n)
+    centre = landmarks[0]
+    assert expected.shape == (n, 2)
+    rel = expected - centre
+    np.testing.assert_allclose(np.linalg.norm(rel, axis=1), cfg.radius, rtol=0, atol=1e-12)
+    # Evenly spaced angles, counter-clockwise from expected position 0.
+    ang = np.arctan2(rel[:, 1], rel[:, 0])
+    steps = np.mod(np.diff(ang), 2 * math.pi)
+    np.testing.assert_allclose(steps, 2 * math.pi / n, atol=1e-12)
+    assert _success(cfg, landmarks, expected, expected).all()
+    # Off the band: inside, outside, at the centre.
+    off = centre + np.array([[0.8 * cfg.radius, 0.0], [0.0, 1.2 * cfg.radius], [0.0, 0.0]])
+    assert not _success(cfg, landmarks, off, expected).any()
+
+
+def test_circle_band_is_relative_and_strict() -> None:
+    cfg = CircleFormation(radius=0.5, tolerance=0.05)
+    lm = np.zeros((1, 2))
+    r = np.array([0.474, 0.476, 0.524, 0.526])
+    ok = shape_success(cfg, lm, np.stack([r, np.zeros(4)], axis=1))
+    assert ok.tolist() == [False, True, True, False]
+
+
+@pytest.mark.parametrize("n", N_AGENTS)
+def test_circle_phase_agents_uses_smallest_polar_angle(n: int) -> None:
+    cfg = CircleFormation()
+    rng = np.random.default_rng(100 + n)
+    centre = np.array([[0.2, -0.1]])
+    agents = rng.uniform(-1.0, 1.0, (n, 2))
+    expected = expected_positions(cfg, centre, n, rng, agents)
+    rel_agents = agents - centre[0]
+    theta_min = np.min(np.mod(np.arctan2(rel_agents[:, 1], rel_agents[:, 0]), 2 * math.pi))
+    rel0 = expected[0] - centre[0]
+    assert math.isclose(np.mod(math.atan2(rel0[1], rel0[0]), 2 * math.pi), theta_min, abs_tol=1e-12)
+
+
+def test_circle_phase_fixed_and_random() -> None:
+    lm = np.zeros((1, 2))
+    fixed = expected_positions(CircleFormation(phase=math.pi / 2), lm, 4)
+    np.testing.assert_allclose(fixed[0], [0.0, 0.5], atol=1e-12)
+    a = expected_positions(CircleFormation(phase="random"), lm, 4, np.random.default_rng(3))
+    b = expected_positions(CircleFormation(phase="random"), lm, 4, np.random.default_rng(3))
+    c = expected_positions(CircleFormation(phase="random"), lm, 4, np.random.default_rng(4))
+    np.testing.assert_array_equal(a, b)
+    assert not np.allclose(a, c)
+    with pytest.raises(ValueError, match="agent_positions"):
+        expected_positions(CircleFormation(), lm, 4, np.random.default_rng(0))
+    with pytest.raises(ValueError, match="rng"):
+        expected_positions(CircleFormation(phase="random"), lm, 4)
+
+
+# -------------------------------------------------------------------------------------- line
+
+
+@pytest.mark.parametrize("n", N_AGENTS)
+def test_line_positions_collinear_even_and_succeed(n: int) -> None:
+    cfg = LineFormation()
+    landmarks, _, expected = _episode(cfg, n, seed=n)
+    start, end = landmarks
+    assert expected.shape == (n, 2)
+    np.testing.assert_allclose(expected[0], start)
+    np.testing.assert_allclose(np.linalg.norm(end - start), cfg.length)
+    if n > 1:
+        np.testing.assert_allclose(expected[-1], end, atol=1e-12)
+        direction = (end - start) / np.linalg.norm(end - start)
+        rel = expected - start
+        cross = rel[:, 0] * direction[1] - rel[:, 1] * direction[0]
+        np.testing.assert_allclose(cross, 0.0, atol=1e-12)
+        gaps = np.linalg.norm(np.diff(expected, axis=0), axis=1)
+        np.testing.assert_allclose(gaps, cfg.length / (n - 1), atol=1e-12)
+    assert _success(cfg, landmarks, expected, expected).all()
+    direction = (end - start) / cfg.length
+    normal = np.array([-direction[1], direction[0]])
+    mid = 0.5 * (start + end)
+    off = np.stack(
+        [
+            mid + 0.2 * normal,  # beside the line
+            end + 0.3 * direction,  # on the infinite line but past the end: the segment rule
+            start - 0.3 * direction,
+        ]
+    )
+    assert not _success(cfg, landmarks, off, expected).any()
+
+
+def test_line_far_end_inside_arena() -> None:
+    cfg = LineFormation()
+    limit = HALF_SIZE - cfg.end_margin
+    for seed in range(300):
+        end = second_landmark(cfg, cfg.start, np.random.default_rng(seed), HALF_SIZE)
+        assert np.all(np.abs(end) <= limit + 1e-12)
+        assert math.isclose(np.linalg.norm(end - np.asarray(cfg.start)), cfg.length)
+
+
+def test_line_no_fitting_direction_raises() -> None:
+    # From the centre every point of a 1.6 line's end circle leaves [-0.95, 0.95]^2.
+    with pytest.raises(ValueError, match="no direction fits"):
+        second_landmark(LineFormation(), (0.0, 0.0), np.random.default_rng(0), HALF_SIZE)
+
+
+def test_line_fixed_landmarks() -> None:
+    cfg = parse_formation({"shape": "line", "landmarks": [[0, 0], [0.4, 0.3]]})
+    exp = expected_positions(cfg, cfg.landmarks, 3)
+    np.testing.assert_allclose(exp, [[0, 0], [0.2, 0.15], [0.4, 0.3]])
+
+
+# ------------------------------------------------------------------------------------- arrow
+
+
+@pytest.mark.parametrize("half_angle", [None, 0.4])
+@pytest.mark.parametrize("n", N_AGENTS)
+def test_arrow_positions_on_arms_and_succeed(n: int, half_angle: float | None) -> None:
+    cfg = ArrowFormation(half_angle=half_angle)
+    landmarks, _, expected = _episode(cfg, n, seed=n)
+    tip = landmarks[0]
+    assert expected.shape == (n, 2)
+    rel = expected - tip
+    k = np.arange(n)
+    np.testing.assert_allclose(np.linalg.norm(rel, axis=1), cfg.spacing * (k + 1), atol=1e-12)
+    # Angle from straight down: +a for even k, -a for odd k, all the same a.
+    from_down = np.arctan2(rel[:, 0], -rel[:, 1])
+    a = from_down[0]
+    if half_angle is None:
+        assert 0.0 <= a <= math.pi / 2
+    else:
+        assert math.isclose(a, half_angle)
+    np.testing.assert_allclose(from_down, np.where(k % 2 == 0, a, -a), atol=1e-12)
+    assert _success(cfg, landmarks, expected, expected).all()
+    off = tip + np.array([[0.0, 0.3], [0.0, 0.5], [0.6, 0.6], [-0.6, 0.6]])  # above the tip
+    assert not _success(cfg, landmarks, off, expected).any()
+
+
+def test_arrow_success_geometry() -> None:
+    cfg = ArrowFormation(half_angle=math.pi / 4, tolerance=0.1)
+    tip = np.zeros((1, 2))
+    exp = expected_positions(cfg, tip, 5)  # + arm: 0.1, 0.3, 0.5; - arm: 0.2, 0.4
+    down_right = np.array([math.sin(math.pi / 4), -math.cos(math.pi / 4)])
+    down_left = down_right * [-1, 1]
+    normal = np.array([down_right[1], -down_right[0]]) * -1
+    pts = np.stack(
+        [
+            0.3 * down_right + 0.09 * normal,  # near the + arm
+            0.65 * down_right,  # past the last slot (0.5) by > tol, but near the end (0.6)
+            0.75 * down_right,  # beyond the extended arm end (0.6) by more than tol
+            0.55 * down_left,  # - arm: last slot 0.4, extended to 0.5
+            0.65 * down_left,  # beyond the - arm end by more than tol
+            np.array([0.0, -0.5]),  # between the arms, ~0.35 from each
+        ]
+    )
+    ok = shape_success(cfg, tip, pts, expected=exp)
+    assert ok.tolist() == [True, True, False, True, False, False]
+
+
+def test_arrow_random_angle_needs_expected_and_is_reproducible() -> None:
+    cfg = ArrowFormation()
+    tip = np.zeros((1, 2))
+    with pytest.raises(ValueError, match="expected positions"):
+        shape_success(cfg, tip, np.zeros((3, 2)))
+    with pytest.raises(ValueError, match="rng"):
+        expected_positions(cfg, tip, 3)
+    a = expected_positions(cfg, tip, 5, np.random.default_rng(7))
+    b = expected_positions(cfg, tip, 5, np.random.default_rng(7))
+    np.testing.assert_array_equal(a, b)
+
+
+# ---------------------------------------------------------------------------------- infinity
+
+
+def _reference_t(n: int) -> np.ndarray:
+    right = n // 2
+    return np.concatenate(
+        [
+            np.linspace(0, math.pi - 0.1, right, endpoint=False),
+            np.linspace(math.pi + 0.5, 2 * math.pi, n - right, endpoint=False),
+        ]
+    )
+
+
+@pytest.mark.parametrize("n", N_AGENTS)
+def test_infinity_positions_on_curve_and_succeed(n: int) -> None:
+    cfg = InfinityFormation()
+    landmarks, _, expected = _episode(cfg, n, seed=n)
+    r = cfg.half_width
+    assert expected.shape == (n, 2)
+    rel = expected - landmarks[0]
+    # Implicit form: with u = x / 1.5R and v = y / 2R the curve is the unit lemniscate of
+    # Bernoulli (u^2 + v^2)^2 = u^2 - v^2 (the parametrisation is the standard one shifted by
+    # pi/2), an independent check of the parametric formula.
+    u, v = rel[:, 0] / (1.5 * r), rel[:, 1] / (2 * r)
+    np.testing.assert_allclose((u**2 + v**2) ** 2, u**2 - v**2, atol=1e-12)
+    t = _reference_t(n)
+    np.testing.assert_allclose(u, np.sin(t) / (1 + np.cos(t) ** 2), atol=1e-12)
+    np.testing.assert_allclose(v, np.sin(t) * np.cos(t) / (1 + np.cos(t) ** 2), atol=1e-12)
+    assert _success(cfg, landmarks, expected, expected).all()
+    off = landmarks[0] + np.array([[0.0, 0.8], [1.25, 0.0], [-1.25, 0.0], [0.0, -0.6]])
+    assert not _success(cfg, landmarks, off, expected).any()
+
+
+def test_infinity_lobes_match_curve() -> None:
+    cfg = InfinityFormation(half_width=0.4)
+    offsets, radius = infinity_lobes(cfg)
+    t = np.linspace(0, 2 * math.pi, 20001)
+    x = 1.5 * cfg.half_width * np.sin(t) / (1 + np.cos(t) ** 2)
+    assert math.isclose(radius, 0.5 * x.max(), rel_tol=1e-6)
+    np.testing.assert_allclose(offsets, [[x.max() / 2, 0], [x.min() / 2, 0]], atol=1e-6)
+    # The threshold is the lobe radius plus the tolerance, around either centre.
+    lm = np.zeros((1, 2))
+    edge = radius + cfg.tolerance
+    pts = np.array([[offsets[0, 0] + edge - 1e-9, 0], [offsets[1, 0] - edge - 1e-6, 0]])
+    assert shape_success(cfg, lm, pts).tolist() == [True, False]
+
+
+# ------------------------------------------------------------------------------------ points
+
+
+@pytest.mark.parametrize("n", N_AGENTS)
+def test_points_positions_and_success(n: int) -> None:
+    cfg = _points_cfg(n)
+    landmarks, _, expected = _episode(cfg, n, seed=n)
+    np.testing.assert_allclose(expected, landmarks[0] + np.asarray(cfg.points))
+    assert _success(cfg, landmarks, expected, expected).all()
+    off = expected + np.array([0.0, cfg.tolerance * 1.5])
+    # Shifted points can land near another point; keep only those that do not.
+    d = np.linalg.norm(off[:, None] - expected[None], axis=-1).min(axis=1)
+    assert not _success(cfg, landmarks, off[d > cfg.tolerance], expected).any()
+
+
+def test_points_count_must_match_agents() -> None:
+    cfg = PointsFormation(points=[(0, 0), (0.1, 0)])
+    check_agent_count(cfg, 2)
+    with pytest.raises(ValueError, match="2 point.*3 agent"):
+        check_agent_count(cfg, 3)
+    with pytest.raises(ValueError, match="one offset per agent"):
+        expected_positions(cfg, np.zeros((1, 2)), 3)
+    with pytest.raises(ValueError, match="at least one agent"):
+        check_agent_count(CircleFormation(), 0)
+
+
+# ------------------------------------------------------------------------------------- curve
+
+
+@pytest.mark.parametrize("closed", [True, False])
+@pytest.mark.parametrize("n", N_AGENTS)
+def test_curve_positions_equal_expression_and_succeed(n: int, closed: bool) -> None:
+    cfg = CurveFormation(x="0.4*cos(t)", y="0.25*sin(2*t) + 0.1*t/pi", closed=closed)
+    landmarks, _, expected = _episode(cfg, n, seed=n)
+    t = np.linspace(0, 2 * math.pi, n, endpoint=not closed)
+    want = np.stack([0.4 * np.cos(t), 0.25 * np.sin(2 * t) + 0.1 * t / math.pi], axis=1)
+    np.testing.assert_allclose(expected, landmarks[0] + want, atol=1e-12)
+    assert _success(cfg, landmarks, expected, expected).all()
+    off = landmarks[0] + np.array([[0.0, 0.0 + 0.6], [0.9, 0.0], [0.0, -0.5]])
+    assert not _success(cfg, landmarks, off, expected).any()
+
+
+def test_curve_success_between_samples_and_closing() -> None:
+    # A semicircle declared closed is closed by its chord, an open one is not.
+    lm = np.zeros((1, 2))
+    kw = {"x": "0.5*cos(t)", "y": "0.5*sin(t)", "t_range": (0.0, "pi")}
+    closed = CurveFormation(closed=True, **kw)
+    opened = CurveFormation(closed=False, **kw)
+    pts = np.array([[0.0, 0.0], [0.5 * math.cos(1.234), 0.5 * math.sin(1.234) + 0.04]])
+    assert shape_success(closed, lm, pts).tolist() == [True, True]
+    assert shape_success(opened, lm, pts).tolist() == [False, True]
+
+
+def test_curve_t_range_accepts_constant_expressions() -> None:
+    cfg = parse_formation({"shape": "curve", "t_range": ["-pi/2", "3*pi/2"]})
+    assert cfg.t_range == pytest.approx((-math.pi / 2, 3 * math.pi / 2))
+
+
+# ----------------------------------------------------------------------------- shared checks
+
+
+SHAPES = [
+    CircleFormation(),
+    CircleFormation(phase="random"),
+    LineFormation(),
+    ArrowFormation(),
+    InfinityFormation(),
+    CurveFormation(x="0.3*cos(t)", y="0.2*sin(t)"),
+]
+
+
+@pytest.mark.parametrize("cfg", SHAPES, ids=lambda c: c.shape)
+def test_seed_reproducibility(cfg: FormationConfig) -> None:
+    for n in N_AGENTS:
+        a = _episode(cfg, n, seed=42)
+        b = _episode(cfg, n, seed=42)
+        for x, y in zip(a, b, strict=True):
+            np.testing.assert_array_equal(x, y)
+
+
+def test_landmark_count() -> None:
+    assert landmark_count(LineFormation()) == 2
+    for cfg in (CircleFormation(), ArrowFormation(), InfinityFormation(), CurveFormation()):
+        assert landmark_count(cfg) == 1
+
+
+def test_parse_all_shapes_and_defaults() -> None:
+    for shape, cls in [
+        ("circle", CircleFormation),
+        ("line", LineFormation),
+        ("arrow", ArrowFormation),
+        ("infinity", InfinityFormation),
+        ("points", PointsFormation),
+        ("curve", CurveFormation),
+    ]:
+        cfg = parse_formation({"shape": shape})
+        assert isinstance(cfg, cls)
+        for name, field in cls.model_fields.items():
+            assert field.description, f"{cls.__name__}.{name} lacks a description"
+    assert parse_formation({"shape": "circle"}).radius == 0.5
+    assert parse_formation({"shape": "line"}).start == (-0.9, 0.9)
+
+
+def test_union_embeds_in_a_model() -> None:
+    class Scenario(BaseModel):
+        formation: FormationConfig | None = None
+
+    s = Scenario.model_validate({"formation": {"shape": "curve", "x": "0.1*t"}})
+    assert isinstance(s.formation, CurveFormation)
+    with pytest.raises(ValidationError) as err:
+        Scenario.model_validate({"formation": {"shape": "curve", "x": "t.real"}})
+    assert err.value.errors()[0]["loc"] == ("formation", "curve", "x")
+
+
+@pytest.mark.parametrize("shape", ["circle", "line", "arrow", "infinity", "points", "curve"])
+def test_unknown_keys_rejected(shape: str) -> None:
+    with pytest.raises(ValidationError, match="radiuss") as err:
+        parse_formation({"shape": shape, "radiuss": 1.0})
+    assert err.value.errors()[0]["type"] == "extra_forbidden"
+
+
+@pytest.mark.parametrize(
+    "field, expr",
+    [
+        ("x", "__import__('os')"),
+        ("y", "t.real"),
+        ("x", "open(t)"),
+        ("y", "t[0]"),
+        ("x", "(lambda: 1)()"),
+        ("x", "sin(t, 2)"),
+        ("y", "sin(x=t)"),
+        ("x", "t if t else 1"),
+        ("x", "t < 1"),
+        ("y", "True"),
+        ("x", "1j"),
+        ("x", "'a'"),
+        ("y", "sin(t"),
+        ("x", "u + 1"),
+        ("x", "t // 2"),
+        ("y", "np.sin(t)"),
+    ],
+)
+def test_bad_expressions_rejected_with_field(field: str, expr: str) -> None:
+    with pytest.raises(ValidationError) as err:
+        parse_formation({"shape": "curve", field: expr})
+    errors = err.value.errors()
+    assert errors[0]["loc"] == ("curve", field)
+    assert repr(expr) in errors[0]["msg"] or expr in errors[0]["msg"]
+    assert f"curve.{field}" in str(err.value)
+
+
+def test_non_finite_curve_rejected() -> None:
+    with pytest.raises(ValidationError, match="non-finite"):
+        parse_formation({"shape": "curve", "x": "log(t - 10)"})
+    with pytest.raises(ValidationError, match="non-finite"):
+        parse_formation({"shape": "curve", "x": "9**9**9"})
+
+
+@pytest.mark.parametrize(
+    "data",
+    [
+        {"shape": "circle", "tolerance": 1.5},
+        {"shape": "circle", "radius": -1},
+        {"shape": "circle", "phase": "sometimes"},
+        {"shape": "line", "landmarks": [[0, 0]]},
+        {"shape": "line", "landmarks": [[0, 0], [0, 0]]},
+        {"shape": "line", "landmarks": [[0, 0], [1, 0]], "start": [0, 0]},
+        {"shape": "arrow", "landmarks": [[0, 0], [1, 0]]},
+        {"shape": "arrow", "spacing": 0},
+        {"shape": "points", "points": []},
+        {"shape": "curve", "t_range": [1, 1]},
+        {"shape": "curve", "t_range": [0, "2*t"]},
+        {"shape": "triangle"},
+        {"radius": 0.5},
+    ],
+)
+def test_invalid_configs_rejected(data: dict) -> None:
+    with pytest.raises(ValidationError):
+        parse_formation(data)
+
+
+def test_compile_expression_functions() -> None:
+    t = np.linspace(0.1, 0.9, 5)
+    f = compile_expression("sqrt(abs(-t)) + exp(log(t)) - arcsin(t) + arccos(t) * arctan(t)")
+    want = np.sqrt(t) + t - np.arcsin(t) + np.arccos(t) * np.arctan(t)
+    np.testing.assert_allclose(f(t=t), want)
+    g = compile_expression("tanh(t) + sinh(t) - cosh(t) + tan(t) + e**-t + +pi")
+    np.testing.assert_allclose(
+        g(t=t), np.tanh(t) + np.sinh(t) - np.cosh(t) + np.tan(t) + np.e**-t + np.pi
+    )
+    assert float(compile_expression("2*pi", variables=())()) == pytest.approx(2 * math.pi)
+    with pytest.raises(ValueError, match="'os.system'"):
+        compile_expression("os.system('x')")
