@@ -1,1 +1,35 @@
-"""pymunk-fair: fair multi-agent navigation on a pymunk world."""
+"""pymunk-fair: fair multi-agent navigation and formation on a pymunk rigid-body world.
+
+Quick use::
+
+    import pymunk_fair
+    env = pymunk_fair.parallel_env("nav3")          # PettingZoo ParallelEnv
+    obs, infos = env.reset(seed=0)
+
+Importing this package never imports torch, pygame or a display.
+"""
+
+from .assignment import fair_assignment, optimal_assignment, random_assignment
+from .env import INFO_KEYS, FairNavEnv, env, parallel_env
+from .fairness import fairness_index, fairness_reward, gini, jain_index
+from .scenario import Scenario, ScenarioError, bundled_scenarios, load_scenario
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "INFO_KEYS",
+    "FairNavEnv",
+    "Scenario",
+    "ScenarioError",
+    "bundled_scenarios",
+    "env",
+    "fair_assignment",
+    "fairness_index",
+    "fairness_reward",
+    "gini",
+    "jain_index",
+    "load_scenario",
+    "optimal_assignment",
+    "parallel_env",
+    "random_assignment",
+]

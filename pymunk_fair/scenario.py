@@ -432,7 +432,8 @@ def _format_error(exc: ValidationError, label: str) -> str:
     msg = first["msg"]
     kind = first["type"]
     if kind == "extra_forbidden":
-        msg = "unknown key (expected one of the documented fields)"
+        known = _known_fields(first["loc"][:-1])
+        msg = f"unknown key (expected one of: {', '.join(known)})" if known else "unknown key"
     elif kind == "missing":
         msg = "required field is missing"
     elif "input" in first and kind not in ("value_error", "assertion_error"):
@@ -443,6 +444,47 @@ def _format_error(exc: ValidationError, label: str) -> str:
     msg = msg.replace("Value error, ", "")
     more = f" (+{len(errors) - 1} more)" if len(errors) > 1 else ""
     return f"{label}: {loc}: {msg}{more}"
+
+
+def _known_fields(loc: tuple) -> list[str]:
+    """Field names of the block at ``loc`` (for 'unknown key' messages); [] if not a model."""
+    import typing
+
+    from .formation import (
+        ArrowFormation,
+        CircleFormation,
+        CurveFormation,
+        InfinityFormation,
+        LineFormation,
+        PointsFormation,
+    )
+
+    shapes = {
+        m.model_fields["shape"].default: m
+        for m in (CircleFormation, LineFormation, ArrowFormation, InfinityFormation,
+                  PointsFormation, CurveFormation)
+    }
+    model: Any = Scenario
+    for part in loc:
+        if isinstance(part, int):
+            continue
+        if model == "formation":  # pydantic names the union branch by its shape tag
+            model = shapes.get(part)
+            continue
+        if not (isinstance(model, type) and issubclass(model, BaseModel)):
+            return []
+        if part == "formation" and model is Scenario:
+            model = "formation"
+            continue
+        if part not in model.model_fields:
+            return []
+        annotation = model.model_fields[part].annotation
+        candidates = [annotation, *typing.get_args(annotation)]
+        models = [c for c in candidates if isinstance(c, type) and issubclass(c, BaseModel)]
+        model = models[0] if models else None
+    if isinstance(model, type) and issubclass(model, BaseModel):
+        return list(model.model_fields)
+    return []
 
 
 def _validate(data: dict[str, Any], label: str) -> Scenario:
@@ -470,6 +512,23 @@ def _apply_overrides(data: dict[str, Any], overrides: Mapping[str, Any]) -> None
             node[path[-1]] = merged
         else:
             node[path[-1]] = copy.deepcopy(value)
+        if len(path) >= 2 and path[-2] == "reward":
+            _reconcile_variant(node, path[-1])
+
+
+def _reconcile_variant(reward: dict[str, Any], changed: str) -> None:
+    """The later word wins between ``reward.variant`` and the two fields it stands for.
+
+    Overriding ``variant`` replaces a file's ``assignment``/``fairness_reward``; overriding one
+    of those drops the file's ``variant`` (the other field keeps the value the variant meant).
+    """
+    if changed == "variant":
+        reward.pop("assignment", None)
+        reward.pop("fairness_reward", None)
+    elif changed in ("assignment", "fairness_reward") and reward.get("variant") in REWARD_VARIANTS:
+        assignment, fair_reward = REWARD_VARIANTS[reward.pop("variant")]
+        reward.setdefault("assignment", assignment)
+        reward.setdefault("fairness_reward", fair_reward)
 
 
 def parse_set_option(text: str) -> tuple[str, Any]:
