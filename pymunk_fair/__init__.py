@@ -13,12 +13,16 @@ from .assignment import fair_assignment, optimal_assignment, random_assignment
 from .env import INFO_KEYS, FairNavEnv, env, parallel_env
 from .fairness import fairness_index, fairness_reward, gini, jain_index
 from .scenario import Scenario, ScenarioError, bundled_scenarios, load_scenario
+from .trajectory import EpisodeRecord, plot_trajectory, record_episode
+from .video import RecordEpisodes, greedy_policy, random_policy, record_video
 
 __version__ = "0.1.0"
 
 __all__ = [
+    "EpisodeRecord",
     "INFO_KEYS",
     "FairNavEnv",
+    "RecordEpisodes",
     "Scenario",
     "ScenarioError",
     "bundled_scenarios",
@@ -27,9 +31,14 @@ __all__ = [
     "fairness_index",
     "fairness_reward",
     "gini",
+    "greedy_policy",
     "jain_index",
     "load_scenario",
     "optimal_assignment",
     "parallel_env",
+    "plot_trajectory",
     "random_assignment",
+    "random_policy",
+    "record_episode",
+    "record_video",
 ]

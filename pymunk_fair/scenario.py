@@ -31,6 +31,7 @@ __all__ = [
     "GoalsConfig",
     "MotionConfig",
     "REWARD_VARIANTS",
+    "RenderConfig",
     "ObservationConfig",
     "ObstaclesConfig",
     "RewardConfig",
@@ -307,6 +308,27 @@ class EpisodeConfig(_Strict):
     )
 
 
+class RenderConfig(_Strict):
+    """How ``render()`` draws the world (never used unless a render_mode is set)."""
+
+    width: int = Field(700, ge=16, le=4096, description="Frame width in pixels.")
+    height: int = Field(700, ge=16, le=4096, description="Frame height in pixels.")
+    view: Box | None = Field(
+        None, description="World box shown [[x0, y0], [x1, y1]]; default: arena plus margin."
+    )
+    margin: float = Field(0.25, ge=0, description="Default view: arena grown by this fraction.")
+    show_sensing: bool = Field(False, description="Draw each agent's sensing radius.")
+    show_edges: bool = Field(False, description="Draw the graph edges of every agent.")
+    trail_length: int = Field(25, ge=0, description="Steps of fading trail behind each agent.")
+    show_overlay: bool = Field(True, description="Text overlay: step, F so far, finished count.")
+    fps: int = Field(10, ge=1, le=240, description="Frames per second for videos and human mode.")
+
+    @model_validator(mode="after")
+    def _check(self) -> RenderConfig:
+        _check_box(self.view, "view")
+        return self
+
+
 class Scenario(_Strict):
     """A complete scenario. Build with :func:`load_scenario`; every field has a default."""
 
@@ -324,6 +346,7 @@ class Scenario(_Strict):
     reward: RewardConfig = Field(default_factory=RewardConfig)
     collision: CollisionConfig = Field(default_factory=CollisionConfig)
     episode: EpisodeConfig = Field(default_factory=EpisodeConfig)
+    render: RenderConfig = Field(default_factory=RenderConfig)
     train: dict[str, Any] | None = Field(
         None, description="Trainer settings, validated by the agents package."
     )

@@ -1,0 +1,69 @@
+"""The real console script: validate and bench (exit codes and one-line messages)."""
+
+import json
+import shutil
+import subprocess
+import sys
+
+import pytest
+
+CLI = shutil.which("pymunk-fair")
+
+
+def run(*args, cwd=None):
+    cmd = [CLI, *args] if CLI else [sys.executable, "-m", "agents.cli", *args]
+    return subprocess.run(cmd, capture_output=True, text=True, cwd=cwd, timeout=300)
+
+
+@pytest.mark.parametrize("name", ["nav3", "nav10-walls", "formation-infinity", "scenarios/nav7.yaml"])
+def test_validate_ok(name):
+    out = run("validate", name)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "ok"
+
+
+@pytest.mark.parametrize(
+    "text, fragment",
+    [
+        ("agents: {count: 0}\n", "agents.count:"),
+        ("agents: {cuont: 3}\n", "agents.cuont: unknown key (expected one of: count"),
+        ("agents: [1,\n", "line 2, column 1: YAML syntax error"),
+        ("agents: {count: 40, region: [[0, 0], [0.3, 0.3]]}\ngoals: {count: 40}\n",
+         "agents: could not place 40 bodies"),
+    ],
+)
+def test_validate_bad_file(tmp_path, text, fragment):
+    path = tmp_path / "bad.yaml"
+    path.write_text(text)
+    out = run("validate", str(path))
+    assert out.returncode == 2
+    assert out.stdout == ""
+    lines = out.stderr.strip().splitlines()
+    assert len(lines) == 1, out.stderr  # no traceback
+    assert lines[0].startswith(f"{path}: ")
+    assert fragment in lines[0]
+
+
+def test_validate_with_set_override():
+    out = run("validate", "nav3", "--set", "reward.variant=OA", "--set", "agents.count=5",
+              "--set", "goals.count=5")
+    assert out.returncode == 0 and out.stdout.strip() == "ok"
+    out = run("validate", "nav3", "--set", "agents.count=-1")
+    assert out.returncode == 2 and "agents.count" in out.stderr
+
+
+def test_scenarios_lists_bundled():
+    out = run("scenarios")
+    assert out.returncode == 0
+    assert "nav3" in out.stdout and "formation-circle" in out.stdout
+
+
+def test_bench_runs_and_writes_json(tmp_path):
+    path = tmp_path / "bench.json"
+    out = run("bench", "--steps", "50", "--repeats", "1", "--agents", "3", "--json", str(path))
+    assert out.returncode == 0, out.stderr
+    data = json.loads(path.read_text())
+    row = data["rows"][0]
+    assert row["agents"] == 3 and row["pymunk_fair_steps_per_s"] > 0
+    out = run("bench", "--agents", "three")
+    assert out.returncode == 2 and "--agents three" in out.stderr
