@@ -26,23 +26,26 @@ from pettingzoo.utils.conversions import parallel_to_aec
 from . import formation as formation_mod
 from .assignment import fair_assignment, optimal_assignment, random_assignment
 from .fairness import fairness_index, fairness_reward, gini, jain_index
-from .geometry import closest_points_on_segments, pairwise_distances
 from .observation import (
     NODE_DIM,
     GraphSizes,
     ObservationBatch,
-    build_observations,
+    ObservationBuilder,
     ego_size,
 )
 from .placement import place
 from .scenario import Scenario, load_scenario
 from .world import World
 
+_sum = np.add.reduce  # ndarray.sum without its Python-level wrapper (same reduction)
+
 __all__ = ["FairNavEnv", "env", "parallel_env", "INFO_KEYS", "N_ACTIONS"]
 
 #: Discrete actions: 0 no-op, 1 +x, 2 -x, 3 +y, 4 -y.
 N_ACTIONS = 5
 _DIRECTIONS = np.array([[0, 0], [1, 0], [-1, 0], [0, 1], [0, -1]], dtype=np.float64)
+#: Action masks by finished flag: a finished agent may only no-op.
+_MASKS = np.array([[1, 1, 1, 1, 1], [1, 0, 0, 0, 0]], dtype=np.int8)
 
 #: Keys every agent's info dict carries at reset and at every step (numeric values only).
 INFO_KEYS = (
@@ -114,6 +117,20 @@ class FairNavEnv(ParallelEnv):
         self.state_space = spaces.Box(-np.inf, np.inf, (self._state_size(),), np.float32)
         self._renderer = None
         self._ready = False
+        # Per-env constants of the step (the hot path avoids recomputing them).
+        self._force_table = _DIRECTIONS * self._force  # row a: the force of discrete action a
+        self._obs_builder = ObservationBuilder(
+            self.sizes, sc.observation.sensing_radius, sc.observation.ego_goals
+        )
+        self._all_agents = np.arange(self.n_agents)
+        self._diag = (self._all_agents, self._all_agents)
+        self._all_targets = np.arange(self.n_targets)
+        r = sc.agents.radius
+        b = self._obs_builder
+        self._hit_threshold = np.full(b.w0, -np.inf)
+        self._hit_threshold[: b.g0] = sc.collision.agent_factor * 2 * r
+        self._hit_threshold[b.o0 : b.w0] = sc.collision.obstacle_factor * (r + sc.obstacles.radius)
+        self._live: set[str] = set()
 
     # ------------------------------------------------------------------------------ spaces
     def _make_obs_space(self) -> gymnasium.Space:
@@ -174,6 +191,7 @@ class FairNavEnv(ParallelEnv):
         self.step_count = 0
         self.path_length = np.zeros(n)
         self.finished = np.zeros(n, dtype=bool)
+        self._n_finished = 0  # number of finished agents (Python int, read every step)
         self.held = np.full(n, -1, dtype=np.int64)
         self.arrival_step = np.full(n, -1, dtype=np.int64)
         self.collisions_total = 0
@@ -181,8 +199,22 @@ class FairNavEnv(ParallelEnv):
         self.fixed_assignment = (
             random_assignment(n, self.n_targets, rng) if sc.reward.assignment == "random" else None
         )
+        w = self.world
+        self._scene = self._obs_builder.reset(
+            targets=self.targets,
+            goal_nodes=self.landmarks if self.is_formation else self.targets,
+            goal_nodes_are_targets=not self.is_formation,
+            obstacle_pos=w.obstacle_pos,
+            obstacle_vel=w.obstacle_vel,
+            wall_starts=w.wall_starts,
+            wall_ends=w.wall_ends,
+            static_obstacles=not w.moving_obstacles,
+        )
+        self._wall_half = w.wall_thickness[None, :] / 2.0
+        self._update_distances()
         self.assigned = self._assign()
         self.agents = list(self.possible_agents)
+        self._live = set(self.agents)
         self._ready = True
         self._observe()
         if self._renderer is not None:
@@ -192,40 +224,69 @@ class FairNavEnv(ParallelEnv):
     # ------------------------------------------------------------------------------ actions
     def _parse_actions(self, actions: Mapping[str, Any]) -> np.ndarray:
         """Validate every action first (the env is untouched on error); return forces (N, 2)."""
-        if not isinstance(actions, Mapping):
+        if type(actions) is not dict and not isinstance(actions, Mapping):  # dict: no ABC check
             raise ValueError(f"actions: expected a dict agent -> action, got {type(actions).__name__}")
-        live = set(self.agents)
-        for name in actions:
-            if name not in live:
-                raise ValueError(f"actions: {name!r} is not a live agent (live: {sorted(live)})")
-        forces = np.zeros((self.n_agents, 2))
+        live = self._live
+        if not actions.keys() <= live:  # a set comparison in C; the loop finds the culprit
+            for name in actions:
+                if name not in live:
+                    raise ValueError(
+                        f"actions: {name!r} is not a live agent (live: {sorted(live)})"
+                    )
+        finished = self.finished.tolist()
+        mapping = self.agent_name_mapping
+        if self.continuous:
+            forces = np.zeros((self.n_agents, 2))
+            for name in self.agents:
+                i = mapping[name]
+                if name not in actions:
+                    if finished[i]:
+                        continue
+                    raise ValueError(f"actions: no action for live agent {name!r}")
+                direction = self._parse_one(name, actions[name])
+                if not finished[i]:  # a finished agent's valid action is a no-op
+                    forces[i] = direction * self._force
+            return forces
+        # Discrete: collect action indices, then one table lookup (row 0, no-op, is zero).
+        index = [0] * self.n_agents
         for name in self.agents:
-            i = self.agent_name_mapping[name]
+            i = mapping[name]
             if name not in actions:
-                if self.finished[i]:
+                if finished[i]:
                     continue
                 raise ValueError(f"actions: no action for live agent {name!r}")
-            direction = self._parse_one(name, actions[name])
-            if not self.finished[i]:  # a finished agent's valid action is a no-op
-                forces[i] = direction * self._force
-        return forces
+            action = actions[name]
+            kind = type(action)
+            # Fast path for the usual types (bool is its own type, so it is not caught here).
+            if (kind is int or kind is np.int64) and 0 <= action < N_ACTIONS:
+                a = int(action)
+            else:
+                a = self._parse_discrete(name, action)
+            if not finished[i]:  # a finished agent's valid action is a no-op
+                index[i] = a
+        return self._force_table.take(index, axis=0)
 
     def _parse_one(self, name: str, action: Any) -> np.ndarray:
-        if self.continuous:
-            try:
-                arr = np.asarray(action)
-            except Exception:  # noqa: BLE001 - anything unconvertible is a type error here
-                raise ValueError(f"action of {name}: {action!r} is not an array") from None
-            if arr.dtype.kind not in "fiu" or arr.dtype == np.bool_:
-                raise ValueError(f"action of {name}: {action!r} has dtype {arr.dtype}, expected float")
-            if arr.shape != (2,):
-                raise ValueError(f"action of {name}: shape {arr.shape}, expected (2,)")
-            arr = arr.astype(np.float64)
-            if not np.isfinite(arr).all():
-                raise ValueError(f"action of {name}: {arr.tolist()} is not finite")
-            if (np.abs(arr) > 1.0 + 1e-6).any():
-                raise ValueError(f"action of {name}: {arr.tolist()} is outside [-1, 1]")
-            return np.clip(arr, -1.0, 1.0)
+        """Validate one action; returns its direction (discrete) or clipped value (continuous)."""
+        if not self.continuous:
+            return _DIRECTIONS[self._parse_discrete(name, action)]
+        try:
+            arr = np.asarray(action)
+        except Exception:  # noqa: BLE001 - anything unconvertible is a type error here
+            raise ValueError(f"action of {name}: {action!r} is not an array") from None
+        if arr.dtype.kind not in "fiu" or arr.dtype == np.bool_:
+            raise ValueError(f"action of {name}: {action!r} has dtype {arr.dtype}, expected float")
+        if arr.shape != (2,):
+            raise ValueError(f"action of {name}: shape {arr.shape}, expected (2,)")
+        arr = arr.astype(np.float64)
+        if not np.isfinite(arr).all():
+            raise ValueError(f"action of {name}: {arr.tolist()} is not finite")
+        if (np.abs(arr) > 1.0 + 1e-6).any():
+            raise ValueError(f"action of {name}: {arr.tolist()} is outside [-1, 1]")
+        return np.clip(arr, -1.0, 1.0)
+
+    def _parse_discrete(self, name: str, action: Any) -> int:
+        """Validate one discrete action; returns its index 0..4."""
         if isinstance(action, (bool, np.bool_)):
             raise ValueError(f"action of {name}: {action!r} is a bool, expected an int in 0..4")
         if isinstance(action, np.ndarray):
@@ -241,7 +302,7 @@ class FairNavEnv(ParallelEnv):
         a = int(action)
         if not 0 <= a < N_ACTIONS:
             raise ValueError(f"action of {name}: {a} is out of range 0..{N_ACTIONS - 1}")
-        return _DIRECTIONS[a]
+        return a
 
     # ------------------------------------------------------------------------------ step
     def _free_targets(self) -> np.ndarray:
@@ -249,73 +310,98 @@ class FairNavEnv(ParallelEnv):
         free[self.held[self.held >= 0]] = False
         return free
 
+    def _update_distances(self) -> None:
+        """Agent-entity distances of the current state, computed once and shared by the
+        collisions, the assignment, finishing, rewards and observations of a step (positions
+        do not change between them; freezing only zeroes velocities)."""
+        w = self.world
+        if w.moving_obstacles and len(w.obstacle_pos):
+            self._scene.set_points(self._obs_builder.o0, w.obstacle_pos)
+        self._scene.update(w.agent_pos)
+        self._target_dist = self._scene.dist[:, self._obs_builder.target_cols]
+
+    def _active_and_free(self) -> tuple[np.ndarray, np.ndarray | None]:
+        """Active agents and free targets; free is None when every target is free (no agent
+        has finished: a finished agent always holds a target)."""
+        if not self._n_finished:
+            return self._all_agents, None
+        return np.flatnonzero(~self.finished), np.flatnonzero(self._free_targets())
+
     def _assign(self) -> np.ndarray:
         """Target of every active agent under the scenario's assignment (-1 for finished ones)."""
         out = self.held.copy()
-        active = np.flatnonzero(~self.finished)
+        active, free = self._active_and_free()
         if active.size == 0:
             return out
         kind = self.scenario.reward.assignment
         if kind == "random":
             out[active] = self.fixed_assignment[active]
             return out
-        free = np.flatnonzero(self._free_targets())
-        cost = pairwise_distances(self.world.agent_pos[active], self.targets[free])
+        # The same distances as pairwise_distances(agent_pos[active], targets[free]), bit for bit.
+        if free is None:
+            cost = self._target_dist.copy()  # a fresh array: the solver may keep or alter it
+        else:
+            cost = self._target_dist[np.ix_(active, free)]
         if kind == "optimal":
-            out[active] = free[optimal_assignment(cost)]
+            goals = optimal_assignment(cost)
         elif kind == "fair":
-            out[active] = free[fair_assignment(cost)]
+            goals = fair_assignment(cost)
         else:  # none: the nearest free target, no assignment
-            out[active] = free[cost.argmin(axis=1)]
+            goals = cost.argmin(axis=1)
+        if free is None:  # every agent active, every target free: column j is target j
+            return np.array(goals, dtype=np.int64)
+        out[active] = free[goals]
         return out
 
     def _collisions(self) -> np.ndarray:
         """Collisions of every agent at this step (count of agents, obstacles, walls touched)."""
         sc = self.scenario
-        pos = self.world.agent_pos
-        r = sc.agents.radius
-        counts = np.zeros(self.n_agents, dtype=np.int64)
-        d = pairwise_distances(pos, pos)
-        np.fill_diagonal(d, np.inf)
-        agent_hits = d < sc.collision.agent_factor * 2 * r
-        counts += agent_hits.sum(axis=1)
-        pairs = int(agent_hits.sum()) // 2
-        obstacle_hits = wall_hits = 0
-        if len(self.world.obstacle_pos):
-            do = pairwise_distances(pos, self.world.obstacle_pos)
-            hits = do < sc.collision.obstacle_factor * (r + sc.obstacles.radius)
-            counts += hits.sum(axis=1)
-            obstacle_hits = int(hits.sum())
-        if len(self.world.wall_starts):
-            _, dw = closest_points_on_segments(pos, self.world.wall_starts, self.world.wall_ends)
-            gap = dw - self.world.wall_thickness[None, :] / 2.0 - r
-            hits = gap < sc.collision.wall_margin
-            counts += hits.sum(axis=1)
-            wall_hits = int(hits.sum())
-        self.collisions_total += pairs + obstacle_hits + wall_hits
+        n = self.n_agents
+        b = self._obs_builder
+        dist = self._scene.dist
+        # Agents and obstacles in one comparison: a threshold per distance column (the
+        # goal-node columns in between get -inf, they never hit).
+        hits = dist[:, : b.w0] < self._hit_threshold
+        hits[self._diag] = False  # an agent does not hit itself
+        counts = _sum(hits, axis=1, dtype=np.int64)
+        # Agent pairs are counted twice (the distances are symmetric), other contacts once.
+        agent_total = int(_sum(hits[:, :n], axis=None, dtype=np.int64))
+        if b.n_walls:
+            gap = dist[:, b.w0 : b.w0 + b.n_walls] - self._wall_half - sc.agents.radius
+            counts += _sum(gap < sc.collision.wall_margin, axis=1, dtype=np.int64)
+        self.collisions_total += agent_total // 2 + sum(counts.tolist()) - agent_total
         return counts
 
-    def _finish(self, assigned: np.ndarray) -> np.ndarray:
-        """Agents that finish at this step (bool (N,)); they take their target."""
+    def _finish(self, assigned: np.ndarray, goal_dist: np.ndarray | None = None) -> np.ndarray:
+        """Agents that finish at this step (bool (N,)); they take their target.
+
+        ``goal_dist``: every agent's distance to its assigned target, when the caller has it.
+        """
         sc = self.scenario
         thr = sc.goals.threshold
         newly = np.zeros(self.n_agents, dtype=bool)
-        active = np.flatnonzero(~self.finished)
+        active, _ = self._active_and_free()
         if active.size == 0:
             return newly
-        pos = self.world.agent_pos
         if sc.episode.finish_on == "assigned":
-            goal = assigned[active]
-            d = np.linalg.norm(pos[active] - self.targets[goal], axis=1)
-            hit = active[d < thr]
+            # = norm(pos[active] - targets[assigned[active]]), bit for bit.
+            if goal_dist is None:
+                d = self._target_dist[active, assigned[active]]
+            else:
+                d = goal_dist if active is self._all_agents else goal_dist[active]
+            close = d < thr
+            if True not in close.tolist():  # the usual step: nobody arrives
+                return newly
+            hit = active[close]
             newly[hit] = True
             self.held[hit] = assigned[hit]
             return newly
         # any_free_goal: closest agent-target pairs first, one agent per target.
-        free = np.flatnonzero(self._free_targets())
+        _, free = self._active_and_free()
+        free = self._all_targets if free is None else free
         if free.size == 0:
             return newly
-        d = pairwise_distances(pos[active], self.targets[free])
+        d = self._target_dist[np.ix_(active, free)]
         cand_a, cand_g = np.nonzero(d < thr)
         order = np.lexsort((cand_g, cand_a, d[cand_a, cand_g]))
         taken: set[int] = set()
@@ -336,50 +422,79 @@ class FairNavEnv(ParallelEnv):
         sc = self.scenario
         rw = sc.reward
         acting = list(self.agents)
+        # Several masks below are all-true / all-false until an agent finishes; skipping
+        # np.where(mask, x, y) when it would return x unchanged saves calls, not bits.
+        any_finished = self._n_finished > 0
         was_active = ~self.finished
         travelled = self.world.step(forces)
-        self.path_length += np.where(was_active, travelled, 0.0)
+        if any_finished:
+            self.path_length += np.where(was_active, travelled, 0.0)
+        else:
+            self.path_length += travelled
         self.step_count += 1
+        self._update_distances()
         collisions = self._collisions()
         self.last_collisions = collisions
         assigned = self._assign()
-        newly = self._finish(assigned)
+        if sc.episode.finish_on == "assigned":
+            # Every agent's assigned target (a finished one's is the target it holds) is the
+            # goal of its distance term, and finishing tests the same distance.
+            goal_dist = self._target_dist[self._all_agents, assigned]
+            newly = self._finish(assigned, goal_dist)
+        else:
+            newly = self._finish(assigned)
+            goal_of = np.where(newly, self.held, assigned)
+            safe = np.where(goal_of >= 0, goal_of, 0)
+            goal_dist = self._target_dist[self._all_agents, safe]
+        newly_list = newly.tolist()
+        n_new = newly_list.count(True)
 
-        # Rewards of agents active at the start of the step (paper eq. 4).
-        pos = self.world.agent_pos
-        goal_of = np.where(newly, self.held, assigned)
-        safe = np.where(goal_of >= 0, goal_of, 0)
-        dist_term = -rw.distance_scale * np.linalg.norm(pos - self.targets[safe], axis=1)
+        # Rewards of agents active at the start of the step (paper eq. 4). goal_dist is
+        # norm(pos - targets[goal], axis=1), bit for bit, from the shared distances.
+        dist_term = -rw.distance_scale * goal_dist
         r_fair = 0.0
+        # F of this step's path lengths: computed once, reused by the infos' metrics.
+        self._step_fairness = fairness_index(self.path_length, rw.fairness_epsilon)
         if rw.fairness_reward:
-            f = fairness_index(self.path_length, rw.fairness_epsilon)
-            r_fair = fairness_reward(f, rw.fairness_lambda, rw.fairness_shift)
+            r_fair = fairness_reward(self._step_fairness, rw.fairness_lambda, rw.fairness_shift)
         kappa = collisions if rw.collision_mode == "count" else (collisions > 0).astype(np.float64)
         reward = dist_term + r_fair + newly * rw.goal_reward - kappa * rw.collision_penalty
         if rw.clip is not None:
             reward = np.clip(reward, rw.clip[0], rw.clip[1])
-        reward = np.where(was_active, reward, 0.0)
+        if any_finished:
+            reward = np.where(was_active, reward, 0.0)
 
-        for i in np.flatnonzero(newly):
-            self.world.freeze(int(i))
-        self.finished |= newly
-        self.arrival_step[newly] = self.step_count
-        self.assigned = np.where(self.finished, self.held, assigned)
+        if n_new:
+            for i in newly.nonzero()[0].tolist():
+                self.world.freeze(i)
+            self.finished |= newly
+            self.arrival_step[newly] = self.step_count
+            self._n_finished += n_new
+        if self._n_finished:
+            self.assigned = np.where(self.finished, self.held, assigned)
+        else:
+            self.assigned = assigned
 
-        all_done = bool(self.finished.all())
+        all_done = self._n_finished == self.n_agents
         time_up = self.step_count >= sc.episode.length
         self._observe()
         obs = self._obs_dict(acting)
-        infos = self._info_dict(acting)
-        rewards = {a: float(reward[self.agent_name_mapping[a]]) for a in acting}
+        infos = self._info_dict(acting, fairness=self._step_fairness)
+        mapping = self.agent_name_mapping
+        reward_list = reward.tolist()
+        remove = sc.episode.remove_finished
+        rewards = {}
         terminations = {}
         truncations = {}
         for a in acting:
-            i = self.agent_name_mapping[a]
-            removed_now = sc.episode.remove_finished and bool(newly[i])
-            terminations[a] = all_done or removed_now
-            truncations[a] = time_up and not terminations[a]
+            i = mapping[a]
+            rewards[a] = reward_list[i]
+            terminated = all_done or (remove and newly_list[i])
+            terminations[a] = terminated
+            truncations[a] = time_up and not terminated
         self.agents = [a for a in acting if not (terminations[a] or truncations[a])]
+        if len(self.agents) != len(acting):
+            self._live = set(self.agents)
         if self._renderer is not None:
             self._renderer.after_step(self)
         if self.render_mode == "human":
@@ -388,48 +503,42 @@ class FairNavEnv(ParallelEnv):
 
     # ------------------------------------------------------------------------------ outputs
     def _observe(self) -> None:
-        sc = self.scenario
-        goal_nodes = self.landmarks if self.is_formation else self.targets
-        self.obs_batch: ObservationBatch = build_observations(
-            agent_pos=self.world.agent_pos,
-            agent_vel=self.world.agent_vel,
-            held=self.held,
-            targets=self.targets,
-            goal_nodes=goal_nodes,
-            goal_nodes_are_targets=not self.is_formation,
-            obstacle_pos=self.world.obstacle_pos,
-            obstacle_vel=self.world.obstacle_vel,
-            wall_starts=self.world.wall_starts,
-            wall_ends=self.world.wall_ends,
-            sensing_radius=sc.observation.sensing_radius,
-            ego_goals=sc.observation.ego_goals,
-            sizes=self.sizes,
+        """Observations of the current state (the distances must be up to date: they are
+        refreshed after every physics step and at reset)."""
+        w = self.world
+        self.obs_batch: ObservationBatch = self._obs_builder.build(
+            self._scene, w.agent_pos, w.agent_vel, self.held, w.obstacle_pos, w.obstacle_vel
         )
-        mask = np.ones((self.n_agents, N_ACTIONS), dtype=np.int8)
-        mask[self.finished, 1:] = 0
-        self.action_masks = mask
+        self.action_masks = _MASKS[self.finished.view(np.uint8)]
 
     def _obs_dict(self, names: list[str]) -> dict[str, Any]:
         b = self.obs_batch
+        mapping = self.agent_name_mapping
+        if self.scenario.observation.mode == "flat":
+            n = self.n_agents
+            flat = np.concatenate(
+                [b.ego, b.nodes[:, 1:].reshape(n, -1), b.node_mask[:, 1:].astype(np.float32)],
+                axis=1,
+            )
+            return {a: flat[mapping[a]] for a in names}
+        # Row views of this step's fresh arrays (nothing is shared with later steps); the
+        # action masks are rows of one copy, independent of the infos' ones.
+        ego, nodes, node_mask = b.ego, b.nodes, b.node_mask
+        edge_index, edge_attr, edge_mask = b.edge_index, b.edge_attr, b.edge_mask
+        masks = None if self.continuous else self.action_masks.copy()
         out: dict[str, Any] = {}
-        flat = self.scenario.observation.mode == "flat"
         for a in names:
-            i = self.agent_name_mapping[a]
-            if flat:
-                out[a] = np.concatenate(
-                    [b.ego[i], b.nodes[i, 1:].reshape(-1), b.node_mask[i, 1:].astype(np.float32)]
-                )
-                continue
+            i = mapping[a]
             o = {
-                "ego": b.ego[i],
-                "nodes": b.nodes[i],
-                "node_mask": b.node_mask[i],
-                "edge_index": b.edge_index[i],
-                "edge_attr": b.edge_attr[i],
-                "edge_mask": b.edge_mask[i],
+                "ego": ego[i],
+                "nodes": nodes[i],
+                "node_mask": node_mask[i],
+                "edge_index": edge_index[i],
+                "edge_attr": edge_attr[i],
+                "edge_mask": edge_mask[i],
             }
-            if not self.continuous:
-                o["action_mask"] = self.action_masks[i].copy()
+            if masks is not None:
+                o["action_mask"] = masks[i]
             out[a] = o
         return out
 
@@ -440,21 +549,31 @@ class FairNavEnv(ParallelEnv):
         time_fraction T (last arrival step / episode length, 1 if any agent has not arrived);
         total_distance D; collisions_total; Jain's index, Gini, max and min path length.
         """
+        return self._metrics()
+
+    def _metrics(self, fairness: float | None = None) -> dict[str, float]:
+        """:meth:`episode_metrics`; ``fairness``: F of the current path lengths when the
+        caller has it already (the step computes it for the reward)."""
         d = self.path_length
         length = self.scenario.episode.length
-        arrived = self.finished
-        t = 1.0 if not arrived.all() else float(self.arrival_step.max()) / length
+        n = self.n_agents
+        n_arrived = self._n_finished
+        t = 1.0 if n_arrived < n else float(self.arrival_step.max()) / length
+        if fairness is None:
+            fairness = fairness_index(d, self.scenario.reward.fairness_epsilon)
+        lengths = d.tolist()
         metrics = {
             "episode_step": float(self.step_count),
-            "fairness": fairness_index(d, self.scenario.reward.fairness_epsilon),
-            "success_rate": float(arrived.mean()) if self.n_agents else 0.0,
+            "fairness": fairness,
+            # count / n is exactly the float64 mean of the boolean flags.
+            "success_rate": n_arrived / n if n else 0.0,
             "time_fraction": t,
-            "total_distance": float(d.sum()),
+            "total_distance": float(_sum(d)),
             "collisions_total": float(self.collisions_total),
             "jain_index": jain_index(d),
             "gini": gini(d),
-            "path_length_max": float(d.max()) if d.size else 0.0,
-            "path_length_min": float(d.min()) if d.size else 0.0,
+            "path_length_max": max(lengths) if lengths else 0.0,
+            "path_length_min": min(lengths) if lengths else 0.0,
         }
         if self.is_formation:
             ok = formation_mod.shape_success(
@@ -464,21 +583,34 @@ class FairNavEnv(ParallelEnv):
             metrics["shape_success"] = float(np.mean(ok))
         return metrics
 
-    def _info_dict(self, names: list[str]) -> dict[str, dict[str, Any]]:
-        shared = self.episode_metrics()
+    def _info_dict(
+        self, names: list[str], fairness: float | None = None
+    ) -> dict[str, dict[str, Any]]:
+        shared = self._metrics(fairness)
+        # Python lists once instead of one numpy scalar access per agent and key.
+        finished = self.finished.tolist()
+        assigned = self.assigned.tolist()
+        held = self.held.tolist()
+        path_length = self.path_length.tolist()
+        arrival = self.arrival_step.tolist()
+        collisions = self.last_collisions.tolist()
+        # PettingZoo samplers read masks from infos too: one fresh copy, a row per agent.
+        masks = None if self.continuous else self.action_masks.copy()
+        mapping = self.agent_name_mapping
         out = {}
         for a in names:
-            i = self.agent_name_mapping[a]
+            i = mapping[a]
             info = {
-                "finished": int(self.finished[i]),
-                "assigned_goal": int(self.assigned[i]),
-                "held_goal": int(self.held[i]),
-                "path_length": float(self.path_length[i]),
-                "arrival_step": int(self.arrival_step[i]),
-                "collisions": int(self.last_collisions[i]),
+                "finished": int(finished[i]),
+                "assigned_goal": assigned[i],
+                "held_goal": held[i],
+                "path_length": path_length[i],
+                "arrival_step": arrival[i],
+                "collisions": collisions[i],
                 **shared,
-                "action_mask": self.action_masks[i].copy(),
             }
+            if masks is not None:
+                info["action_mask"] = masks[i]
             out[a] = info
         return out
 

@@ -5,9 +5,13 @@ All functions take ``path_lengths`` of shape (N,) in world units (distance trave
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 __all__ = ["fairness_index", "fairness_reward", "gini", "jain_index"]
+
+_sum = np.add.reduce  # what ndarray.sum/mean/std reduce with (same pairwise summation)
 
 
 def fairness_index(path_lengths: np.ndarray, epsilon: float = 1e-4) -> float:
@@ -16,9 +20,15 @@ def fairness_index(path_lengths: np.ndarray, epsilon: float = 1e-4) -> float:
     The standard deviation is the population one (ddof=0). All-zero distances give F = 0.
     """
     d = np.asarray(path_lengths, dtype=np.float64)
-    if d.size == 0:
+    n = d.size
+    if n == 0:
         return 0.0
-    return float(d.mean() / (d.std() + epsilon))
+    # The operations of d.mean() and d.std() (numpy's own summation, then the same divisions
+    # and square root), without their Python-level wrappers: this runs every env step.
+    mean = _sum(d, axis=None) / n
+    dev = d - mean
+    dev *= dev
+    return float(mean / (math.sqrt(_sum(dev, axis=None) / n) + epsilon))
 
 
 def fairness_reward(fairness: float, scale: float = 1.0, shift: float = 5.0) -> float:
@@ -32,14 +42,14 @@ def jain_index(path_lengths: np.ndarray) -> float:
     square_sum = float(np.dot(d, d))
     if d.size == 0 or square_sum == 0.0:
         return 1.0
-    return float(d.sum() ** 2 / (d.size * square_sum))
+    return float(_sum(d, axis=None) ** 2 / (d.size * square_sum))
 
 
 def gini(path_lengths: np.ndarray) -> float:
     """Gini coefficient sum|d_i - d_j| / (2 N^2 mean(d)), in [0, 1 - 1/N]; 0 when all are equal."""
     d = np.asarray(path_lengths, dtype=np.float64)
-    total = float(d.sum())
+    total = float(_sum(d, axis=None))
     if d.size == 0 or total == 0.0:
         return 0.0
-    diff_sum = float(np.abs(d[:, None] - d[None, :]).sum())
+    diff_sum = float(_sum(np.abs(d[:, None] - d[None, :]), axis=None))
     return diff_sum / (2.0 * d.size * total)

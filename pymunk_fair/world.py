@@ -25,10 +25,83 @@ from .scenario import Scenario
 
 __all__ = ["World"]
 
-_GET = pb.BodyFields.BODY_ID | pb.BodyFields.POSITION | pb.BodyFields.VELOCITY
+try:  # pymunk.batch's own cffi handles, to call its C iterators without per-call set-up
+    from pymunk._chipmunk_cffi import ffi as _ffi
+    from pymunk._chipmunk_cffi import lib as _lib
+
+    _GET_FN = _ffi.addressof(_lib, "pmSpaceBodyGetIteratorFuncBatched")
+    _SET_FN = _ffi.addressof(_lib, "pmSpaceBodySetIteratorFuncBatched")
+    # Only for the pinned version whose batch.py these calls mirror line by line.
+    _DIRECT = pymunk.version == "7.4.0" and hasattr(pb.Buffer, "_float_arr")
+except (ImportError, AttributeError):  # pragma: no cover - other pymunk builds
+    _DIRECT = False
+
+# Record layouts (floats per body): get (px, py, vx, vy); set (vx, vy, fx, fy); force (fx, fy).
+_GET = pb.BodyFields.POSITION | pb.BodyFields.VELOCITY
 _SET = pb.BodyFields.VELOCITY | pb.BodyFields.FORCE
+_SET_FORCE = pb.BodyFields.FORCE
 _AGENT_CATEGORY = 0b01
 _OBSTACLE_CATEGORY = 0b10
+# ShapeFilter is an immutable named tuple: one instance serves every shape.
+_AGENT_FILTER = pymunk.ShapeFilter(categories=_AGENT_CATEGORY)
+_OBSTACLE_FILTER = pymunk.ShapeFilter(categories=_OBSTACLE_CATEGORY)
+
+
+class _BodyRecords:
+    """A numpy array of per-body float records, read or written with ``pymunk.batch``.
+
+    ``pb.get_space_bodies`` / ``pb.set_space_bodies`` allocate a C struct and look the iterator
+    up on every call; a step makes two such calls per substep. On the pinned pymunk version
+    the same C iteration is run directly with the struct built once here (exactly what those
+    functions do, see pymunk/batch.py); otherwise the public functions are used.
+
+    ``get`` fills :attr:`records` in place: ``get_space_bodies`` appends into the buffer and
+    grows it (realloc) when a push reaches the end of the storage, so the storage has one
+    spare record and is never grown (numpy memory is never reallocated by C).
+    """
+
+    def __init__(self, space: pymunk.Space, fields: pb.BodyFields, n_records: int) -> None:
+        stride = pb.get_body_layout(fields).float_stride
+        self.n_records = n_records
+        self._storage = np.zeros((n_records + 1) * stride, dtype=np.float64)
+        self.records = self._storage[: n_records * stride].reshape(n_records, stride)
+        self._fields = fields
+        self._buf = pb.Buffer()
+        self._buf.set_float_buf(self._storage)
+        self._n_floats = n_records * stride
+        if _DIRECT:
+            data = _ffi.new("pmBatchedData *")
+            data.fields = fields.value
+            data.floatArray = self._buf._float_arr
+            data.intArray = self._buf._int_arr
+            self._data = data
+        self.bind(space)
+
+    def bind(self, space: pymunk.Space) -> None:
+        """Serve ``space`` from now on (a new episode's space); records are zeroed."""
+        self._space = space
+        if _DIRECT:
+            self._c_space = space._space
+        self.records[:] = 0.0
+
+    def get(self) -> None:
+        """Read every body's fields into :attr:`records` (body iteration order)."""
+        if _DIRECT:
+            self._buf._float_arr.num = 0  # Buffer.clear()
+            _lib.cpSpaceEachBody(self._c_space, _GET_FN, self._data)
+        else:
+            self._buf.clear()
+            pb.get_space_bodies(self._space, self._fields, self._buf)
+
+    def set(self) -> None:
+        """Write :attr:`records` into every body (body iteration order)."""
+        if _DIRECT:
+            arr = self._buf._float_arr
+            arr.num = 0  # the iterator reads from the start of the array
+            _lib.cpSpaceEachBody(self._c_space, _SET_FN, self._data)
+            arr.num = self._n_floats
+        else:
+            pb.set_space_bodies(self._space, self._fields, self._buf)
 
 
 class World:
@@ -67,6 +140,9 @@ class World:
         """Create a fresh pymunk space for ``layout`` (a new space keeps episodes independent)."""
         space = pymunk.Space(threaded=False)
         space.iterations = 10
+        # pymunk's default slop (0.1 world units) is two agent radii at our scale; allow a
+        # small fraction of a radius only, so contacts look and count like contacts.
+        space.collision_slop = 0.02 * min(self.agent_radius, self.obstacle_radius)
         space.damping = self._space_damping
         space.gravity = (0.0, 0.0)
         self.space = space
@@ -80,7 +156,7 @@ class World:
             shape = pymunk.Circle(body, r)
             shape.elasticity = 0.0
             shape.friction = 0.0
-            shape.filter = pymunk.ShapeFilter(categories=_AGENT_CATEGORY)
+            shape.filter = _AGENT_FILTER
             space.add(body, shape)
             self.agent_bodies.append(body)
 
@@ -108,7 +184,7 @@ class World:
                 space.add(shape)
             shape.elasticity = 0.0
             shape.friction = 0.0
-            shape.filter = pymunk.ShapeFilter(categories=_OBSTACLE_CATEGORY)
+            shape.filter = _OBSTACLE_FILTER
 
         self.wall_starts = np.asarray(layout.wall_starts, dtype=np.float64).reshape(-1, 2)
         self.wall_ends = np.asarray(layout.wall_ends, dtype=np.float64).reshape(-1, 2)
@@ -124,14 +200,14 @@ class World:
         self.obstacle_pos = np.asarray(start_pos, dtype=np.float64).reshape(-1, 2).copy()
         self.obstacle_vel = np.zeros_like(self.obstacle_pos)
         self.frozen = np.zeros(self.n_agents, dtype=bool)
-        self._buf = pb.Buffer()
+        self._any_frozen = False
         self._refresh_order()
 
     def _refresh_order(self) -> None:
         """Map batch record order to agents / obstacles (the order changes with body types)."""
-        self._buf.clear()
-        pb.get_space_bodies(self.space, pb.BodyFields.BODY_ID, self._buf)
-        ids = np.frombuffer(self._buf.int_buf(), dtype=np.uintp)
+        id_buf = pb.Buffer()
+        pb.get_space_bodies(self.space, pb.BodyFields.BODY_ID, id_buf)
+        ids = np.frombuffer(id_buf.int_buf(), dtype=np.uintp)
         index = {b.id: i for i, b in enumerate(self.agent_bodies)}
         index.update({b.id: self.n_agents + k for k, b in enumerate(self.obstacle_bodies)})
         # Records: the bodies of the space plus one for the static body.
@@ -144,9 +220,26 @@ class World:
                 self._agent_rec[who] = rec
             elif who >= self.n_agents:
                 self._obst_rec[who - self.n_agents] = rec
-        self._set_records = np.zeros((self._n_records, 4), dtype=np.float64)
-        self._set_buf = pb.Buffer()
-        self._set_buf.set_float_buf(self._set_records.reshape(-1))
+        # Agents' records as a slice when they are consecutive and in order (the usual case
+        # until an agent freezes): slicing is cheaper than fancy indexing, same values.
+        first = int(self._agent_rec[0]) if self.n_agents else 0
+        consecutive = np.array_equal(self._agent_rec, np.arange(first, first + self.n_agents))
+        self._agent_sel: slice | np.ndarray = (
+            slice(first, first + self.n_agents) if consecutive else self._agent_rec
+        )
+        # Three record layouts: (vx, vy, fx, fy) and (fx, fy) to set, (px, py, vx, vy) to get.
+        # Zeroed at every refresh, as the record order may have changed; kept across
+        # episodes while the number of records stays the same (it is fixed by the scenario).
+        ios = getattr(self, "_ios", None)
+        if ios is None or ios[0].n_records != self._n_records:
+            ios = tuple(_BodyRecords(self.space, f, self._n_records) for f in (_SET, _SET_FORCE, _GET))
+            self._ios = ios
+        else:
+            for io in ios:
+                io.bind(self.space)
+        self._set_io, self._force_io, self._get_io = ios
+        self._set_records = self._set_io.records
+        self._force_records = self._force_io.records
 
     # -----------------------------------------------------------------------------------------
     def _motion_positions(self, t: float) -> np.ndarray:
@@ -187,40 +280,77 @@ class World:
         Frozen agents ignore their force. Returns the path length each agent travelled during
         the step (N,), integrated over substeps from actual displacements.
         """
+        n = self.n_agents
+        substeps = self.substeps
+        sel = self._agent_sel
         rec = self._set_records
-        agent_rec = self._agent_rec
-        travelled = np.zeros(self.n_agents)
+        any_frozen = self._any_frozen
+        max_speed = self.max_speed
         applied = forces * self.force_gain
-        applied[self.frozen] = 0.0
-        rec[:] = 0.0
-        rec[agent_rec, 2:4] = applied
-        buf = self._buf
-        for _ in range(self.substeps):
-            rec[agent_rec, 0:2] = self.agent_vel
+        if any_frozen:
+            applied[self.frozen] = 0.0
+        rec[sel, 2:4] = applied
+        self._force_records[sel] = applied
+        get_io, set_io, force_io = self._get_io, self._set_io, self._force_io
+        data = get_io.records
+        # hist[s]: (px, py, vx, vy) of every agent after substep s (hist[0]: before the step).
+        # Path lengths are computed from it once per step instead of once per substep.
+        hist = np.empty((substeps + 1, n, 4))
+        hist[0, :, 0:2] = self.agent_pos
+        vel = self.agent_vel
+        # The velocities pymunk holds equal ours except at the first substep (agent_vel is
+        # the truth between steps), after a clamp, with frozen agents or moving obstacles:
+        # only then do they need pushing; otherwise only the forces (which pymunk resets
+        # after every step) are set. Writing the same values again would change nothing.
+        push_velocity = True
+        for k in range(1, substeps + 1):
             if self.moving_obstacles:
                 target = self._motion_positions(self.time + self.h)
                 # Kinematic velocity that lands exactly on the motion law at the substep's end.
                 self.obstacle_vel = (target - self.obstacle_pos) / self.h
                 rec[self._obst_rec, 0:2] = self.obstacle_vel
-            pb.set_space_bodies(self.space, _SET, self._set_buf)
+                push_velocity = True
+            if push_velocity:
+                rec[sel, 0:2] = vel
+                set_io.set()
+            else:
+                force_io.set()
             self.space.step(self.h)
             self.time += self.h
-            buf.clear()
-            pb.get_space_bodies(self.space, _GET, buf)
-            data = np.frombuffer(buf.float_buf(), dtype=np.float64).reshape(-1, 4)
-            new_pos = data[agent_rec, 0:2]
-            travelled += np.linalg.norm(new_pos - self.agent_pos, axis=1)
-            self.agent_pos = new_pos.copy()
-            vel = data[agent_rec, 2:4].copy()
-            speed = np.linalg.norm(vel, axis=1)
-            too_fast = speed > self.max_speed
-            if too_fast.any():
-                vel[too_fast] *= (self.max_speed / speed[too_fast])[:, None]
-            vel[self.frozen] = 0.0
-            self.agent_vel = vel
+            get_io.get()
+            now = hist[k]
+            now[:] = data[sel]
+            vel = now[:, 2:4]
+            # Speed clamp. The test runs in Python floats: sqrt(vx*vx + vy*vy) is the same
+            # IEEE arithmetic as the numpy norm, so it decides exactly as the clamp below,
+            # and it is cheaper than numpy calls at a few agents.
+            push_velocity = False
+            values = now.ravel().tolist()  # px, py, vx, vy, px, py, ...
+            for j in range(2, 4 * n, 4):
+                vx = values[j]
+                vy = values[j + 1]
+                if math.sqrt(vx * vx + vy * vy) > max_speed:
+                    push_velocity = True
+                    break
+            if push_velocity:
+                speed = np.linalg.norm(vel, axis=1)
+                too_fast = speed > max_speed
+                vel[too_fast] *= (max_speed / speed[too_fast])[:, None]
+            if any_frozen:
+                vel[self.frozen] = 0.0
+                push_velocity = True
             if self.moving_obstacles:
                 self.obstacle_pos = data[self._obst_rec, 0:2].copy()
-        travelled[self.frozen] = 0.0
+        # Path length: |displacement| of every substep, summed in substep order (cumsum is a
+        # running sum: the same additions as accumulating substep by substep).
+        step = hist[1:, :, 0:2] - hist[:-1, :, 0:2]
+        step *= step
+        lengths = np.sqrt(step[:, :, 0] + step[:, :, 1])
+        travelled = lengths.cumsum(axis=0)[-1]
+        self.agent_pos = hist[-1, :, 0:2].copy()
+        self.agent_vel = hist[-1, :, 2:4].copy()
+        if any_frozen:
+            travelled[self.frozen] = 0.0
         return travelled
 
     def freeze(self, agent: int) -> None:
@@ -230,4 +360,5 @@ class World:
         body.velocity = (0.0, 0.0)
         self.agent_vel[agent] = 0.0
         self.frozen[agent] = True
+        self._any_frozen = True
         self._refresh_order()
