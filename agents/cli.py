@@ -109,7 +109,7 @@ def render(
     ] = None,
     checkpoint: Annotated[
         Optional[Path],  # noqa: UP045
-        typer.Option("--checkpoint", help="Trained policy (arrives with the trainer)."),
+        typer.Option("--checkpoint", help="Trained policy: a checkpoint file or run folder."),
     ] = None,
     policy: Annotated[
         str, typer.Option(help="Without a checkpoint: random (legal actions) or greedy (scripted).")
@@ -134,8 +134,6 @@ def render(
     """
     from pymunk_fair.scenario import ScenarioError, load_scenario
 
-    if checkpoint is not None:
-        _fail("--checkpoint: trained policies arrive with the trainer (issue 4)")
     if out is None and trajectory is None:
         _fail("render: nothing to write; give --out FILE.mp4|FILE.gif and/or --trajectory FILE.png")
     if out is not None and out.suffix.lower() not in (".mp4", ".gif"):
@@ -166,7 +164,16 @@ def render(
     from pymunk_fair.video import greedy_policy, random_policy, record_video
 
     env = pymunk_fair.parallel_env(sc, render_mode="rgb_array" if out is not None else None)
-    act = random_policy(env, seed) if policy == "random" else greedy_policy(env)
+    if checkpoint is not None:
+        from .checkpoint import CheckpointError
+        from .policy import load_policy
+
+        try:
+            act, _ = load_policy(checkpoint)
+        except CheckpointError as exc:
+            _fail(str(exc))
+    else:
+        act = random_policy(env, seed) if policy == "random" else greedy_policy(env)
     record = None
     try:
         if out is not None:
@@ -192,6 +199,205 @@ def render(
     if trajectory is not None and record is not None:
         plot_trajectory(record, trajectory)
         typer.echo(f"wrote {trajectory} ({record.steps} steps)")
+
+
+@app.command()
+def train(
+    scenario: Annotated[str, typer.Argument(help="Scenario YAML file or bundled name.")],
+    steps: Annotated[
+        Optional[int],  # noqa: UP045
+        typer.Option(help="Env steps to train (default: the scenario's train.total_steps)."),
+    ] = None,
+    out: Annotated[
+        Optional[Path],  # noqa: UP045
+        typer.Option(help="Run folder for checkpoints and logs (default: runs/SCENARIO)."),
+    ] = None,
+    seed: Annotated[Optional[int], typer.Option(help="Seed (default: train.seed).")] = None,  # noqa: UP045
+    device: Annotated[
+        Optional[str], typer.Option(help="cpu or cuda (default: train.device).")  # noqa: UP045
+    ] = None,
+    resume: Annotated[bool, typer.Option(help="Continue from the newest checkpoint in --out.")] = False,
+    set_: SetOption = None,
+    json_out: Annotated[
+        Optional[Path], typer.Option("--json", help="Write the run summary as JSON.")  # noqa: UP045
+    ] = None,
+) -> None:
+    """Train the shared GNN policy with MAPPO (checkpoints, TensorBoard logs, progress bar)."""
+    from pymunk_fair.scenario import ScenarioError, load_scenario
+
+    from .checkpoint import CheckpointError
+    from .config import train_config
+
+    if device is not None and device not in ("cpu", "cuda"):
+        _fail(f"--device {device}: expected cpu or cuda")
+    try:
+        sc = load_scenario(scenario, **_overrides(set_))
+        extra = {}
+        if steps is not None:
+            extra["total_steps"] = steps
+        if seed is not None:
+            extra["seed"] = seed
+        if device is not None:
+            extra["device"] = device
+        cfg = train_config(sc, **extra)
+    except ScenarioError as exc:
+        msg = str(exc)
+        _fail(msg if msg.startswith(str(scenario)) else f"{scenario}: {msg}")
+    run_dir = out if out is not None else Path("runs") / sc.name
+    if run_dir.exists() and not resume and any(run_dir.glob("ckpt-*.pt")):
+        _fail(f"--out {run_dir}: holds checkpoints already; pass --resume or another --out")
+
+    from rich.progress import (
+        BarColumn,
+        Progress,
+        TextColumn,
+        TimeElapsedColumn,
+        TimeRemainingColumn,
+    )
+
+    from .train import TrainingError
+    from .train import train as run_training
+
+    logger = None
+    try:
+        from torch.utils.tensorboard import SummaryWriter
+
+        logger = SummaryWriter(log_dir=str(run_dir / "tb"))
+    except ImportError:  # tensorboard is a dependency; keep training if it is broken
+        typer.echo("tensorboard is not importable; logging to stdout only", err=True)
+    columns = (
+        TextColumn("[bold]{task.description}"), BarColumn(),
+        TextColumn("{task.completed:,.0f}/{task.total:,.0f} steps"),
+        TextColumn("{task.fields[sps]:,.0f} steps/s"), TimeElapsedColumn(), TimeRemainingColumn(),
+        TextColumn("S {task.fields[s]}  F {task.fields[f]}"),
+    )
+    with Progress(*columns, transient=False) as bar:
+        task = bar.add_task(f"train {sc.name}", total=cfg.total_steps, sps=0.0, s="-", f="-")
+
+        def on_update(info: dict) -> None:
+            ev = info.get("last_eval") or {}
+            s = ev.get("success_mean", info.get("episode/success_rate"))
+            f = ev.get("fairness_median", info.get("episode/fairness"))
+            bar.update(task, completed=info["env_steps"], total=info["total_steps"],
+                       sps=info["env_steps_per_s"],
+                       s="-" if s is None else f"{100 * s:.1f}%",
+                       f="-" if f is None else f"{f:.2f}")
+
+        try:
+            result = run_training(sc, cfg, run_dir, resume=resume, progress=on_update,
+                                  logger=logger)
+        except (CheckpointError, TrainingError) as exc:
+            _fail(str(exc))
+        finally:
+            if logger is not None:
+                logger.close()
+    summary = {
+        "scenario": sc.name, "out": str(run_dir), "env_steps": result.env_steps,
+        "updates": result.updates, "wall_time_s": round(result.wall_time_s, 1),
+        "env_steps_per_s": round(result.env_steps_per_s, 1),
+        "checkpoint": str(result.checkpoint), "last_eval": result.last_eval,
+    }
+    typer.echo(json.dumps(summary, indent=2))
+    if json_out is not None:
+        json_out.write_text(json.dumps(summary, indent=2))
+
+
+@app.command(name="eval")
+def eval_(
+    checkpoints: Annotated[list[Path], typer.Argument(help="Checkpoint file(s) or run folder(s).")],
+    scenario: Annotated[
+        Optional[str],  # noqa: UP045
+        typer.Option(help="Scenario to evaluate on (default: the one it was trained on)."),
+    ] = None,
+    agents: Annotated[str, typer.Option(help="Agent counts, comma separated.")] = "3,5,7,10",
+    episodes: Annotated[int, typer.Option(help="Episodes per agent count.")] = 100,
+    seed: Annotated[int, typer.Option(help="Seed of the evaluation episodes.")] = 0,
+    world_size: Annotated[
+        Optional[float], typer.Option(help="Arena side (default: the scenario's).")  # noqa: UP045
+    ] = None,
+    episode_length: Annotated[
+        Optional[int], typer.Option(help="Steps per episode (default: the scenario's).")  # noqa: UP045
+    ] = None,
+    json_out: Annotated[
+        Optional[Path], typer.Option("--json", help="Write all results as JSON.")  # noqa: UP045
+    ] = None,
+    plot: Annotated[
+        Optional[Path], typer.Option(help="Violin plots of F and D per agent count (PNG).")  # noqa: UP045
+    ] = None,
+    video: Annotated[
+        Optional[Path], typer.Option(help="Folder for one mp4 per checkpoint and agent count.")  # noqa: UP045
+    ] = None,
+    set_: SetOption = None,
+) -> None:
+    """Evaluate checkpoints as the paper does (no assignment, any free goal, greedy actions)."""
+    from pymunk_fair.scenario import ScenarioError, load_scenario
+
+    from .checkpoint import CheckpointError
+    from .evaluate import eval_scenario, evaluate_policy
+    from .policy import load_policy
+    from .report import results_table, violin_plot
+
+    try:
+        counts = [int(x) for x in agents.split(",") if x.strip()]
+    except ValueError:
+        _fail(f"--agents {agents}: expected comma-separated integers")
+    if not counts or min(counts) < 1:
+        _fail(f"--agents {agents}: expected positive agent counts")
+    if episodes < 1:
+        _fail(f"--episodes {episodes}: expected at least 1")
+    runs = []
+    for ck in checkpoints:
+        try:
+            policy, payload = load_policy(ck)
+            base = load_scenario(scenario) if scenario else load_scenario(
+                _scenario_from_payload(payload))
+            base = base.override(**_overrides(set_)) if set_ else base
+        except (CheckpointError, ScenarioError) as exc:
+            _fail(str(exc))
+        label = _label(payload, ck)
+        for m in counts:
+            try:
+                res = evaluate_policy(policy.model, base, episodes=episodes, seed=seed,
+                                      n_agents=m, world_size=world_size,
+                                      episode_length=episode_length)
+            except ScenarioError as exc:
+                _fail(f"--agents {m}: {exc}")
+            res["model"] = label
+            res["checkpoint"] = payload["path"]
+            runs.append(res)
+            if video is not None:
+                import pymunk_fair
+                from pymunk_fair.video import record_video
+
+                video.mkdir(parents=True, exist_ok=True)
+                sc = eval_scenario(base, m, world_size, episode_length)
+                env = pymunk_fair.parallel_env(sc, render_mode="rgb_array")
+                record_video(env, policy, video / f"{label}-{m}agents.mp4".replace("+", "p"),
+                             episodes=1, seed=seed)
+                env.close()
+    typer.echo(results_table(runs))
+    if json_out is not None:
+        json_out.write_text(json.dumps(runs, indent=2))
+        typer.echo(f"wrote {json_out}")
+    if plot is not None:
+        violin_plot(runs, plot)
+        typer.echo(f"wrote {plot}")
+
+
+def _scenario_from_payload(payload: dict):
+    from pymunk_fair.scenario import Scenario
+
+    return Scenario.model_validate(payload["scenario"])
+
+
+def _label(payload: dict, path: Path) -> str:
+    reward = payload["scenario"].get("reward", {})
+    variant = reward.get("variant")
+    if variant:
+        return variant
+    names = {("random", False): "RA", ("optimal", False): "OA", ("fair", False): "FA",
+             ("fair", True): "FA+FR"}
+    return names.get((reward.get("assignment"), reward.get("fairness_reward")), Path(path).stem)
 
 
 def main() -> None:

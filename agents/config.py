@@ -1,0 +1,94 @@
+"""The trainer's typed configuration: the scenario's ``train:`` block.
+
+Defaults follow the reference MAPPO settings (DESIGN.md "Learning") except where a measured
+choice on a 2-core CPU says otherwise; each such field says so. Unknown keys are rejected.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from pymunk_fair.scenario import Scenario, ScenarioError, _apply_overrides
+
+from .networks import NetworkConfig
+
+__all__ = ["TrainConfig", "train_config"]
+
+
+class NetworkFields(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    embed_dim: int = Field(16, ge=1, description="Width of the embedding and attention layers.")
+    heads: int = Field(3, ge=1, description="Attention heads per TransformerConv layer.")
+    attention_layers: int = Field(
+        1, ge=0, description="TransformerConv layers after the embedding layer (reference: 3)."
+    )
+    hidden: int = Field(64, ge=1, description="Width of the actor and critic MLPs.")
+    share_encoder: bool = Field(
+        True, description="One GNN encoder for actor and critic (reference: two copies)."
+    )
+
+    def to_network_config(self, node_dim: int, ego_dim: int, n_actions: int) -> NetworkConfig:
+        return NetworkConfig(
+            node_dim=node_dim, ego_dim=ego_dim, n_actions=n_actions, **self.model_dump()
+        )
+
+
+class TrainConfig(BaseModel):
+    """MAPPO settings. Every field is overridable with ``--set train.FIELD=VALUE``."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    total_steps: int = Field(5_000_000, ge=1, description="Env steps to train (reference 5M).")
+    num_envs: int = Field(128, ge=1, description="Envs collected in parallel (reference 128).")
+    rollout_steps: int = Field(25, ge=1, description="Steps per env per update (reference 25).")
+    learning_rate: float = Field(7e-4, gt=0, description="Adam learning rate (reference 7e-4).")
+    adam_eps: float = Field(1e-5, gt=0, description="Adam epsilon (reference 1e-5).")
+    epochs: int = Field(
+        4, ge=1, description="Passes over each rollout (reference 10; see docs/training.md)."
+    )
+    minibatches: int = Field(
+        4, ge=1, description="Minibatches per pass (reference 1; see docs/training.md)."
+    )
+    clip: float = Field(0.2, gt=0, description="PPO ratio clip (reference 0.2).")
+    value_clip: float | None = Field(0.2, description="Value clip around the old value; null: off.")
+    entropy_coef: float = Field(0.01, ge=0, description="Entropy bonus (reference 0.01).")
+    value_coef: float = Field(1.0, ge=0, description="Value-loss weight (reference 1).")
+    gamma: float = Field(0.99, gt=0, le=1, description="Discount (reference 0.99).")
+    gae_lambda: float = Field(0.95, ge=0, le=1, description="GAE lambda (reference 0.95).")
+    huber_delta: float = Field(10.0, gt=0, description="Huber delta of the value loss (reference 10).")
+    max_grad_norm: float = Field(10.0, gt=0, description="Gradient-norm clip (reference 10).")
+    value_norm: bool = Field(True, description="Normalise value targets with running statistics.")
+    seed: int = Field(0, description="Seed of envs, network initialisation and sampling.")
+    device: Literal["cpu", "cuda"] = Field("cpu", description="Torch device.")
+    torch_threads: int = Field(0, ge=0, description="torch.set_num_threads; 0 leaves torch's default.")
+    checkpoint_every: int = Field(25, ge=1, description="Updates between checkpoints.")
+    keep_checkpoints: int = Field(3, ge=1, description="Checkpoints kept (the newest ones).")
+    eval_every: int = Field(50, ge=0, description="Updates between greedy evaluations (0: off).")
+    eval_episodes: int = Field(50, ge=1, description="Episodes per evaluation during training.")
+    target_success: float | None = Field(
+        None, ge=0, le=1, description="Stop early once evaluation S reaches this (e.g. 0.95)."
+    )
+    network: NetworkFields = Field(default_factory=NetworkFields, description="Policy sizes.")
+
+    @property
+    def steps_per_update(self) -> int:
+        return self.num_envs * self.rollout_steps
+
+
+def train_config(scenario: Scenario, **overrides: Any) -> TrainConfig:
+    """The scenario's ``train:`` block validated, with dotted overrides (``epochs=4``).
+
+    Raises ScenarioError with one line ``<scenario>: train.field: what is wrong``.
+    """
+    data = dict(scenario.train or {})
+    _apply_overrides(data, overrides)
+    try:
+        return TrainConfig.model_validate(data)
+    except ValidationError as exc:
+        err = exc.errors(include_url=False)[0]
+        loc = ".".join(str(p) for p in err["loc"])
+        msg = "unknown key" if err["type"] == "extra_forbidden" else err["msg"]
+        raise ScenarioError(f"{scenario.name}: train.{loc}: {msg}") from None

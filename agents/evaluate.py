@@ -1,0 +1,103 @@
+"""Evaluation as in the paper (§3.3, §4.2): no assignment, an agent finishes on any free goal,
+greedy actions; per-episode F, S, T, D aggregated as the paper's tables (median F, T, D and
+mean S, with 10th/90th percentiles). The protocol (arena size, episode length) is explicit and
+recorded with every result."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import torch
+
+from pymunk_fair.scenario import Scenario
+from pymunk_fair.vector import VectorEnv
+
+from .networks import ActorCritic
+from .policy import obs_to_torch
+
+__all__ = ["eval_scenario", "evaluate_policy", "summarise"]
+
+METRICS = ("fairness", "success_rate", "time_fraction", "total_distance")
+
+
+def eval_scenario(
+    scenario: Scenario,
+    n_agents: int | None = None,
+    world_size: float | None = None,
+    episode_length: int | None = None,
+) -> Scenario:
+    """The evaluation version of ``scenario``: any free goal finishes, no assignment."""
+    over: dict[str, Any] = {"episode.finish_on": "any_free_goal", "reward.assignment": "none",
+                            "reward.fairness_reward": False, "episode.remove_finished": False}
+    if n_agents is not None:
+        over["agents.count"] = n_agents
+        over["agents.points"] = None
+        if scenario.formation is None:
+            over["goals.count"] = n_agents
+            over["goals.points"] = None
+    if world_size is not None:
+        over["world.size"] = world_size
+    if episode_length is not None:
+        over["episode.length"] = episode_length
+    return scenario.override(**over)
+
+
+def summarise(episodes: list[dict[str, float]]) -> dict[str, float]:
+    """Paper-table aggregation: median F, T, D and mean S, plus 10/90 percentiles of each."""
+    out: dict[str, float] = {"episodes": float(len(episodes))}
+    for key, short in zip(METRICS, ("fairness", "success", "time", "distance"), strict=True):
+        values = np.array([e[key] for e in episodes], dtype=np.float64)
+        out[f"{short}_median"] = float(np.median(values))
+        out[f"{short}_mean"] = float(values.mean())
+        out[f"{short}_p10"] = float(np.percentile(values, 10))
+        out[f"{short}_p90"] = float(np.percentile(values, 90))
+    return out
+
+
+@torch.no_grad()
+def evaluate_policy(
+    model: ActorCritic,
+    scenario: Scenario,
+    episodes: int = 100,
+    seed: int = 0,
+    n_agents: int | None = None,
+    world_size: float | None = None,
+    episode_length: int | None = None,
+    device: torch.device | str = "cpu",
+    batch_envs: int = 50,
+) -> dict[str, Any]:
+    """Run ``episodes`` greedy episodes; returns per-episode metrics, summary and protocol.
+
+    Episode k uses its own env seeded ``seed + 1000 k`` so results do not depend on
+    ``batch_envs``.
+    """
+    sc = eval_scenario(scenario, n_agents, world_size, episode_length)
+    was_training = model.training
+    model.eval()
+    results: list[dict[str, float]] = []
+    done = 0
+    while done < episodes:
+        count = min(batch_envs, episodes - done)
+        envs = VectorEnv(sc, count, seed=seed + 1000 * done)
+        obs = envs.reset()
+        pending = np.ones(count, dtype=bool)
+        got: dict[int, dict[str, float]] = {}
+        while pending.any():
+            flat = obs_to_torch({k: v.reshape(count * sc.n_agents, *v.shape[2:])
+                                 for k, v in obs.items()}, device)
+            actions = model.logits(flat).argmax(-1).view(count, sc.n_agents).cpu().numpy()
+            res = envs.step(actions)
+            for j, k in enumerate(np.flatnonzero(res.ended)):
+                if pending[k]:
+                    got[int(k)] = res.episode_metrics[j]
+                    pending[k] = False
+            obs = res.obs
+        results.extend(got[k] for k in range(count))
+        done += count
+    if was_training:
+        model.train()
+    protocol = {"agents": sc.n_agents, "world_size": sc.world.size,
+                "episode_length": sc.episode.length, "episodes": episodes, "seed": seed,
+                "finish_on": "any_free_goal", "assignment": "none", "actions": "greedy"}
+    return {"episodes": results, "summary": summarise(results), "protocol": protocol}

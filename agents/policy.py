@@ -1,0 +1,80 @@
+"""Building the model for a scenario, feeding it env observations, loading trained policies."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from pymunk_fair.observation import NODE_DIM, ego_size
+from pymunk_fair.scenario import Scenario
+
+from .checkpoint import CheckpointError, load_checkpoint
+from .config import TrainConfig
+from .networks import ActorCritic, NetworkConfig
+
+__all__ = ["TrainedPolicy", "build_model", "load_policy", "obs_to_torch"]
+
+
+def build_model(scenario: Scenario, cfg: TrainConfig) -> ActorCritic:
+    """An ActorCritic sized for ``scenario``'s observations (independent of the agent count)."""
+    net = cfg.network.to_network_config(
+        node_dim=NODE_DIM, ego_dim=ego_size(scenario.observation.ego_goals), n_actions=5
+    )
+    return ActorCritic(net)
+
+
+def obs_to_torch(obs: dict[str, Any], device: torch.device | str = "cpu") -> dict[str, torch.Tensor]:
+    """Padded observation arrays (leading batch dim) as tensors; copies only across devices."""
+    out = {}
+    for key, value in obs.items():
+        tensor = value if isinstance(value, torch.Tensor) else torch.from_numpy(np.asarray(value))
+        out[key] = tensor.to(device)
+    return out
+
+
+class TrainedPolicy:
+    """A checkpoint's actor as a callable: ``policy(obs_dict) -> {agent: action}`` (greedy).
+
+    ``obs_dict`` is the PettingZoo env's observation dict (dict mode); one forward pass for all
+    agents. ``deterministic=False`` samples from the policy instead.
+    """
+
+    def __init__(self, model: ActorCritic, deterministic: bool = True, seed: int = 0) -> None:
+        self.model = model.eval()
+        self.deterministic = deterministic
+        self.generator = torch.Generator().manual_seed(seed)
+
+    @torch.no_grad()
+    def act_arrays(self, obs: dict[str, np.ndarray]) -> np.ndarray:
+        """Actions for a batch of padded observations ``(S, ...)`` -> ``(S,)`` int64."""
+        logits = self.model.logits(obs_to_torch(obs))
+        if self.deterministic:
+            return logits.argmax(-1).numpy()
+        probs = torch.softmax(logits, -1)
+        return torch.multinomial(probs, 1, generator=self.generator)[:, 0].numpy()
+
+    def __call__(self, observations: dict[str, dict[str, np.ndarray]]) -> dict[str, int]:
+        names = list(observations)
+        if not names:
+            return {}
+        first = observations[names[0]]
+        if not isinstance(first, dict):
+            raise ValueError("TrainedPolicy needs dict observations (observation.mode: dict)")
+        batch = {k: np.stack([observations[a][k] for a in names]) for k in first}
+        actions = self.act_arrays(batch)
+        return {a: int(actions[i]) for i, a in enumerate(names)}
+
+
+def load_policy(path: str | Path, deterministic: bool = True) -> tuple[TrainedPolicy, dict]:
+    """Load a checkpoint as a greedy policy; returns (policy, checkpoint payload)."""
+    ckpt = load_checkpoint(path)
+    try:
+        model = ActorCritic(NetworkConfig(**ckpt["network"]))
+        model.load_state_dict(ckpt["model"])
+    except (TypeError, RuntimeError) as exc:
+        first = str(exc).splitlines()[0]
+        raise CheckpointError(f"{ckpt['path']}: incompatible weights ({first})") from None
+    return TrainedPolicy(model, deterministic=deterministic), ckpt

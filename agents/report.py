@@ -1,0 +1,72 @@
+"""Results in the paper's format: a table of median F, mean S%, median T, median D (with
+10th/90th percentiles) per model and agent count, and violin plots of F and D."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+__all__ = ["results_table", "violin_plot"]
+
+
+def _cell(summary: dict[str, float], key: str, scale: float = 1.0, stat: str = "median") -> str:
+    mid = summary[f"{key}_{stat}"] * scale
+    lo, hi = summary[f"{key}_p10"] * scale, summary[f"{key}_p90"] * scale
+    return f"{mid:.2f} [{lo:.2f}, {hi:.2f}]"
+
+
+def results_table(runs: list[dict[str, Any]]) -> str:
+    """A Markdown table, one row per (agent count, model), with the protocol stated above it."""
+    if not runs:
+        return "(no results)"
+    protocols = {(r["protocol"]["world_size"], r["protocol"]["episode_length"],
+                  r["protocol"]["episodes"]) for r in runs}
+    lines = []
+    for size, length, episodes in sorted(protocols):
+        lines.append(
+            f"Protocol: {size:g} x {size:g} arena, {length}-step episodes, {episodes} episodes "
+            "per row, no assignment (an agent finishes on any free goal), greedy actions. "
+            "Median [10th, 90th percentile]; S is the mean."
+        )
+    lines.append("")
+    lines.append("| m | model | F (higher better) | S % | T (lower better) | D (lower better) |")
+    lines.append("|---|---|---|---|---|---|")
+    for r in sorted(runs, key=lambda r: (r["protocol"]["agents"], r["model"])):
+        s = r["summary"]
+        lines.append(
+            f"| {r['protocol']['agents']} | {r['model']} | {_cell(s, 'fairness')} | "
+            f"{100 * s['success_mean']:.1f} | {_cell(s, 'time')} | {_cell(s, 'distance')} |"
+        )
+    return "\n".join(lines)
+
+
+def violin_plot(runs: list[dict[str, Any]], path: Path) -> Path:
+    """Violin plots of F and D per agent count, one violin per model (as the paper's figures)."""
+    import numpy as np
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    counts = sorted({r["protocol"]["agents"] for r in runs})
+    models = sorted({r["model"] for r in runs})
+    fig = Figure(figsize=(4 * len(counts), 6.5), layout="constrained")
+    FigureCanvasAgg(fig)
+    axes = fig.subplots(2, len(counts), squeeze=False)
+    for col, m in enumerate(counts):
+        for row, (key, label) in enumerate((("fairness", "fairness F"),
+                                            ("total_distance", "distance D"))):
+            ax = axes[row][col]
+            data, names = [], []
+            for model in models:
+                run = next((r for r in runs if r["model"] == model and r["protocol"]["agents"] == m),
+                           None)
+                if run is None:
+                    continue
+                data.append(np.array([e[key] for e in run["episodes"]], dtype=float))
+                names.append(model)
+            if data:
+                ax.violinplot(data, showmedians=True, showmeans=True, quantiles=[[0.1, 0.9]] * len(data))
+                ax.set_xticks(range(1, len(names) + 1), names)
+            ax.set_title(f"{m} agents: {label}")
+            ax.grid(alpha=0.3)
+    fig.savefig(path, dpi=110)
+    return Path(path)

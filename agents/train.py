@@ -1,0 +1,359 @@
+"""MAPPO with a shared GNN policy, read top to bottom: rollout, GAE, PPO update, bookkeeping.
+
+One update collects ``rollout_steps`` steps from ``num_envs`` envs (every agent of every env is
+a sample of the shared policy), computes GAE per agent, and runs ``epochs`` x ``minibatches``
+PPO steps over the agents that were active. Agents that had already finished are masked out of
+every loss; an agent that finishes ends its own return (value 0 after it); an episode that hits
+the time limit is bootstrapped with the value of its last observation.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+from pymunk_fair.scenario import Scenario
+from pymunk_fair.vector import OBS_KEYS, VectorEnv
+
+from .checkpoint import load_checkpoint, save_checkpoint
+from .config import TrainConfig
+from .evaluate import evaluate_policy
+from .policy import build_model, obs_to_torch
+
+__all__ = ["RunningMeanStd", "TrainResult", "TrainingError", "compute_gae", "train"]
+
+
+class TrainingError(RuntimeError):
+    """Training cannot go on (non-finite loss, incompatible resume); one-line message."""
+
+
+class RunningMeanStd:
+    """Running mean and variance of value targets (Chan et al. parallel update)."""
+
+    def __init__(self) -> None:
+        self.mean, self.var, self.count = 0.0, 1.0, 1e-4
+
+    def update(self, x: np.ndarray) -> None:
+        if x.size == 0:
+            return
+        b_mean, b_var, b_count = float(x.mean()), float(x.var()), x.size
+        delta = b_mean - self.mean
+        total = self.count + b_count
+        self.mean += delta * b_count / total
+        m2 = self.var * self.count + b_var * b_count + delta**2 * self.count * b_count / total
+        self.var, self.count = m2 / total, total
+
+    @property
+    def std(self) -> float:
+        return math.sqrt(max(self.var, 1e-8))
+
+    def state_dict(self) -> dict[str, float]:
+        return {"mean": self.mean, "var": self.var, "count": self.count}
+
+    def load_state_dict(self, state: dict[str, float]) -> None:
+        self.mean, self.var, self.count = state["mean"], state["var"], state["count"]
+
+
+@dataclass
+class TrainResult:
+    """What a run did: counters, wall time, the last evaluation, the checkpoint written."""
+
+    env_steps: int
+    updates: int
+    wall_time_s: float
+    env_steps_per_s: float
+    last_eval: dict[str, float] | None
+    checkpoint: Path | None
+    history: list[dict[str, float]] = field(default_factory=list)
+
+
+def compute_gae(
+    rewards: np.ndarray,
+    values: np.ndarray,
+    last_value: np.ndarray,
+    active: np.ndarray,
+    finished: np.ndarray,
+    ended: np.ndarray,
+    bootstrap: np.ndarray,
+    gamma: float,
+    lam: float,
+) -> np.ndarray:
+    """Generalised advantage estimates per agent, ``(T, B, N)``.
+
+    ``rewards``, ``values``, ``active``, ``finished``, ``bootstrap``: (T, B, N); ``ended``:
+    (T, B); ``last_value``: (B, N) value of the observation after the last step. An agent that
+    finishes at step t has value 0 after it; an env that ends at t (time limit) continues with
+    ``bootstrap[t]`` (the value of its last observation; 0 where not truncated) and the chain
+    does not run into the next episode. Inactive entries (already finished) get 0.
+    """
+    t_len = rewards.shape[0]
+    adv = np.zeros_like(rewards)
+    gae = np.zeros_like(rewards[0])
+    for t in reversed(range(t_len)):
+        next_v = last_value if t == t_len - 1 else values[t + 1]
+        end = ended[t][:, None]
+        next_v = np.where(end, bootstrap[t], next_v)
+        next_v = np.where(finished[t], 0.0, next_v)
+        delta = rewards[t] + gamma * next_v - values[t]
+        carry = ~(finished[t] | end)
+        gae = delta + gamma * lam * carry * gae
+        gae = np.where(active[t], gae, 0.0)
+        adv[t] = gae
+    return adv
+
+
+def _huber(x: torch.Tensor, delta: float) -> torch.Tensor:
+    a = x.abs()
+    return torch.where(a <= delta, 0.5 * x**2, delta * (a - 0.5 * delta))
+
+
+def train(
+    scenario: Scenario,
+    cfg: TrainConfig,
+    out_dir: Path,
+    resume: bool = False,
+    progress: Callable[[dict[str, Any]], None] | None = None,
+    logger: Any = None,
+) -> TrainResult:
+    """Train ``scenario`` with ``cfg``, writing checkpoints to ``out_dir``.
+
+    ``progress`` is called after each update with a dict of counters and metrics; ``logger``
+    is an object with ``add_scalar(tag, value, step)`` (a TensorBoard SummaryWriter).
+    """
+    out_dir = Path(out_dir)
+    device = torch.device(cfg.device)
+    if cfg.device == "cuda" and not torch.cuda.is_available():
+        raise TrainingError("--device cuda: CUDA is not available on this machine")
+    if cfg.torch_threads:
+        torch.set_num_threads(cfg.torch_threads)
+    torch.manual_seed(cfg.seed)
+    model = build_model(scenario, cfg).to(device)
+    optimizer = torch.optim.Adam(model.parameters(), lr=cfg.learning_rate, eps=cfg.adam_eps)
+    value_norm = RunningMeanStd()
+    updates_done, env_steps = 0, 0
+    history: list[dict[str, float]] = []
+    scenario_dump = scenario.model_dump(mode="json")
+    train_dump = cfg.model_dump(mode="json")
+
+    if resume:
+        ckpt = load_checkpoint(out_dir)
+        if ckpt["scenario"] != scenario_dump or ckpt["train"] != train_dump:
+            raise TrainingError(
+                f"{ckpt['path']}: --resume with a different scenario or train config; "
+                "resume with the same arguments or start a new --out"
+            )
+        model.load_state_dict(ckpt["model"])
+        optimizer.load_state_dict(ckpt["optimizer"])
+        value_norm.load_state_dict(ckpt["value_norm"])
+        torch.set_rng_state(ckpt["torch_rng"])
+        updates_done = ckpt["counters"]["updates"]
+        env_steps = ckpt["counters"]["env_steps"]
+        history = ckpt.get("history", [])
+
+    # Envs are seeded from the run seed and the update count, so a resumed run draws fresh,
+    # reproducible episodes instead of replaying the first ones.
+    envs = VectorEnv(scenario, cfg.num_envs, seed=cfg.seed + 7919 * updates_done)
+    obs = envs.reset()
+    b, n, t_len = cfg.num_envs, envs.n_agents, cfg.rollout_steps
+    buf_obs = {k: np.zeros((t_len, *v.shape), dtype=v.dtype) for k, v in obs.items()}
+    buf_act = np.zeros((t_len, b, n), dtype=np.int64)
+    buf_logp = np.zeros((t_len, b, n), dtype=np.float32)
+    buf_val = np.zeros((t_len, b, n), dtype=np.float32)
+    buf_rew = np.zeros((t_len, b, n), dtype=np.float32)
+    buf_active = np.zeros((t_len, b, n), dtype=bool)
+    buf_fin = np.zeros((t_len, b, n), dtype=bool)
+    buf_end = np.zeros((t_len, b), dtype=bool)
+    buf_boot = np.zeros((t_len, b, n), dtype=np.float32)
+
+    total_updates = math.ceil(cfg.total_steps / cfg.steps_per_update)
+    start = time.perf_counter()
+    steps_at_start, updates_at_start = env_steps, updates_done
+    checkpoint_path: Path | None = None
+    last_eval: dict[str, float] | None = history[-1] if history else None
+    recent: list[dict[str, float]] = []
+
+    def save(tag: int) -> Path:
+        payload = {
+            "model": model.state_dict(),
+            "optimizer": optimizer.state_dict(),
+            "value_norm": value_norm.state_dict(),
+            "torch_rng": torch.get_rng_state(),
+            "numpy_rng": None,
+            "counters": {"updates": updates_done, "env_steps": env_steps},
+            "network": model.cfg.__dict__,
+            "scenario": scenario_dump,
+            "train": train_dump,
+            "history": history,
+        }
+        return save_checkpoint(out_dir / f"ckpt-{tag:07d}.pt", payload, keep=cfg.keep_checkpoints)
+
+    def values_of(o: dict[str, np.ndarray]) -> np.ndarray:
+        flat = obs_to_torch({k: v.reshape(-1, *v.shape[2:]) for k, v in o.items()}, device)
+        v = model.value(flat).cpu().numpy()
+        return (v * value_norm.std + value_norm.mean) if cfg.value_norm else v
+
+    while updates_done < total_updates:
+        model.eval()
+        # ---------------------------------------------------------------- rollout
+        with torch.no_grad():
+            for t in range(t_len):
+                for k in OBS_KEYS:
+                    buf_obs[k][t] = obs[k]
+                flat = obs_to_torch({k: v.reshape(b * n, *v.shape[2:]) for k, v in obs.items()},
+                                    device)
+                logits, value = model(flat)
+                dist = torch.distributions.Categorical(logits=logits)
+                action = dist.sample()
+                buf_act[t] = action.view(b, n).cpu().numpy()
+                buf_logp[t] = dist.log_prob(action).view(b, n).cpu().numpy()
+                v = value.view(b, n).cpu().numpy()
+                buf_val[t] = (v * value_norm.std + value_norm.mean) if cfg.value_norm else v
+                res = envs.step(buf_act[t])
+                buf_rew[t] = res.reward
+                buf_active[t] = res.active
+                buf_fin[t] = res.finished
+                buf_end[t] = res.ended
+                buf_boot[t] = 0.0
+                if res.truncated.any():
+                    boot = values_of(res.final_obs)  # (ended, N)
+                    ended_idx = np.flatnonzero(res.ended)
+                    trunc_rows = res.truncated[ended_idx]
+                    buf_boot[t, ended_idx[trunc_rows]] = boot.reshape(len(ended_idx), n)[trunc_rows]
+                recent.extend(res.episode_metrics)
+                obs = res.obs
+            last_value = values_of(obs)
+        env_steps += b * t_len
+
+        # ---------------------------------------------------------------- GAE
+        adv = compute_gae(buf_rew, buf_val, last_value.reshape(b, n), buf_active, buf_fin,
+                          buf_end, buf_boot, cfg.gamma, cfg.gae_lambda)
+        returns = adv + buf_val
+
+        # ---------------------------------------------------------------- PPO update
+        valid = np.flatnonzero(buf_active.reshape(-1))
+        if cfg.value_norm:
+            value_norm.update(returns.reshape(-1)[valid])
+        flat_obs = {k: torch.from_numpy(v.reshape(t_len * b * n, *v.shape[3:])[valid])
+                    for k, v in buf_obs.items()}
+        flat_obs = obs_to_torch(flat_obs, device)
+        act_t = torch.from_numpy(buf_act.reshape(-1)[valid]).to(device)
+        logp_t = torch.from_numpy(buf_logp.reshape(-1)[valid]).to(device)
+        adv_np = adv.reshape(-1)[valid]
+        adv_np = (adv_np - adv_np.mean()) / (adv_np.std() + 1e-8)
+        adv_t = torch.from_numpy(adv_np.astype(np.float32)).to(device)
+        ret = returns.reshape(-1)[valid]
+        old_v = buf_val.reshape(-1)[valid]
+        if cfg.value_norm:
+            ret = (ret - value_norm.mean) / value_norm.std
+            old_v = (old_v - value_norm.mean) / value_norm.std
+        ret_t = torch.from_numpy(ret.astype(np.float32)).to(device)
+        old_v_t = torch.from_numpy(old_v.astype(np.float32)).to(device)
+
+        model.train()
+        stats = {"policy_loss": 0.0, "value_loss": 0.0, "entropy": 0.0, "approx_kl": 0.0,
+                 "clip_fraction": 0.0}
+        n_steps = 0
+        gen = torch.Generator().manual_seed(cfg.seed * 1_000_003 + updates_done)
+        for _ in range(cfg.epochs):
+            perm = torch.randperm(len(valid), generator=gen)
+            for mb in perm.chunk(cfg.minibatches):
+                mb = mb.to(device)
+                sub = {k: v[mb] for k, v in flat_obs.items()}
+                logits, value = model(sub)
+                dist = torch.distributions.Categorical(logits=logits)
+                new_logp = dist.log_prob(act_t[mb])
+                ratio = (new_logp - logp_t[mb]).exp()
+                a = adv_t[mb]
+                pg = -torch.min(ratio * a, ratio.clamp(1 - cfg.clip, 1 + cfg.clip) * a).mean()
+                err = value - ret_t[mb]
+                v_loss = _huber(err, cfg.huber_delta)
+                if cfg.value_clip is not None:
+                    clipped = old_v_t[mb] + (value - old_v_t[mb]).clamp(-cfg.value_clip,
+                                                                          cfg.value_clip)
+                    v_loss = torch.max(v_loss, _huber(clipped - ret_t[mb], cfg.huber_delta))
+                v_loss = v_loss.mean()
+                entropy = dist.entropy().mean()
+                loss = pg + cfg.value_coef * v_loss - cfg.entropy_coef * entropy
+                if not torch.isfinite(loss):
+                    raise TrainingError(
+                        f"non-finite loss at update {updates_done + 1} (policy {pg.item()}, "
+                        f"value {v_loss.item()}); last good checkpoint: {checkpoint_path}"
+                    )
+                optimizer.zero_grad(set_to_none=True)
+                loss.backward()
+                nn.utils.clip_grad_norm_(model.parameters(), cfg.max_grad_norm)
+                optimizer.step()
+                with torch.no_grad():
+                    log_ratio = new_logp - logp_t[mb]
+                    stats["approx_kl"] += float(((ratio - 1) - log_ratio).mean())
+                    stats["clip_fraction"] += float(((ratio - 1).abs() > cfg.clip).float().mean())
+                stats["policy_loss"] += float(pg.detach())
+                stats["value_loss"] += float(v_loss.detach())
+                stats["entropy"] += float(entropy.detach())
+                n_steps += 1
+        stats = {k: v / max(n_steps, 1) for k, v in stats.items()}
+        var_ret = float(np.var(returns.reshape(-1)[valid]))
+        stats["explained_variance"] = (
+            float(1 - np.var(returns.reshape(-1)[valid] - buf_val.reshape(-1)[valid]) / var_ret)
+            if var_ret > 0 else 0.0
+        )
+        updates_done += 1
+        elapsed = time.perf_counter() - start
+        stats["env_steps_per_s"] = (env_steps - steps_at_start) / max(elapsed, 1e-9)
+        if recent:
+            for key in ("success_rate", "fairness", "time_fraction", "total_distance"):
+                stats[f"episode/{key}"] = float(np.mean([m[key] for m in recent]))
+            recent = []
+
+        # ---------------------------------------------------------------- eval, log, save
+        if cfg.eval_every and (updates_done % cfg.eval_every == 0 or updates_done == total_updates):
+            ev = evaluate_policy(model, scenario, episodes=cfg.eval_episodes, seed=10_000 + cfg.seed,
+                                 device=device)
+            last_eval = {"updates": updates_done, "env_steps": env_steps,
+                         "wall_time_s": elapsed, **ev["summary"]}
+            history.append(last_eval)
+            for key, value in ev["summary"].items():
+                stats[f"eval/{key}"] = value
+        if logger is not None:
+            for key, value in stats.items():
+                logger.add_scalar(key if "/" in key else f"train/{key}", value, env_steps)
+        done_now = updates_done == total_updates
+        reached = (
+            cfg.target_success is not None and last_eval is not None
+            and last_eval.get("updates") == updates_done
+            and last_eval["success_mean"] >= cfg.target_success
+        )
+        if updates_done % cfg.checkpoint_every == 0 or done_now or reached:
+            checkpoint_path = save(updates_done)
+        if progress is not None:
+            progress({"updates": updates_done, "total_updates": total_updates,
+                      "env_steps": env_steps, "total_steps": total_updates * cfg.steps_per_update,
+                      **stats, "last_eval": last_eval})
+        if reached:
+            break
+
+    wall = time.perf_counter() - start
+    envs.close()
+    result = TrainResult(
+        env_steps=env_steps, updates=updates_done, wall_time_s=wall,
+        env_steps_per_s=(env_steps - steps_at_start) / max(wall, 1e-9),
+        last_eval=last_eval, checkpoint=checkpoint_path, history=history,
+    )
+    (out_dir / "result.json").write_text(json.dumps({
+        "env_steps": result.env_steps, "updates": result.updates,
+        "resumed_from": {"updates": updates_at_start, "env_steps": steps_at_start} if resume else None,
+        "wall_time_s": result.wall_time_s, "env_steps_per_s": result.env_steps_per_s,
+        "last_eval": result.last_eval, "checkpoint": str(result.checkpoint),
+        "history": history,
+    }, indent=2))
+    return result
+

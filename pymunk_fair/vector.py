@@ -1,0 +1,147 @@
+"""Many envs of one scenario stepped together, with observations as stacked arrays.
+
+:class:`VectorEnv` is what trainers use: actions come in as an ``(B, N)`` integer array and
+observations go out as arrays with leading ``(B, N)`` dimensions, the same padded layout as the
+PettingZoo env (``docs/observations.md``). Envs that end are reset automatically; the last
+observation of an episode is kept in ``final_obs`` so a trainer can bootstrap the value of a
+time-limit truncation. Env ``k`` is seeded ``seed + 1000 k`` on the first reset (the
+reference's convention) and continues its own stream afterwards, so a vector run is
+reproducible from one seed.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from .env import FairNavEnv
+from .scenario import Scenario, load_scenario
+
+__all__ = ["OBS_KEYS", "VectorEnv", "VectorStep"]
+
+#: Keys of the stacked observation (the PettingZoo Dict observation's keys).
+OBS_KEYS = ("ego", "nodes", "node_mask", "edge_index", "edge_attr", "edge_mask", "action_mask")
+
+
+@dataclass
+class VectorStep:
+    """Result of :meth:`VectorEnv.step` (B envs, N agents).
+
+    obs: next observations (after auto-reset for ended envs); reward (B, N) float32;
+    active (B, N) bool: the agent had not finished before this step (it acted);
+    finished (B, N) bool: the agent finished at this step; ended (B,) bool: the episode ended
+    at this step (all finished or time limit); truncated (B,) bool: it ended by the time limit;
+    final_obs: observations of the ended envs' last state (for value bootstrapping), arrays
+    with leading dimension ``ended.sum()`` in env order; episode_metrics: one dict per ended
+    env (``FairNavEnv.episode_metrics``).
+    """
+
+    obs: dict[str, np.ndarray]
+    reward: np.ndarray
+    active: np.ndarray
+    finished: np.ndarray
+    ended: np.ndarray
+    truncated: np.ndarray
+    final_obs: dict[str, np.ndarray]
+    episode_metrics: list[dict[str, float]] = field(default_factory=list)
+
+
+class VectorEnv:
+    """``num_envs`` copies of a scenario stepped in one process.
+
+    Parameters
+    ----------
+    scenario : bundled name, YAML path or :class:`Scenario` (``observation.mode`` must be dict
+        and actions discrete).
+    num_envs : number of envs B.
+    seed : base seed; env k starts from ``seed + 1000 k``.
+    **overrides : scenario overrides.
+    """
+
+    def __init__(
+        self, scenario: str | Scenario, num_envs: int, seed: int = 0, **overrides: Any
+    ) -> None:
+        if num_envs < 1:
+            raise ValueError(f"num_envs: expected at least 1, got {num_envs}")
+        self.scenario = load_scenario(scenario, **overrides)
+        if self.scenario.agents.action != "discrete":
+            raise ValueError("VectorEnv: agents.action must be discrete")
+        self.envs = [FairNavEnv(self.scenario) for _ in range(num_envs)]
+        self.num_envs = num_envs
+        self.n_agents = self.scenario.n_agents
+        self.seed = seed
+        self._names = self.envs[0].possible_agents
+
+    @property
+    def sizes(self):
+        return self.envs[0].sizes
+
+    def _stack(self, envs: list[FairNavEnv]) -> dict[str, np.ndarray]:
+        batches = [e.obs_batch for e in envs]
+        out = {
+            "ego": np.stack([b.ego for b in batches]),
+            "nodes": np.stack([b.nodes for b in batches]),
+            "node_mask": np.stack([b.node_mask for b in batches]),
+            "edge_index": np.stack([b.edge_index for b in batches]),
+            "edge_attr": np.stack([b.edge_attr for b in batches]),
+            "edge_mask": np.stack([b.edge_mask for b in batches]),
+            "action_mask": np.stack([e.action_masks for e in envs]),
+        }
+        return out
+
+    def reset(self) -> dict[str, np.ndarray]:
+        """Reset every env (env k with seed ``seed + 1000 k``); stacked observations."""
+        for k, e in enumerate(self.envs):
+            e.reset(seed=self.seed + 1000 * k)
+        return self._stack(self.envs)
+
+    def step(self, actions: np.ndarray) -> VectorStep:
+        """Step every env with ``actions`` (B, N) ints; ended envs are reset automatically."""
+        actions = np.asarray(actions)
+        if actions.shape != (self.num_envs, self.n_agents):
+            raise ValueError(
+                f"actions: shape {actions.shape}, expected ({self.num_envs}, {self.n_agents})"
+            )
+        b, n = actions.shape
+        reward = np.zeros((b, n), dtype=np.float32)
+        active = np.zeros((b, n), dtype=bool)
+        finished = np.zeros((b, n), dtype=bool)
+        ended = np.zeros(b, dtype=bool)
+        truncated = np.zeros(b, dtype=bool)
+        ended_envs: list[FairNavEnv] = []
+        metrics: list[dict[str, float]] = []
+        names = self._names
+        for k, e in enumerate(self.envs):
+            active[k] = ~e.finished
+            act = actions[k]
+            # Finished agents are sent no-op: their only legal action.
+            _, rew, term, trunc, _ = e.step(
+                {a: (int(act[i]) if active[k, i] else 0) for i, a in enumerate(names)}
+            )
+            for i, a in enumerate(names):
+                reward[k, i] = rew[a]
+            finished[k] = e.finished & active[k]
+            if not e.agents:
+                ended[k] = True
+                truncated[k] = not all(term.values())
+                ended_envs.append(e)
+                metrics.append(e.episode_metrics())
+        final_obs = self._stack(ended_envs) if ended_envs else {}
+        for e in ended_envs:
+            e.reset()
+        return VectorStep(
+            obs=self._stack(self.envs),
+            reward=reward,
+            active=active,
+            finished=finished,
+            ended=ended,
+            truncated=truncated,
+            final_obs=final_obs,
+            episode_metrics=metrics,
+        )
+
+    def close(self) -> None:
+        for e in self.envs:
+            e.close()

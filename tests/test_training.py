@@ -1,0 +1,186 @@
+"""Training: GAE, a real learning run through the CLI, kill -9 and resume, bad checkpoints."""
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+import pymunk_fair
+from agents.checkpoint import FORMAT_VERSION, CheckpointError, load_checkpoint, save_checkpoint
+from agents.config import train_config
+from agents.train import TrainingError, compute_gae, train
+
+CLI = shutil.which("pymunk-fair")
+ENV = {**os.environ, "MALLOC_MMAP_THRESHOLD_": "1000000000", "MALLOC_TRIM_THRESHOLD_": "1000000000"}
+
+
+def cli(*args, timeout=600):
+    cmd = [CLI, *args] if CLI else [sys.executable, "-m", "agents.cli", *args]
+    return subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, env=ENV)
+
+
+def test_gae_by_hand():
+    # One env, two agents, three steps. Agent 0 finishes at t=1; the env hits the time limit
+    # at t=2 and agent 1 is bootstrapped with 5.
+    r = np.array([[[1.0, 1.0]], [[2.0, 1.0]], [[0.0, 1.0]]])
+    v = np.array([[[0.5, 0.5]], [[0.5, 0.5]], [[9.0, 0.5]]])
+    active = np.array([[[1, 1]], [[1, 1]], [[0, 1]]], dtype=bool)
+    fin = np.array([[[0, 0]], [[1, 0]], [[0, 0]]], dtype=bool)
+    ended = np.array([[0], [0], [1]], dtype=bool)
+    boot = np.zeros_like(r)
+    boot[2, 0, 1] = 5.0
+    g, lam = 0.9, 0.5
+    adv = compute_gae(r, v, np.array([[7.0, 7.0]]), active, fin, ended, boot, g, lam)
+    # agent 0: t=1 terminal: delta = 2 - 0.5; t=0: delta = 1 + 0.9*0.5 - 0.5
+    d1 = 2.0 - 0.5
+    d0 = 1.0 + g * 0.5 - 0.5
+    assert adv[1, 0, 0] == pytest.approx(d1)
+    assert adv[0, 0, 0] == pytest.approx(d0 + g * lam * d1)
+    assert adv[2, 0, 0] == 0.0  # inactive
+    # agent 1: t=2 truncated, bootstrap 5 (not last_value 7)
+    e2 = 1.0 + g * 5.0 - 0.5
+    e1 = 1.0 + g * 0.5 - 0.5
+    e0 = 1.0 + g * 0.5 - 0.5
+    assert adv[2, 0, 1] == pytest.approx(e2)
+    assert adv[1, 0, 1] == pytest.approx(e1 + g * lam * e2)
+    assert adv[0, 0, 1] == pytest.approx(e0 + g * lam * (e1 + g * lam * e2))
+
+
+def test_learns_the_trivial_scenario(tmp_path):
+    """Trains nav2-open with its own train block (~2 minutes on 2 cores) and checks S >= 90%."""
+    out = tmp_path / "run"
+    started = time.perf_counter()
+    res = cli("train", "nav2-open", "--out", str(out), "--json", str(tmp_path / "train.json"))
+    assert res.returncode == 0, res.stderr[-2000:]
+    took = time.perf_counter() - started
+    ev = cli("eval", str(out), "--agents", "2", "--episodes", "100", "--json",
+             str(tmp_path / "eval.json"))
+    assert ev.returncode == 0, ev.stderr[-2000:]
+    runs = json.loads((tmp_path / "eval.json").read_text())
+    success = runs[0]["summary"]["success_mean"]
+    print(f"nav2-open: trained in {took:.0f}s, eval S = {100 * success:.1f}%")
+    assert runs[0]["protocol"]["episodes"] == 100
+    assert success >= 0.90
+
+
+def test_random_policy_does_not_pass_the_learning_bar():
+    # The bar above is meaningful: an untrained policy is far below it.
+    from agents.config import TrainConfig
+    from agents.evaluate import evaluate_policy
+    from agents.policy import build_model
+
+    torch.manual_seed(0)
+    sc = pymunk_fair.load_scenario("nav2-open")
+    res = evaluate_policy(build_model(sc, TrainConfig()), sc, episodes=50, seed=0)
+    assert res["summary"]["success_mean"] < 0.5
+
+
+def test_kill_and_resume(tmp_path):
+    out = tmp_path / "run"
+    args = ["train", "nav2-open", "--steps", "24000", "--out", str(out),
+            "--set", "train.checkpoint_every=3", "--set", "train.eval_every=0"]
+    cmd = [CLI, *args] if CLI else [sys.executable, "-m", "agents.cli", *args]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=ENV)
+    deadline = time.time() + 240
+    while time.time() < deadline and not (out / "ckpt-0000006.pt").exists():
+        time.sleep(0.2)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait(timeout=30)
+    assert proc.returncode == -signal.SIGKILL
+    assert (out / "ckpt-0000006.pt").exists()
+    killed_at = load_checkpoint(out)  # the newest complete checkpoint, never a torn file
+    assert killed_at["counters"]["updates"] < 30
+    res = cli("train", *args[1:], "--resume")
+    assert res.returncode == 0, res.stderr[-2000:]
+    result = json.loads((out / "result.json").read_text())
+    assert result["resumed_from"]["updates"] == killed_at["counters"]["updates"]
+    assert result["resumed_from"]["env_steps"] == killed_at["counters"]["env_steps"]
+    assert result["updates"] == 30 and result["env_steps"] == 24000
+    final = load_checkpoint(out)
+    assert final["train"] == killed_at["train"] and final["scenario"] == killed_at["scenario"]
+    # Resuming with another config is refused in one line.
+    bad = cli("train", *args[1:], "--resume", "--set", "train.learning_rate=0.1")
+    assert bad.returncode == 2 and "different scenario or train config" in bad.stderr
+    assert len(bad.stderr.strip().splitlines()) == 1
+
+
+def test_bad_checkpoints(tmp_path):
+    missing = cli("eval", str(tmp_path / "nope.pt"), "--agents", "2", "--episodes", "1")
+    assert missing.returncode == 2 and "no such checkpoint" in missing.stderr
+    trunc = tmp_path / "trunc.pt"
+    trunc.write_bytes(b"PK\x03\x04 not really")
+    res = cli("eval", str(trunc), "--agents", "2", "--episodes", "1")
+    assert res.returncode == 2 and "is truncated or not a checkpoint" in res.stderr
+    assert len(res.stderr.strip().splitlines()) == 1
+    old = tmp_path / "old.pt"
+    torch.save({"format_version": FORMAT_VERSION + 1}, old)
+    with pytest.raises(CheckpointError, match="format version"):
+        load_checkpoint(old)
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    with pytest.raises(CheckpointError, match="no ckpt"):
+        load_checkpoint(empty)
+    res = cli("train", "nav2-open", "--out", str(empty), "--resume", "--steps", "800")
+    assert res.returncode == 2 and "no ckpt" in res.stderr
+
+
+def test_atomic_save_keeps_newest(tmp_path):
+    for k in range(5):
+        save_checkpoint(tmp_path / f"ckpt-{k:07d}.pt", {"x": k}, keep=2)
+    assert sorted(p.name for p in tmp_path.glob("*.pt")) == ["ckpt-0000003.pt", "ckpt-0000004.pt"]
+
+
+def test_non_finite_loss_stops_and_keeps_last_checkpoint(tmp_path, monkeypatch):
+    import agents.train as train_mod
+
+    sc = pymunk_fair.load_scenario("nav2-open")
+    cfg = train_config(sc, total_steps=8000, checkpoint_every=1, eval_every=0, num_envs=8)
+    calls = {"n": 0}
+    real = train_mod._huber
+
+    def poisoned(x, delta):
+        calls["n"] += 1
+        out = real(x, delta)
+        return out * float("nan") if calls["n"] > 40 else out
+
+    monkeypatch.setattr(train_mod, "_huber", poisoned)
+    with pytest.raises(TrainingError, match="non-finite loss at update") as err:
+        train(sc, cfg, tmp_path)
+    assert "last good checkpoint" in str(err.value)
+    good = load_checkpoint(tmp_path)
+    assert all(torch.isfinite(v).all() for v in good["model"].values())
+
+
+def test_train_config_errors():
+    sc = pymunk_fair.load_scenario("nav2-open")
+    with pytest.raises(pymunk_fair.ScenarioError, match="train.epochz: unknown key"):
+        train_config(sc, epochz=3)
+    with pytest.raises(pymunk_fair.ScenarioError, match="train.learning_rate"):
+        train_config(sc, learning_rate=-1)
+    res = cli("train", "nav2-open", "--device", "tpu")
+    assert res.returncode == 2 and "--device tpu" in res.stderr
+
+
+def test_cuda_request_without_cuda_is_a_clear_error(tmp_path):
+    if torch.cuda.is_available():
+        pytest.skip("this machine has CUDA")
+    res = cli("train", "nav2-open", "--device", "cuda", "--steps", "800", "--out", str(tmp_path / "r"))
+    assert res.returncode == 2 and "CUDA is not available" in res.stderr
+
+
+def test_render_with_checkpoint(tmp_path):
+    sc = pymunk_fair.load_scenario("nav2-open")
+    train(sc, train_config(sc, total_steps=800, eval_every=0, num_envs=8), tmp_path / "r")
+    res = cli("render", "nav2-open", "--checkpoint", str(tmp_path / "r"), "--out",
+              str(tmp_path / "v.gif"), "--set", "render.width=120", "--set", "render.height=120")
+    assert res.returncode == 0, res.stderr[-2000:]
+    assert (tmp_path / "v.gif").stat().st_size > 1000
+    assert Path(tmp_path / "r" / "result.json").exists()
