@@ -43,6 +43,9 @@ class TrainConfig(BaseModel):
 
     total_steps: int = Field(5_000_000, ge=1, description="Env steps to train (reference 5M).")
     num_envs: int = Field(128, ge=1, description="Envs collected in parallel (reference 128).")
+    env_workers: int = Field(
+        0, ge=0, description="Subprocesses stepping the envs (0: in the training process)."
+    )
     rollout_steps: int = Field(25, ge=1, description="Steps per env per update (reference 25).")
     learning_rate: float = Field(7e-4, gt=0, description="Adam learning rate (reference 7e-4).")
     adam_eps: float = Field(1e-5, gt=0, description="Adam epsilon (reference 1e-5).")
@@ -63,7 +66,9 @@ class TrainConfig(BaseModel):
     value_norm: bool = Field(True, description="Normalise value targets with running statistics.")
     seed: int = Field(0, description="Seed of envs, network initialisation and sampling.")
     device: Literal["cpu", "cuda"] = Field("cpu", description="Torch device.")
-    torch_threads: int = Field(0, ge=0, description="torch.set_num_threads; 0 leaves torch's default.")
+    torch_threads: int = Field(
+        1, ge=0, description="torch.set_num_threads (1 measured fastest on 2 cores); 0: torch's default."
+    )
     checkpoint_every: int = Field(25, ge=1, description="Updates between checkpoints.")
     keep_checkpoints: int = Field(3, ge=1, description="Checkpoints kept (the newest ones).")
     eval_every: int = Field(50, ge=0, description="Updates between greedy evaluations (0: off).")

@@ -22,7 +22,7 @@ import torch
 from torch import nn
 
 from pymunk_fair.scenario import Scenario
-from pymunk_fair.vector import OBS_KEYS, VectorEnv
+from pymunk_fair.vector import OBS_KEYS, make_vector_env
 
 from .checkpoint import load_checkpoint, save_checkpoint
 from .config import TrainConfig
@@ -161,7 +161,8 @@ def train(
 
     # Envs are seeded from the run seed and the update count, so a resumed run draws fresh,
     # reproducible episodes instead of replaying the first ones.
-    envs = VectorEnv(scenario, cfg.num_envs, seed=cfg.seed + 7919 * updates_done)
+    envs = make_vector_env(scenario, cfg.num_envs, seed=cfg.seed + 7919 * updates_done,
+                           workers=cfg.env_workers)
     obs = envs.reset()
     b, n, t_len = cfg.num_envs, envs.n_agents, cfg.rollout_steps
     buf_obs = {k: np.zeros((t_len, *v.shape), dtype=v.dtype) for k, v in obs.items()}

@@ -11,6 +11,7 @@ reproducible from one seed.
 
 from __future__ import annotations
 
+import multiprocessing as mp
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -19,7 +20,7 @@ import numpy as np
 from .env import FairNavEnv
 from .scenario import Scenario, load_scenario
 
-__all__ = ["OBS_KEYS", "VectorEnv", "VectorStep"]
+__all__ = ["OBS_KEYS", "SubprocVectorEnv", "VectorEnv", "VectorStep", "make_vector_env"]
 
 #: Keys of the stacked observation (the PettingZoo Dict observation's keys).
 OBS_KEYS = ("ego", "nodes", "node_mask", "edge_index", "edge_attr", "edge_mask", "action_mask")
@@ -145,3 +146,106 @@ class VectorEnv:
     def close(self) -> None:
         for e in self.envs:
             e.close()
+
+
+def _worker(conn, scenario: Scenario, num_envs: int, seed: int) -> None:
+    """Subprocess loop: owns a VectorEnv and answers reset / step / close."""
+    envs = VectorEnv(scenario, num_envs, seed=seed)
+    try:
+        while True:
+            cmd, payload = conn.recv()
+            if cmd == "reset":
+                conn.send(envs.reset())
+            elif cmd == "step":
+                conn.send(envs.step(payload))
+            else:
+                break
+    except (EOFError, KeyboardInterrupt):  # the parent went away
+        pass
+    finally:
+        envs.close()
+        conn.close()
+
+
+class SubprocVectorEnv:
+    """:class:`VectorEnv` split over ``workers`` subprocesses (same results, same seeds).
+
+    Env k is still seeded ``seed + 1000 k`` whatever the number of workers, so a run gives
+    the same trajectories in-process and with subprocesses.
+    """
+
+    def __init__(
+        self, scenario: str | Scenario, num_envs: int, seed: int = 0, workers: int = 2,
+        **overrides: Any,
+    ) -> None:
+        if not 1 <= workers <= num_envs:
+            raise ValueError(f"workers: expected 1..num_envs ({num_envs}), got {workers}")
+        self.scenario = load_scenario(scenario, **overrides)
+        self.num_envs = num_envs
+        self.n_agents = self.scenario.n_agents
+        bounds = np.linspace(0, num_envs, workers + 1).astype(int)
+        ctx = mp.get_context("spawn")  # no fork after torch/OpenMP threads exist
+        self._conns = []
+        self._procs = []
+        for lo, hi in zip(bounds[:-1], bounds[1:], strict=True):
+            parent, child = ctx.Pipe()
+            proc = ctx.Process(target=_worker, args=(child, self.scenario, int(hi - lo),
+                                                     seed + 1000 * int(lo)), daemon=True)
+            proc.start()
+            child.close()
+            self._conns.append(parent)
+            self._procs.append(proc)
+        self._bounds = bounds
+        self.sizes = FairNavEnv(self.scenario).sizes
+
+    def reset(self) -> dict[str, np.ndarray]:
+        for c in self._conns:
+            c.send(("reset", None))
+        parts = [c.recv() for c in self._conns]
+        return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+
+    def step(self, actions: np.ndarray) -> VectorStep:
+        actions = np.asarray(actions)
+        if actions.shape != (self.num_envs, self.n_agents):
+            raise ValueError(
+                f"actions: shape {actions.shape}, expected ({self.num_envs}, {self.n_agents})"
+            )
+        for c, lo, hi in zip(self._conns, self._bounds[:-1], self._bounds[1:], strict=True):
+            c.send(("step", actions[lo:hi]))
+        parts: list[VectorStep] = [c.recv() for c in self._conns]
+        finals = [p.final_obs for p in parts if p.final_obs]
+        return VectorStep(
+            obs={k: np.concatenate([p.obs[k] for p in parts]) for k in parts[0].obs},
+            reward=np.concatenate([p.reward for p in parts]),
+            active=np.concatenate([p.active for p in parts]),
+            finished=np.concatenate([p.finished for p in parts]),
+            ended=np.concatenate([p.ended for p in parts]),
+            truncated=np.concatenate([p.truncated for p in parts]),
+            final_obs={k: np.concatenate([f[k] for f in finals]) for k in finals[0]}
+            if finals else {},
+            episode_metrics=[m for p in parts for m in p.episode_metrics],
+        )
+
+    def close(self) -> None:
+        for c in self._conns:
+            try:
+                c.send(("close", None))
+            except (BrokenPipeError, OSError):
+                pass
+        for p in self._procs:
+            p.join(timeout=5)
+            if p.is_alive():
+                p.kill()
+
+    def __del__(self) -> None:
+        if getattr(self, "_procs", None) and any(p.is_alive() for p in self._procs):
+            self.close()
+
+
+def make_vector_env(
+    scenario: str | Scenario, num_envs: int, seed: int = 0, workers: int = 0, **overrides: Any
+) -> VectorEnv | SubprocVectorEnv:
+    """In-process :class:`VectorEnv` (``workers=0``) or :class:`SubprocVectorEnv`."""
+    if workers:
+        return SubprocVectorEnv(scenario, num_envs, seed=seed, workers=workers, **overrides)
+    return VectorEnv(scenario, num_envs, seed=seed, **overrides)

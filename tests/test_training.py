@@ -184,3 +184,16 @@ def test_render_with_checkpoint(tmp_path):
     assert res.returncode == 0, res.stderr[-2000:]
     assert (tmp_path / "v.gif").stat().st_size > 1000
     assert Path(tmp_path / "r" / "result.json").exists()
+
+
+def test_same_seed_same_run(tmp_path):
+    sc = pymunk_fair.load_scenario("nav2-open")
+    cfg = train_config(sc, total_steps=1600, eval_every=0, num_envs=8, torch_threads=1)
+    train(sc, cfg, tmp_path / "a")
+    train(sc, cfg, tmp_path / "b")
+    wa, wb = load_checkpoint(tmp_path / "a")["model"], load_checkpoint(tmp_path / "b")["model"]
+    assert all(torch.equal(wa[k], wb[k]) for k in wa)
+    train(sc, train_config(sc, total_steps=1600, eval_every=0, num_envs=8, torch_threads=1,
+                           seed=1), tmp_path / "c")
+    wc = load_checkpoint(tmp_path / "c")["model"]
+    assert not all(torch.equal(wa[k], wc[k]) for k in wa)

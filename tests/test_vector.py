@@ -58,3 +58,24 @@ def test_bad_actions_shape():
         vec.step(np.zeros((3, 3), dtype=np.int64))
     with pytest.raises(ValueError, match="num_envs"):
         VectorEnv("nav3", num_envs=0)
+
+
+def test_subprocess_workers_give_the_same_results():
+    from pymunk_fair.vector import SubprocVectorEnv
+
+    local = VectorEnv("nav3", num_envs=5, seed=2)
+    remote = SubprocVectorEnv("nav3", num_envs=5, seed=2, workers=2)
+    try:
+        a, b = local.reset(), remote.reset()
+        rng = np.random.default_rng(0)
+        for _ in range(30):
+            for k in a:
+                np.testing.assert_array_equal(a[k], b[k])
+            act = rng.integers(0, 5, size=(5, 3))
+            ra, rb = local.step(act), remote.step(act)
+            np.testing.assert_array_equal(ra.reward, rb.reward)
+            np.testing.assert_array_equal(ra.ended, rb.ended)
+            assert ra.episode_metrics == rb.episode_metrics
+            a, b = ra.obs, rb.obs
+    finally:
+        remote.close()
