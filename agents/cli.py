@@ -125,6 +125,11 @@ def render(
         typer.Option(help="Frames per second (default: the scenario's render.fps)."),
     ] = None,
     hold: Annotated[float, typer.Option(help="GIF: extra seconds on the last frame.")] = 0.0,
+    training_semantics: Annotated[
+        bool,
+        typer.Option(help="With --checkpoint: keep the scenario's training assignment and "
+                     "finishing rule instead of the evaluation semantics."),
+    ] = False,
     set_: SetOption = None,
 ) -> None:
     """Render episodes to a video (--out) and/or a trajectory figure (--trajectory).
@@ -172,6 +177,15 @@ def render(
             act, _ = load_policy(checkpoint)
         except CheckpointError as exc:
             _fail(str(exc))
+        if not training_semantics:
+            # A trained policy is shown as it is deployed (paper 3.3): no assignment, an agent
+            # finishes on any free goal.
+            from .evaluate import eval_scenario
+
+            env.close()
+            env = pymunk_fair.parallel_env(
+                eval_scenario(sc), render_mode="rgb_array" if out is not None else None
+            )
     else:
         act = random_policy(env, seed) if policy == "random" else greedy_policy(env)
     record = None

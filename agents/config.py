@@ -47,7 +47,9 @@ class TrainConfig(BaseModel):
         0, ge=0, description="Subprocesses stepping the envs (0: in the training process)."
     )
     rollout_steps: int = Field(25, ge=1, description="Steps per env per update (reference 25).")
-    learning_rate: float = Field(7e-4, gt=0, description="Adam learning rate (reference 7e-4).")
+    learning_rate: float = Field(
+        2e-3, gt=0, description="Adam learning rate (reference 7e-4; 2e-3 learned nav3 3x faster)."
+    )
     adam_eps: float = Field(1e-5, gt=0, description="Adam epsilon (reference 1e-5).")
     epochs: int = Field(
         4, ge=1, description="Passes over each rollout (reference 10; see docs/training.md)."

@@ -276,6 +276,8 @@ class RewardConfig(_Strict):
         for name, (assignment, fair_reward) in REWARD_VARIANTS.items():
             if (self.assignment, self.fairness_reward) == (assignment, fair_reward):
                 return name
+        if self.assignment == "none" and not self.fairness_reward:
+            return "no assignment"
         return f"{self.assignment}{'+FR' if self.fairness_reward else ''}"
 
     @model_validator(mode="after")

@@ -160,7 +160,7 @@ def test_cli_render_writes_video_and_trajectory(tmp_path):
     "args, line",
     [
         (["--checkpoint", "c.pt", "--out", "a.mp4"],
-         "--checkpoint: trained policies arrive with the trainer (issue 4)"),
+         "c.pt: no such checkpoint"),
         (["--out", "a.avi"], "--out a.avi: expected a .mp4 or .gif file"),
         ([], "render: nothing to write; give --out FILE.mp4|FILE.gif and/or --trajectory FILE.png"),
     ],
