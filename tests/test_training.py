@@ -197,3 +197,30 @@ def test_same_seed_same_run(tmp_path):
                            seed=1), tmp_path / "c")
     wc = load_checkpoint(tmp_path / "c")["model"]
     assert not all(torch.equal(wa[k], wc[k]) for k in wa)
+
+
+def test_cli_train_logs_and_side_by_side_eval(tmp_path):
+    out = tmp_path / "oa"
+    res = cli("train", "nav2-open", "--steps", "1600", "--out", str(out), "--set",
+              "reward.variant=OA", "--set", "train.eval_every=1", "--set", "train.eval_episodes=4")
+    assert res.returncode == 0, res.stderr[-2000:]
+    events = list((out / "tb").glob("events.out.tfevents.*"))
+    assert events and events[0].stat().st_size > 0
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    acc = EventAccumulator(str(out / "tb"))
+    acc.Reload()
+    tags = set(acc.Tags()["scalars"])
+    for tag in ("train/policy_loss", "train/value_loss", "train/entropy", "train/approx_kl",
+                "train/clip_fraction", "train/explained_variance", "train/env_steps_per_s",
+                "eval/success_mean", "eval/fairness_median", "episode/success_rate",
+                "episode/fairness", "episode/time_fraction", "episode/total_distance"):
+        assert tag in tags, tag
+    model = Path(__file__).resolve().parents[1] / "models" / "nav3-fafr.pt"
+    ev = cli("eval", str(model), str(out), "--scenario", "nav3", "--agents", "3",
+             "--episodes", "4", "--json", str(tmp_path / "e.json"))
+    assert ev.returncode == 0, ev.stderr[-2000:]
+    assert "| 3 | FA+FR |" in ev.stdout and "| 3 | OA |" in ev.stdout
+    assert "Protocol: 2 x 2 arena, 25-step episodes" in ev.stdout
+    runs = json.loads((tmp_path / "e.json").read_text())
+    assert [r["model"] for r in runs] == ["FA+FR", "OA"]
