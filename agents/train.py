@@ -188,7 +188,6 @@ def train(
             "optimizer": optimizer.state_dict(),
             "value_norm": value_norm.state_dict(),
             "torch_rng": torch.get_rng_state(),
-            "numpy_rng": None,
             "counters": {"updates": updates_done, "env_steps": env_steps},
             "network": model.cfg.__dict__,
             "scenario": scenario_dump,
