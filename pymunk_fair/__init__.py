@@ -12,11 +12,15 @@ Importing this package never imports torch, pygame or a display.
 from .assignment import fair_assignment, optimal_assignment, random_assignment
 from .env import INFO_KEYS, FairNavEnv, env, parallel_env
 from .fairness import fairness_index, fairness_reward, gini, jain_index
+from .registry import env_id, make_env_fn, register_envs
 from .scenario import Scenario, ScenarioError, bundled_scenarios, load_scenario
 from .trajectory import EpisodeRecord, plot_trajectory, record_episode
 from .video import RecordEpisodes, greedy_policy, random_policy, record_video
 
 __version__ = "0.1.0"
+
+# pettingzoo.make("parallel", "pymunk_fair/nav3-v0") where PettingZoo has a registry.
+register_envs()
 
 __all__ = [
     "EpisodeRecord",
@@ -27,6 +31,7 @@ __all__ = [
     "ScenarioError",
     "bundled_scenarios",
     "env",
+    "env_id",
     "fair_assignment",
     "fairness_index",
     "fairness_reward",
@@ -34,6 +39,7 @@ __all__ = [
     "greedy_policy",
     "jain_index",
     "load_scenario",
+    "make_env_fn",
     "optimal_assignment",
     "parallel_env",
     "plot_trajectory",
@@ -41,4 +47,5 @@ __all__ = [
     "random_policy",
     "record_episode",
     "record_video",
+    "register_envs",
 ]
