@@ -26,6 +26,23 @@ def _fail(message: str) -> None:
     raise typer.Exit(code=2)
 
 
+def _fail_scenario(scenario: object, exc: Exception) -> None:
+    """Exit 2 with the error, prefixed with the scenario unless the message names it already."""
+    msg, label = str(exc), str(scenario)
+    _fail(msg if msg.startswith(label) else f"{label}: {msg}")
+
+
+def _agent_counts(text: str) -> list[int]:
+    """``--agents 3,5,7`` as a list of positive ints, or exit 2 naming the option."""
+    try:
+        counts = [int(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        _fail(f"--agents {text}: expected comma-separated integers")
+    if not counts or min(counts) < 1:
+        _fail(f"--agents {text}: expected positive agent counts")
+    return counts
+
+
 def _overrides(sets: list[str] | None) -> dict:
     from pymunk_fair.scenario import parse_set_option
 
@@ -59,9 +76,7 @@ def validate(
         for seed in range(seeds):
             place(sc, np.random.default_rng(seed))
     except ScenarioError as exc:
-        msg = str(exc)
-        label = str(scenario)
-        _fail(msg if msg.startswith(label) else f"{label}: {msg}")
+        _fail_scenario(scenario, exc)
     typer.echo("ok")
 
 
@@ -86,10 +101,7 @@ def bench(
     simple_spread at the same agent counts in the same run when mpe2 is installed."""
     from pymunk_fair.bench import env_speed_report
 
-    try:
-        counts = [int(x) for x in agents.split(",") if x.strip()]
-    except ValueError:
-        _fail(f"--agents {agents}: expected comma-separated integers")
+    counts = _agent_counts(agents)
     results = env_speed_report(counts, steps=steps, repeats=repeats, seed=seed, echo=typer.echo)
     if json_out is not None:
         json_out.write_text(json.dumps(results, indent=2))
@@ -161,8 +173,7 @@ def render(
             # Asking for more steps than an episode has means a longer episode.
             sc = sc.override(**{"episode.length": steps})
     except ScenarioError as exc:
-        msg = str(exc)
-        _fail(msg if msg.startswith(str(scenario)) else f"{scenario}: {msg}")
+        _fail_scenario(scenario, exc)
 
     import pymunk_fair
     from pymunk_fair.trajectory import TrajectoryRecorder, plot_trajectory, record_episode
@@ -255,8 +266,7 @@ def train(
             extra["device"] = device
         cfg = train_config(sc, **extra)
     except ScenarioError as exc:
-        msg = str(exc)
-        _fail(msg if msg.startswith(str(scenario)) else f"{scenario}: {msg}")
+        _fail_scenario(scenario, exc)
     run_dir = out if out is not None else Path("runs") / sc.name
     if run_dir.exists() and not resume and any(run_dir.glob("ckpt-*.pt")):
         _fail(f"--out {run_dir}: holds checkpoints already; pass --resume or another --out")
@@ -351,12 +361,7 @@ def eval_(
     from .policy import load_policy
     from .report import results_table, violin_plot
 
-    try:
-        counts = [int(x) for x in agents.split(",") if x.strip()]
-    except ValueError:
-        _fail(f"--agents {agents}: expected comma-separated integers")
-    if not counts or min(counts) < 1:
-        _fail(f"--agents {agents}: expected positive agent counts")
+    counts = _agent_counts(agents)
     if episodes < 1:
         _fail(f"--episodes {episodes}: expected at least 1")
     runs = []
@@ -405,13 +410,11 @@ def _scenario_from_payload(payload: dict):
 
 
 def _label(payload: dict, path: Path) -> str:
-    reward = payload["scenario"].get("reward", {})
-    variant = reward.get("variant")
-    if variant:
-        return variant
-    names = {("random", False): "RA", ("optimal", False): "OA", ("fair", False): "FA",
-             ("fair", True): "FA+FR"}
-    return names.get((reward.get("assignment"), reward.get("fairness_reward")), Path(path).stem)
+    """The paper variant a checkpoint was trained with, else the checkpoint's file name."""
+    from pymunk_fair.scenario import REWARD_VARIANTS, RewardConfig
+
+    name = RewardConfig.model_validate(payload["scenario"].get("reward", {})).variant_name
+    return name if name in REWARD_VARIANTS else Path(path).stem
 
 
 def main() -> None:

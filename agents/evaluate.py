@@ -14,7 +14,7 @@ from pymunk_fair.scenario import Scenario
 from pymunk_fair.vector import VectorEnv
 
 from .networks import ActorCritic
-from .policy import obs_to_torch
+from .policy import flat_agents_to_torch
 
 __all__ = ["eval_scenario", "evaluate_policy", "summarise"]
 
@@ -84,9 +84,8 @@ def evaluate_policy(
         pending = np.ones(count, dtype=bool)
         got: dict[int, dict[str, float]] = {}
         while pending.any():
-            flat = obs_to_torch({k: v.reshape(count * sc.n_agents, *v.shape[2:])
-                                 for k, v in obs.items()}, device)
-            actions = model.logits(flat).argmax(-1).view(count, sc.n_agents).cpu().numpy()
+            logits = model.logits(flat_agents_to_torch(obs, device))
+            actions = logits.argmax(-1).view(count, sc.n_agents).cpu().numpy()
             res = envs.step(actions)
             for j, k in enumerate(np.flatnonzero(res.ended)):
                 if pending[k]:

@@ -15,7 +15,7 @@ from .checkpoint import CheckpointError, load_checkpoint
 from .config import TrainConfig
 from .networks import ActorCritic, NetworkConfig
 
-__all__ = ["TrainedPolicy", "build_model", "load_policy", "obs_to_torch"]
+__all__ = ["TrainedPolicy", "build_model", "flat_agents_to_torch", "load_policy", "obs_to_torch"]
 
 
 def build_model(scenario: Scenario, cfg: TrainConfig) -> ActorCritic:
@@ -33,6 +33,13 @@ def obs_to_torch(obs: dict[str, Any], device: torch.device | str = "cpu") -> dic
         tensor = value if isinstance(value, torch.Tensor) else torch.from_numpy(np.asarray(value))
         out[key] = tensor.to(device)
     return out
+
+
+def flat_agents_to_torch(
+    obs: dict[str, np.ndarray], device: torch.device | str = "cpu"
+) -> dict[str, torch.Tensor]:
+    """Stacked vector-env observations ``(B, N, ...)`` as one batch ``(B*N, ...)`` of tensors."""
+    return obs_to_torch({k: v.reshape(-1, *v.shape[2:]) for k, v in obs.items()}, device)
 
 
 class TrainedPolicy:

@@ -27,7 +27,7 @@ from pymunk_fair.vector import OBS_KEYS, make_vector_env
 from .checkpoint import load_checkpoint, save_checkpoint
 from .config import TrainConfig
 from .evaluate import evaluate_policy
-from .policy import build_model, obs_to_torch
+from .policy import build_model, flat_agents_to_torch, obs_to_torch
 
 __all__ = ["RunningMeanStd", "TrainResult", "TrainingError", "compute_gae", "train"]
 
@@ -196,10 +196,11 @@ def train(
         }
         return save_checkpoint(out_dir / f"ckpt-{tag:07d}.pt", payload, keep=cfg.keep_checkpoints)
 
-    def values_of(o: dict[str, np.ndarray]) -> np.ndarray:
-        flat = obs_to_torch({k: v.reshape(-1, *v.shape[2:]) for k, v in o.items()}, device)
-        v = model.value(flat).cpu().numpy()
+    def denormalise(v: np.ndarray) -> np.ndarray:
         return (v * value_norm.std + value_norm.mean) if cfg.value_norm else v
+
+    def values_of(o: dict[str, np.ndarray]) -> np.ndarray:
+        return denormalise(model.value(flat_agents_to_torch(o, device)).cpu().numpy())
 
     while updates_done < total_updates:
         model.eval()
@@ -208,15 +209,12 @@ def train(
             for t in range(t_len):
                 for k in OBS_KEYS:
                     buf_obs[k][t] = obs[k]
-                flat = obs_to_torch({k: v.reshape(b * n, *v.shape[2:]) for k, v in obs.items()},
-                                    device)
-                logits, value = model(flat)
+                logits, value = model(flat_agents_to_torch(obs, device))
                 dist = torch.distributions.Categorical(logits=logits)
                 action = dist.sample()
                 buf_act[t] = action.view(b, n).cpu().numpy()
                 buf_logp[t] = dist.log_prob(action).view(b, n).cpu().numpy()
-                v = value.view(b, n).cpu().numpy()
-                buf_val[t] = (v * value_norm.std + value_norm.mean) if cfg.value_norm else v
+                buf_val[t] = denormalise(value.view(b, n).cpu().numpy())
                 res = envs.step(buf_act[t])
                 buf_rew[t] = res.reward
                 buf_active[t] = res.active

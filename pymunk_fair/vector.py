@@ -26,6 +26,13 @@ __all__ = ["OBS_KEYS", "SubprocVectorEnv", "VectorEnv", "VectorStep", "make_vect
 OBS_KEYS = ("ego", "nodes", "node_mask", "edge_index", "edge_attr", "edge_mask", "action_mask")
 
 
+def _check_actions(actions: np.ndarray, num_envs: int, n_agents: int) -> np.ndarray:
+    actions = np.asarray(actions)
+    if actions.shape != (num_envs, n_agents):
+        raise ValueError(f"actions: shape {actions.shape}, expected ({num_envs}, {n_agents})")
+    return actions
+
+
 @dataclass
 class VectorStep:
     """Result of :meth:`VectorEnv.step` (B envs, N agents).
@@ -100,11 +107,7 @@ class VectorEnv:
 
     def step(self, actions: np.ndarray) -> VectorStep:
         """Step every env with ``actions`` (B, N) ints; ended envs are reset automatically."""
-        actions = np.asarray(actions)
-        if actions.shape != (self.num_envs, self.n_agents):
-            raise ValueError(
-                f"actions: shape {actions.shape}, expected ({self.num_envs}, {self.n_agents})"
-            )
+        actions = _check_actions(actions, self.num_envs, self.n_agents)
         b, n = actions.shape
         reward = np.zeros((b, n), dtype=np.float32)
         active = np.zeros((b, n), dtype=bool)
@@ -205,11 +208,7 @@ class SubprocVectorEnv:
         return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
 
     def step(self, actions: np.ndarray) -> VectorStep:
-        actions = np.asarray(actions)
-        if actions.shape != (self.num_envs, self.n_agents):
-            raise ValueError(
-                f"actions: shape {actions.shape}, expected ({self.num_envs}, {self.n_agents})"
-            )
+        actions = _check_actions(actions, self.num_envs, self.n_agents)
         for c, lo, hi in zip(self._conns, self._bounds[:-1], self._bounds[1:], strict=True):
             c.send(("step", actions[lo:hi]))
         parts: list[VectorStep] = [c.recv() for c in self._conns]
