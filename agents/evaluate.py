@@ -11,7 +11,7 @@ import numpy as np
 import torch
 
 from pymunk_fair.scenario import Scenario
-from pymunk_fair.vector import VectorEnv
+from pymunk_fair.vector import make_vector_env
 
 from .networks import ActorCritic
 from .policy import flat_agents_to_torch
@@ -79,7 +79,7 @@ def evaluate_policy(
     done = 0
     while done < episodes:
         count = min(batch_envs, episodes - done)
-        envs = VectorEnv(sc, count, seed=seed + 1000 * done)
+        envs = make_vector_env(sc, count, seed=seed + 1000 * done)
         obs = envs.reset()
         pending = np.ones(count, dtype=bool)
         got: dict[int, dict[str, float]] = {}

@@ -1,7 +1,13 @@
-"""Environment speed: single-env steps/s with random actions, against MPE2 in the same run.
+"""Environment speed, always against anchors measured in the same run.
+
+* :func:`env_speed_report`: single-env steps/s with random actions against MPE2
+  ``simple_spread`` (``pymunk-fair bench``, ``benchmarks/env_speed.py``);
+* :func:`vector_speed_report`: agent-steps/s of many envs stepped together, the batched env
+  against the loop over single envs and VMAS ``navigation`` on CPU
+  (``pymunk-fair bench --vector``, ``benchmarks/vector_speed.py``).
 
 Timings are reported as ratios against anchors measured in the same process, never asserted
-in tests. ``pymunk-fair bench`` and ``benchmarks/env_speed.py`` call :func:`env_speed_report`.
+in tests.
 """
 
 from __future__ import annotations
@@ -15,7 +21,10 @@ import numpy as np
 
 from .scenario import bundled_scenarios
 
-__all__ = ["env_speed", "env_speed_report", "mpe2_speed"]
+__all__ = [
+    "env_speed", "env_speed_report", "mpe2_speed", "vector_speed", "vector_speed_report",
+    "vmas_speed",
+]
 
 
 def _time_loop(make_env: Callable[[], Any], steps: int, seed: int) -> float:
@@ -95,3 +104,121 @@ def env_speed_report(
     if rows and rows[0]["mpe2_simple_spread_steps_per_s"] is None:
         echo("mpe2 is not installed: pip install 'pymunk-fair[bench]' to measure the anchor")
     return {"steps": steps, "repeats": repeats, "seed": seed, "rows": rows}
+
+
+# ----------------------------------------------------------------------------- vector envs
+def vector_speed(
+    scenario: str, num_envs: int, env_steps: int = 4000, seed: int = 0, batched: bool = True
+) -> float:
+    """Agent-steps/s of ``num_envs`` envs stepped together under uniform random actions.
+
+    ``batched``: :class:`~pymunk_fair.batched.BatchedVectorEnv`, else the loop over single envs
+    (:class:`~pymunk_fair.vector.VectorEnv`). Ended episodes are reset inside the timing, as
+    in training. About ``env_steps`` env steps are timed (at least 20 vector steps).
+    """
+    from .batched import BatchedVectorEnv
+    from .vector import VectorEnv
+
+    envs = (BatchedVectorEnv if batched else VectorEnv)(scenario, num_envs, seed=seed)
+    envs.reset()
+    steps = max(20, env_steps // num_envs)
+    actions = np.random.default_rng(seed).integers(0, 5, (steps + 5, num_envs, envs.n_agents))
+    for t in range(5):  # warm-up: first-call caches
+        envs.step(actions[t])
+    start = time.perf_counter()
+    for t in range(steps):
+        envs.step(actions[5 + t])
+    elapsed = time.perf_counter() - start
+    envs.close()
+    return steps * num_envs * envs.n_agents / elapsed
+
+
+def vmas_speed(
+    n_agents: int, num_envs: int, env_steps: int = 4000, seed: int = 0, max_steps: int = 25
+) -> float | None:
+    """Agent-steps/s of VMAS ``navigation`` on CPU (None when vmas is not installed).
+
+    Discrete actions, uniform random, episodes of ``max_steps`` with done envs reset inside the
+    timing (one batched ``reset()`` when all are done, the cheapest way VMAS offers); torch
+    runs on one thread, like numpy here.
+    """
+    try:
+        import torch
+        import vmas
+    except ImportError:
+        return None
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        env = vmas.make_env(
+            "navigation", num_envs=num_envs, device="cpu", continuous_actions=False, seed=seed,
+            n_agents=n_agents, max_steps=max_steps,
+        )
+        env.reset()
+        steps = max(20, env_steps // num_envs)
+        gen = torch.Generator().manual_seed(seed)
+        actions = torch.randint(0, 5, (steps + 5, n_agents, num_envs), generator=gen)
+
+        def step(t: int) -> None:
+            _, _, dones, _ = env.step(list(actions[t]))
+            if bool(dones.all()):  # the usual case: every env hits max_steps together
+                env.reset()
+            elif bool(dones.any()):
+                for i in torch.nonzero(dones).flatten().tolist():
+                    env.reset_at(i)
+
+        for t in range(5):
+            step(t)
+        start = time.perf_counter()
+        for t in range(steps):
+            step(5 + t)
+        elapsed = time.perf_counter() - start
+    finally:
+        torch.set_num_threads(threads)
+    return steps * num_envs * n_agents / elapsed
+
+
+def vector_speed_report(
+    scenarios: list[str],
+    env_counts: list[int],
+    env_steps: int = 4000,
+    repeats: int = 3,
+    seed: int = 0,
+    echo: Callable[[str], None] = print,
+) -> dict[str, Any]:
+    """Batched env vs the loop over single envs vs VMAS navigation (same agent count), at each
+    env count; agent-steps/s, best of ``repeats``."""
+    from .scenario import load_scenario
+
+    rows = []
+    for name in scenarios:
+        n_agents = load_scenario(name).n_agents
+        for b in env_counts:
+            batched = max(vector_speed(name, b, env_steps, seed) for _ in range(repeats))
+            loop = max(vector_speed(name, b, env_steps, seed, batched=False)
+                       for _ in range(repeats))
+            anchors = [vmas_speed(n_agents, b, env_steps, seed) for _ in range(repeats)]
+            anchor = None if anchors[0] is None else max(anchors)
+            rows.append({
+                "scenario": name, "agents": n_agents, "envs": b,
+                "batched_agent_steps_per_s": batched, "loop_agent_steps_per_s": loop,
+                "vmas_navigation_agent_steps_per_s": anchor,
+                "batched_over_loop": batched / loop,
+                "batched_over_vmas": None if anchor is None else batched / anchor,
+            })
+    echo(f"agent-steps/s, random actions, resets included, ~{env_steps} env steps per "
+         f"measurement, best of {repeats} ({platform.processor() or platform.machine()})")
+    echo(f"{'scenario':>10} {'envs':>5} {'batched':>9} {'loop':>9} {'vmas nav':>9} "
+         f"{'/loop':>6} {'/vmas':>6}")
+    for r in rows:
+        anchor = r["vmas_navigation_agent_steps_per_s"]
+        anchor_text = "n/a" if anchor is None else f"{anchor:.0f}"
+        vs_vmas = "n/a" if anchor is None else f"{r['batched_over_vmas']:.2f}x"
+        echo(
+            f"{r['scenario']:>10} {r['envs']:>5} {r['batched_agent_steps_per_s']:>9.0f} "
+            f"{r['loop_agent_steps_per_s']:>9.0f} {anchor_text:>9} "
+            f"{r['batched_over_loop']:>5.2f}x {vs_vmas:>6}"
+        )
+    if rows and rows[0]["vmas_navigation_agent_steps_per_s"] is None:
+        echo("vmas is not installed: pip install 'pymunk-fair[bench]' to measure the anchor")
+    return {"env_steps": env_steps, "repeats": repeats, "seed": seed, "rows": rows}

@@ -152,8 +152,8 @@ class VectorEnv:
 
 
 def _worker(conn, scenario: Scenario, num_envs: int, seed: int) -> None:
-    """Subprocess loop: owns a VectorEnv and answers reset / step / close."""
-    envs = VectorEnv(scenario, num_envs, seed=seed)
+    """Subprocess loop: owns an in-process vector env and answers reset / step / close."""
+    envs = make_vector_env(scenario, num_envs, seed=seed)
     try:
         while True:
             cmd, payload = conn.recv()
@@ -242,9 +242,30 @@ class SubprocVectorEnv:
 
 
 def make_vector_env(
-    scenario: str | Scenario, num_envs: int, seed: int = 0, workers: int = 0, **overrides: Any
+    scenario: str | Scenario,
+    num_envs: int,
+    seed: int = 0,
+    workers: int = 0,
+    batched: bool | None = None,
+    **overrides: Any,
 ) -> VectorEnv | SubprocVectorEnv:
-    """In-process :class:`VectorEnv` (``workers=0``) or :class:`SubprocVectorEnv`."""
+    """The fastest vector env for the job; every choice gives the same results, bit for bit.
+
+    ``workers=0``: in-process, :class:`~pymunk_fair.batched.BatchedVectorEnv` (one batch of
+    numpy work per step) when ``batched`` is True, or None (auto) with at least 2 envs and a
+    scenario it supports; otherwise :class:`VectorEnv` (a loop over single envs).
+    ``workers >= 1``: :class:`SubprocVectorEnv`, each subprocess choosing the same way.
+    """
     if workers:
         return SubprocVectorEnv(scenario, num_envs, seed=seed, workers=workers, **overrides)
-    return VectorEnv(scenario, num_envs, seed=seed, **overrides)
+    from .batched import BatchedVectorEnv, batch_supported
+
+    resolved = load_scenario(scenario, **overrides)
+    reason = batch_supported(resolved)
+    if batched is None:
+        batched = reason is None and num_envs >= 2
+    elif batched and reason is not None:
+        raise ValueError(f"batched vector env: {reason}")
+    if batched:
+        return BatchedVectorEnv(resolved, num_envs, seed=seed)
+    return VectorEnv(resolved, num_envs, seed=seed)

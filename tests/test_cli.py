@@ -67,3 +67,26 @@ def test_bench_runs_and_writes_json(tmp_path):
     assert row["agents"] == 3 and row["pymunk_fair_steps_per_s"] > 0
     out = run("bench", "--agents", "three")
     assert out.returncode == 2 and "--agents three" in out.stderr
+
+
+def test_bench_vector_runs_and_writes_json(tmp_path):
+    path = tmp_path / "vector.json"
+    out = run("bench", "--vector", "--envs", "1,3", "--scenarios", "nav3", "--env-steps", "60",
+              "--repeats", "1", "--json", str(path))
+    assert out.returncode == 0, out.stderr
+    rows = json.loads(path.read_text())["rows"]
+    assert [(r["scenario"], r["envs"], r["agents"]) for r in rows] == [("nav3", 1, 3), ("nav3", 3, 3)]
+    for r in rows:
+        assert r["batched_agent_steps_per_s"] > 0 and r["loop_agent_steps_per_s"] > 0
+        assert r["batched_over_loop"] == pytest.approx(
+            r["batched_agent_steps_per_s"] / r["loop_agent_steps_per_s"])
+        try:
+            import vmas  # noqa: F401
+        except ImportError:
+            assert r["vmas_navigation_agent_steps_per_s"] is None
+        else:
+            assert r["vmas_navigation_agent_steps_per_s"] > 0
+    out = run("bench", "--vector", "--envs", "0")
+    assert out.returncode == 2 and "--envs 0" in out.stderr
+    out = run("bench", "--vector", "--scenarios", "nope")
+    assert out.returncode == 2 and out.stderr.startswith("nope: ")

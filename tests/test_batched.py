@@ -1,0 +1,155 @@
+"""The batched vector env gives exactly VectorEnv's results (it is only a faster layout)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from pymunk_fair import bundled_scenarios, fair_assignment
+from pymunk_fair.batched import BatchedVectorEnv, batch_supported, fair_assignment_batch
+from pymunk_fair.scenario import load_scenario
+from pymunk_fair.vector import VectorEnv, make_vector_env
+
+STEP_FIELDS = ("reward", "active", "finished", "ended", "truncated")
+
+
+def _actions(obs: dict[str, np.ndarray], rng: np.random.Generator) -> np.ndarray:
+    """Mostly towards the first goal slot (so agents finish and episodes end early), some
+    random."""
+    rel = obs["ego"][..., 4:6]
+    greedy = np.where(
+        np.abs(rel[..., 0]) > np.abs(rel[..., 1]),
+        np.where(rel[..., 0] > 0, 1, 2),
+        np.where(rel[..., 1] > 0, 3, 4),
+    )
+    noise = rng.integers(0, 5, greedy.shape)
+    return np.where(rng.random(greedy.shape) < 0.75, greedy, noise)
+
+
+def _assert_same_run(scenario: str, steps: int = 100, num_envs: int = 4, **overrides) -> int:
+    loop = VectorEnv(scenario, num_envs, seed=11, **overrides)
+    batch = BatchedVectorEnv(scenario, num_envs, seed=11, **overrides)
+    obs_l, obs_b = loop.reset(), batch.reset()
+    for key in obs_l:
+        np.testing.assert_array_equal(obs_b[key], obs_l[key], err_msg=f"reset {key}")
+    rng = np.random.default_rng(0)
+    finishes = 0
+    episodes = 0
+    for t in range(steps):
+        actions = _actions(obs_l, rng)
+        res_l, res_b = loop.step(actions), batch.step(actions)
+        for name in STEP_FIELDS:
+            a, b = getattr(res_l, name), getattr(res_b, name)
+            assert a.dtype == b.dtype, (t, name)
+            np.testing.assert_array_equal(b, a, err_msg=f"step {t} {name}")
+        assert res_l.obs.keys() == res_b.obs.keys()
+        for key in res_l.obs:
+            assert res_l.obs[key].dtype == res_b.obs[key].dtype, (t, key)
+            np.testing.assert_array_equal(res_b.obs[key], res_l.obs[key], err_msg=f"{t} {key}")
+        assert res_l.final_obs.keys() == res_b.final_obs.keys()
+        for key in res_l.final_obs:
+            np.testing.assert_array_equal(res_b.final_obs[key], res_l.final_obs[key])
+        assert res_b.episode_metrics == res_l.episode_metrics, t
+        finishes += int(res_l.finished.sum())
+        episodes += len(res_l.episode_metrics)
+        obs_l = res_l.obs
+    assert episodes > 0
+    return finishes
+
+
+@pytest.mark.parametrize("scenario", bundled_scenarios())
+def test_bundled_scenarios_match_the_loop_bit_for_bit(scenario):
+    assert _assert_same_run(scenario) > 0  # the run exercised finishing and freezing
+
+
+@pytest.mark.parametrize(
+    "overrides",
+    [
+        {"reward__variant": "RA"},
+        {"reward__variant": "OA"},
+        {"reward__variant": "FA"},
+        {"reward__assignment": "none"},
+        {"episode__finish_on": "any_free_goal", "reward__assignment": "none"},
+        {"episode__finish_on": "any_free_goal"},
+        {"obstacles__motion__kind": "circular"},
+        {"obstacles__motion__kind": "linear", "obstacles__motion__velocity": [0.4, 0.1]},
+        {"observation__mode": "flat"},
+        {"observation__ego_goals": 5},
+        {"goals__count": 5},
+        {"observation__sensing_radius": 0.3},
+        {"reward__collision_mode": "any", "reward__clip": [-1, 1]},
+    ],
+    ids=lambda o: ",".join(f"{k}={v}" for k, v in o.items()),
+)
+def test_variants_match_the_loop_bit_for_bit(overrides):
+    assert _assert_same_run("nav3", steps=80, **overrides) > 0
+
+
+def test_seven_agents_use_the_per_env_fair_solver_and_still_match():
+    env = BatchedVectorEnv("nav7", 2)
+    assert not env._enumerate  # 7! maps x 7 is past the enumeration limit
+    assert BatchedVectorEnv("nav5", 2)._enumerate
+    _assert_same_run("nav7", steps=40, num_envs=2)
+
+
+def _pinned_problem(rng, n, g, integer=False):
+    cost = rng.integers(0, 3, (n, g)).astype(float) if integer else rng.random((n, g))
+    allowed = np.ones((n, g), dtype=bool)
+    done = rng.random(n) < 0.4
+    if done.all():
+        done[0] = False
+    held = rng.permutation(g)[: int(done.sum())]
+    allowed[:, held] = False
+    allowed[np.flatnonzero(done), :] = False
+    allowed[np.flatnonzero(done), held] = True
+    return cost, allowed, np.flatnonzero(done), held
+
+
+@pytest.mark.parametrize("integer", [False, True], ids=["distinct", "tie-heavy"])
+@pytest.mark.parametrize("shape", [(3, 3), (4, 6), (5, 5), (6, 6)])
+def test_fair_assignment_batch_equals_the_exact_solver(shape, integer):
+    rng = np.random.default_rng(sum(shape) + integer)
+    n, g = shape
+    problems = [_pinned_problem(rng, n, g, integer) for _ in range(40)]
+    cost = np.stack([p[0] for p in problems])
+    allowed = np.stack([p[1] for p in problems])
+    got = fair_assignment_batch(cost, allowed)
+    for k, (c, allow, done, held) in enumerate(problems):
+        np.testing.assert_array_equal(got[k, done], held)
+        free_rows = np.flatnonzero(~np.isin(np.arange(n), done))
+        free_cols = np.flatnonzero(allow[free_rows].any(axis=0))
+        want = free_cols[fair_assignment(c[np.ix_(free_rows, free_cols)])]
+        np.testing.assert_array_equal(got[k, free_rows], want, err_msg=f"problem {k}")
+    # Without restrictions it is fair_assignment of every matrix.
+    plain = fair_assignment_batch(cost)
+    for k in range(len(problems)):
+        np.testing.assert_array_equal(plain[k], fair_assignment(cost[k]))
+
+
+def test_make_vector_env_chooses_the_batch_when_it_applies():
+    assert isinstance(make_vector_env("nav3", 4), BatchedVectorEnv)
+    assert type(make_vector_env("nav3", 1)) is VectorEnv  # one env: the loop is as fast
+    assert type(make_vector_env("nav3", 4, batched=False)) is VectorEnv
+    removing = {"episode__remove_finished": True}
+    assert type(make_vector_env("nav3", 4, **removing)) is VectorEnv
+    assert batch_supported(load_scenario("nav3", **removing))
+    with pytest.raises(ValueError, match="remove_finished"):
+        make_vector_env("nav3", 4, batched=True, **removing)
+    with pytest.raises(ValueError, match="remove_finished"):
+        BatchedVectorEnv("nav3", 2, **removing)
+
+
+def test_bad_actions_are_refused_with_the_culprit_named():
+    env = BatchedVectorEnv("nav3", 2)
+    env.reset()
+    before = env.pos.copy()
+    with pytest.raises(ValueError, match=r"shape \(2, 2\), expected \(2, 3\)"):
+        env.step(np.zeros((2, 2), dtype=np.int64))
+    bad = np.zeros((2, 3), dtype=np.int64)
+    bad[1, 2] = 7
+    with pytest.raises(ValueError, match=r"actions\[1, 2\]: 7 is out of range 0..4"):
+        env.step(bad)
+    with pytest.raises(ValueError, match="dtype float64"):
+        env.step(np.full((2, 3), np.nan))
+    np.testing.assert_array_equal(env.pos, before)  # nothing moved
+    assert (env.step_count == 0).all()
