@@ -111,7 +111,9 @@ class FairNavEnv(ParallelEnv):
         self.world = World(sc)
         self.continuous = sc.agents.action == "continuous"
         self._force = sc.world.force * sc.agents.mass
-        self._rng = np.random.default_rng()
+        # Drawn from fresh entropy at the first unseeded reset, not here: copies of a new env
+        # (SuperSuit's concat_vec_envs pickles one env N times) would otherwise share one stream.
+        self._rng: np.random.Generator | None = None
         self._obs_spaces = {a: self._make_obs_space() for a in self.possible_agents}
         self._act_spaces = {a: self._make_action_space() for a in self.possible_agents}
         self.state_space = spaces.Box(-np.inf, np.inf, (self._state_size(),), np.float32)
@@ -181,6 +183,8 @@ class FairNavEnv(ParallelEnv):
     ) -> tuple[dict[str, Any], dict[str, dict[str, Any]]]:
         if seed is not None:
             self._rng = np.random.default_rng(seed)
+        elif self._rng is None:
+            self._rng = np.random.default_rng()
         sc = self.scenario
         rng = self._rng
         self.layout = place(sc, rng)
@@ -228,10 +232,13 @@ class FairNavEnv(ParallelEnv):
             raise ValueError(f"actions: expected a dict agent -> action, got {type(actions).__name__}")
         live = self._live
         if not actions.keys() <= live:  # a set comparison in C; the loop finds the culprit
+            # An action for an agent already removed (episode.remove_finished) is ignored like
+            # a finished agent's: wrappers with fixed agent groups (TorchRL) keep sending one.
+            mapping = self.agent_name_mapping
             for name in actions:
-                if name not in live:
+                if name not in live and name not in mapping:
                     raise ValueError(
-                        f"actions: {name!r} is not a live agent (live: {sorted(live)})"
+                        f"actions: {name!r} is not an agent of this env (live: {sorted(live)})"
                     )
         finished = self.finished.tolist()
         mapping = self.agent_name_mapping
@@ -594,8 +601,11 @@ class FairNavEnv(ParallelEnv):
         path_length = self.path_length.tolist()
         arrival = self.arrival_step.tolist()
         collisions = self.last_collisions.tolist()
-        # PettingZoo samplers read masks from infos too: one fresh copy, a row per agent.
-        masks = None if self.continuous else self.action_masks.copy()
+        # Flat observations have no room for the mask, so it goes in the infos (one fresh copy,
+        # a row per agent). Dict observations carry it already and the infos leave it out:
+        # one place per mode (TorchRL's PettingZooWrapper fails when both have it).
+        flat = self.scenario.observation.mode == "flat"
+        masks = self.action_masks.copy() if flat and not self.continuous else None
         mapping = self.agent_name_mapping
         out = {}
         for a in names:

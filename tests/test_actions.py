@@ -100,7 +100,7 @@ def test_continuous_action_scales_force_like_discrete():
 def test_unknown_or_missing_agents():
     env = pymunk_fair.parallel_env("nav3")
     env.reset(seed=0)
-    with pytest.raises(ValueError, match="'agent_9' is not a live agent"):
+    with pytest.raises(ValueError, match="'agent_9' is not an agent of this env"):
         env.step({**{a: 0 for a in env.agents}, "agent_9": 0})
     with pytest.raises(ValueError, match="no action for live agent 'agent_0'"):
         env.step({"agent_1": 0, "agent_2": 0})
@@ -112,3 +112,24 @@ def test_step_before_reset_is_an_error():
     env = pymunk_fair.parallel_env("nav3")
     with pytest.raises(RuntimeError, match="before reset"):
         env.step({})
+
+
+def test_actions_for_removed_agents_are_ignored():
+    env = pymunk_fair.parallel_env("nav3", episode__remove_finished=True, goals__threshold=0.6)
+    env.reset(seed=0)
+    removed = []
+    for _ in range(25):
+        if not env.agents:
+            break
+        names = list(env.agents)
+        env.step({a: 0 for a in env.possible_agents})  # also for removed agents
+        removed = [a for a in env.possible_agents if a not in env.agents]
+        if removed and env.agents:
+            break
+    assert removed and env.agents, "no agent was removed while others remained"
+    steps = env.step_count
+    env.step({**{a: 0 for a in env.agents}, removed[0]: 1})  # ignored, not an error
+    assert env.step_count == steps + 1
+    with pytest.raises(ValueError, match="'agent_7' is not an agent of this env"):
+        env.step({**{a: 0 for a in env.agents}, "agent_7": 0})
+    assert names  # the loop ran
