@@ -32,14 +32,14 @@ def _fail_scenario(scenario: object, exc: Exception) -> None:
     _fail(msg if msg.startswith(label) else f"{label}: {msg}")
 
 
-def _agent_counts(text: str) -> list[int]:
-    """``--agents 3,5,7`` as a list of positive ints, or exit 2 naming the option."""
+def _agent_counts(text: str, option: str = "--agents") -> list[int]:
+    """``--agents 3,5,7`` (or another count option) as positive ints, or exit 2 naming it."""
     try:
         counts = [int(x) for x in text.split(",") if x.strip()]
     except ValueError:
-        _fail(f"--agents {text}: expected comma-separated integers")
+        _fail(f"{option} {text}: expected comma-separated integers")
     if not counts or min(counts) < 1:
-        _fail(f"--agents {text}: expected positive agent counts")
+        _fail(f"{option} {text}: expected positive counts")
     return counts
 
 
@@ -96,11 +96,35 @@ def bench(
     repeats: Annotated[int, typer.Option(help="Repeats; the best is reported.")] = 3,
     seed: Annotated[int, typer.Option(help="Seed.")] = 0,
     json_out: Annotated[Optional[Path], typer.Option("--json", help="Write results as JSON.")] = None,  # noqa: UP045
+    vector: Annotated[bool, typer.Option(
+        "--vector", help="Many envs at once: the batched env vs the loop vs VMAS navigation.")] = False,
+    envs: Annotated[str, typer.Option(help="--vector: env counts, comma separated.")] = "1,8,32,128",
+    scenarios: Annotated[str, typer.Option(help="--vector: scenarios, comma separated.")] = "nav3,nav10",
+    env_steps: Annotated[int, typer.Option(help="--vector: env steps per measurement.")] = 4000,
 ) -> None:
     """Single-env steps/s with random actions (full observations, FA every step), and MPE2
-    simple_spread at the same agent counts in the same run when mpe2 is installed."""
-    from pymunk_fair.bench import env_speed_report
+    simple_spread at the same agent counts in the same run when mpe2 is installed. With
+    --vector: agent-steps/s of many envs stepped together, and VMAS navigation (CPU, same agent
+    count) in the same run when vmas is installed."""
+    from pymunk_fair.bench import env_speed_report, vector_speed_report
 
+    if vector:
+        names = [s.strip() for s in scenarios.split(",") if s.strip()]
+        from pymunk_fair.scenario import ScenarioError, load_scenario
+
+        for name in names:
+            try:
+                load_scenario(name)
+            except ScenarioError as exc:
+                _fail_scenario(name, exc)
+        if env_steps < 1 or repeats < 1:
+            _fail("--env-steps and --repeats must be at least 1")
+        results = vector_speed_report(names, _agent_counts(envs, "--envs"), env_steps=env_steps,
+                                      repeats=repeats, seed=seed, echo=typer.echo)
+        if json_out is not None:
+            json_out.write_text(json.dumps(results, indent=2))
+            typer.echo(f"wrote {json_out}")
+        return
     counts = _agent_counts(agents)
     results = env_speed_report(counts, steps=steps, repeats=repeats, seed=seed, echo=typer.echo)
     if json_out is not None:
@@ -242,12 +266,23 @@ def train(
         Optional[str], typer.Option(help="cpu or cuda (default: train.device).")  # noqa: UP045
     ] = None,
     resume: Annotated[bool, typer.Option(help="Continue from the newest checkpoint in --out.")] = False,
+    workers: Annotated[
+        Optional[int],  # noqa: UP045
+        typer.Option(help="Ray actors collecting rollouts; 0 in-process (default: train.workers)."),
+    ] = None,
+    ray_address: Annotated[
+        Optional[str],  # noqa: UP045
+        typer.Option(help="Ray cluster for --workers: auto or HOST:PORT (default: a local Ray)."),
+    ] = None,
     set_: SetOption = None,
     json_out: Annotated[
         Optional[Path], typer.Option("--json", help="Write the run summary as JSON.")  # noqa: UP045
     ] = None,
 ) -> None:
-    """Train the shared GNN policy with MAPPO (checkpoints, TensorBoard logs, progress bar)."""
+    """Train the shared GNN policy with MAPPO (checkpoints, TensorBoard logs, progress bar).
+
+    --workers N collects the rollouts on N Ray actors (docs/scaling.md).
+    """
     from pymunk_fair.scenario import ScenarioError, load_scenario
 
     from .checkpoint import CheckpointError
@@ -255,9 +290,15 @@ def train(
 
     if device is not None and device not in ("cpu", "cuda"):
         _fail(f"--device {device}: expected cpu or cuda")
+    if workers is not None and workers < 0:
+        _fail(f"--workers {workers}: expected 0 (in-process) or more Ray workers")
     try:
         sc = load_scenario(scenario, **_overrides(set_))
         extra = {}
+        if workers is not None:
+            extra["workers"] = workers
+        if ray_address is not None:
+            extra["ray_address"] = ray_address
         if steps is not None:
             extra["total_steps"] = steps
         if seed is not None:
@@ -267,6 +308,22 @@ def train(
         cfg = train_config(sc, **extra)
     except ScenarioError as exc:
         _fail_scenario(scenario, exc)
+    if cfg.workers:
+        from .ray_workers import RAY_MISSING, split_envs
+
+        try:
+            import ray  # noqa: F401
+        except ImportError:
+            _fail(RAY_MISSING)
+        try:
+            split_envs(cfg.num_envs, cfg.workers)
+        except ValueError as exc:
+            _fail(str(exc))
+        if cfg.env_workers:
+            _fail(f"--workers {cfg.workers}: Ray workers step their envs in-process; "
+                  "set train.env_workers=0")
+    elif ray_address is not None:
+        _fail("--ray-address: needs --workers N (Ray workers) as well")
     run_dir = out if out is not None else Path("runs") / sc.name
     if run_dir.exists() and not resume and any(run_dir.glob("ckpt-*.pt")):
         _fail(f"--out {run_dir}: holds checkpoints already; pass --resume or another --out")

@@ -46,6 +46,12 @@ class TrainConfig(BaseModel):
     env_workers: int = Field(
         0, ge=0, description="Subprocesses stepping the envs (0: in the training process)."
     )
+    workers: int = Field(
+        0, ge=0, description="Ray actors collecting rollouts, num_envs split evenly (0: in-process)."
+    )
+    ray_address: str | None = Field(
+        None, description="Ray cluster to join with workers > 0 (auto or HOST:PORT; null: local)."
+    )
     rollout_steps: int = Field(25, ge=1, description="Steps per env per update (reference 25).")
     learning_rate: float = Field(
         2e-3, gt=0, description="Adam learning rate (reference 7e-4; 2e-3 learned nav3 3x faster)."

@@ -5,6 +5,9 @@ a sample of the shared policy), computes GAE per agent, and runs ``epochs`` x ``
 PPO steps over the agents that were active. Agents that had already finished are masked out of
 every loss; an agent that finishes ends its own return (value 0 after it); an episode that hits
 the time limit is bootstrapped with the value of its last observation.
+
+The rollout itself is :func:`agents.rollout.collect_rollout`, run here on in-process envs or,
+with ``train.workers`` > 0, on Ray actors (:mod:`agents.ray_workers`); the update is the same.
 """
 
 from __future__ import annotations
@@ -22,12 +25,13 @@ import torch
 from torch import nn
 
 from pymunk_fair.scenario import Scenario
-from pymunk_fair.vector import OBS_KEYS, make_vector_env
+from pymunk_fair.vector import make_vector_env
 
 from .checkpoint import load_checkpoint, save_checkpoint
 from .config import TrainConfig
 from .evaluate import evaluate_policy
-from .policy import build_model, flat_agents_to_torch, obs_to_torch
+from .policy import build_model, obs_to_torch
+from .rollout import collect_rollout
 
 __all__ = ["RunningMeanStd", "TrainResult", "TrainingError", "compute_gae", "train"]
 
@@ -111,6 +115,15 @@ def compute_gae(
     return adv
 
 
+#: Train fields that say where rollouts are collected, not what is learned: a run may resume
+#: with other values (and from checkpoints written before these fields existed).
+PLACEMENT_FIELDS = ("workers", "ray_address")
+
+
+def _learning(train_dump: dict[str, Any]) -> dict[str, Any]:
+    return {k: v for k, v in train_dump.items() if k not in PLACEMENT_FIELDS}
+
+
 def _huber(x: torch.Tensor, delta: float) -> torch.Tensor:
     a = x.abs()
     return torch.where(a <= delta, 0.5 * x**2, delta * (a - 0.5 * delta))
@@ -133,6 +146,11 @@ def train(
     device = torch.device(cfg.device)
     if cfg.device == "cuda" and not torch.cuda.is_available():
         raise TrainingError("--device cuda: CUDA is not available on this machine")
+    if cfg.workers and cfg.env_workers:
+        raise TrainingError(
+            f"train.env_workers {cfg.env_workers} with train.workers {cfg.workers}: Ray workers "
+            "step their envs in-process; set train.env_workers=0"
+        )
     if cfg.torch_threads:
         torch.set_num_threads(cfg.torch_threads)
     torch.manual_seed(cfg.seed)
@@ -146,7 +164,7 @@ def train(
 
     if resume:
         ckpt = load_checkpoint(out_dir)
-        if ckpt["scenario"] != scenario_dump or ckpt["train"] != train_dump:
+        if ckpt["scenario"] != scenario_dump or _learning(ckpt["train"]) != _learning(train_dump):
             raise TrainingError(
                 f"{ckpt['path']}: --resume with a different scenario or train config; "
                 "resume with the same arguments or start a new --out"
@@ -161,19 +179,23 @@ def train(
 
     # Envs are seeded from the run seed and the update count, so a resumed run draws fresh,
     # reproducible episodes instead of replaying the first ones.
-    envs = make_vector_env(scenario, cfg.num_envs, seed=cfg.seed + 7919 * updates_done,
-                           workers=cfg.env_workers)
-    obs = envs.reset()
-    b, n, t_len = cfg.num_envs, envs.n_agents, cfg.rollout_steps
-    buf_obs = {k: np.zeros((t_len, *v.shape), dtype=v.dtype) for k, v in obs.items()}
-    buf_act = np.zeros((t_len, b, n), dtype=np.int64)
-    buf_logp = np.zeros((t_len, b, n), dtype=np.float32)
-    buf_val = np.zeros((t_len, b, n), dtype=np.float32)
-    buf_rew = np.zeros((t_len, b, n), dtype=np.float32)
-    buf_active = np.zeros((t_len, b, n), dtype=bool)
-    buf_fin = np.zeros((t_len, b, n), dtype=bool)
-    buf_end = np.zeros((t_len, b), dtype=bool)
-    buf_boot = np.zeros((t_len, b, n), dtype=np.float32)
+    env_seed = cfg.seed + 7919 * updates_done
+    b, t_len = cfg.num_envs, cfg.rollout_steps
+    collector = envs = obs = None
+    if cfg.workers:
+        # Rollouts on Ray actors (agents/ray_workers.py); the update stays here.
+        from .ray_workers import RayCollector
+
+        try:
+            collector = RayCollector(scenario, cfg, cfg.workers, env_seed, cfg.ray_address)
+        except (RuntimeError, ValueError) as exc:  # no Ray, bad worker count: our own line
+            raise TrainingError(str(exc).splitlines()[0]) from None
+        except Exception as exc:  # noqa: BLE001 - Ray's errors (no cluster at the address, ...)
+            first = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+            raise TrainingError(f"train.workers {cfg.workers}: Ray: {first}") from None
+    else:
+        envs = make_vector_env(scenario, cfg.num_envs, seed=env_seed, workers=cfg.env_workers)
+        obs = envs.reset()
 
     total_updates = math.ceil(cfg.total_steps / cfg.steps_per_update)
     start = time.perf_counter()
@@ -199,148 +221,135 @@ def train(
     def denormalise(v: np.ndarray) -> np.ndarray:
         return (v * value_norm.std + value_norm.mean) if cfg.value_norm else v
 
-    def values_of(o: dict[str, np.ndarray]) -> np.ndarray:
-        return denormalise(model.value(flat_agents_to_torch(o, device)).cpu().numpy())
+    try:
+        while updates_done < total_updates:
+            model.eval()
+            # ---------------------------------------------------------------- rollout
+            if collector is None:
+                buf, obs = collect_rollout(model, envs, obs, t_len, denormalise, device)
+            else:
+                buf = collector.collect(model, value_norm.state_dict() if cfg.value_norm else None,
+                                        t_len, updates_done)
+            recent.extend(buf.metrics)
+            buf_obs, buf_act, buf_logp, buf_val, buf_active = (
+                buf.obs, buf.act, buf.logp, buf.val, buf.active)
+            n = buf.shape[2]
+            env_steps += b * t_len
 
-    while updates_done < total_updates:
-        model.eval()
-        # ---------------------------------------------------------------- rollout
-        with torch.no_grad():
-            for t in range(t_len):
-                for k in OBS_KEYS:
-                    buf_obs[k][t] = obs[k]
-                logits, value = model(flat_agents_to_torch(obs, device))
-                dist = torch.distributions.Categorical(logits=logits)
-                action = dist.sample()
-                buf_act[t] = action.view(b, n).cpu().numpy()
-                buf_logp[t] = dist.log_prob(action).view(b, n).cpu().numpy()
-                buf_val[t] = denormalise(value.view(b, n).cpu().numpy())
-                res = envs.step(buf_act[t])
-                buf_rew[t] = res.reward
-                buf_active[t] = res.active
-                buf_fin[t] = res.finished
-                buf_end[t] = res.ended
-                buf_boot[t] = 0.0
-                if res.truncated.any():
-                    boot = values_of(res.final_obs)  # (ended, N)
-                    ended_idx = np.flatnonzero(res.ended)
-                    trunc_rows = res.truncated[ended_idx]
-                    buf_boot[t, ended_idx[trunc_rows]] = boot.reshape(len(ended_idx), n)[trunc_rows]
-                recent.extend(res.episode_metrics)
-                obs = res.obs
-            last_value = values_of(obs)
-        env_steps += b * t_len
+            # ---------------------------------------------------------------- GAE
+            adv = compute_gae(buf.rew, buf_val, buf.last_value, buf_active, buf.fin, buf.end,
+                              buf.boot, cfg.gamma, cfg.gae_lambda)
+            returns = adv + buf_val
 
-        # ---------------------------------------------------------------- GAE
-        adv = compute_gae(buf_rew, buf_val, last_value.reshape(b, n), buf_active, buf_fin,
-                          buf_end, buf_boot, cfg.gamma, cfg.gae_lambda)
-        returns = adv + buf_val
+            # ---------------------------------------------------------------- PPO update
+            valid = np.flatnonzero(buf_active.reshape(-1))
+            if cfg.value_norm:
+                value_norm.update(returns.reshape(-1)[valid])
+            flat_obs = {k: torch.from_numpy(v.reshape(t_len * b * n, *v.shape[3:])[valid])
+                        for k, v in buf_obs.items()}
+            flat_obs = obs_to_torch(flat_obs, device)
+            act_t = torch.from_numpy(buf_act.reshape(-1)[valid]).to(device)
+            logp_t = torch.from_numpy(buf_logp.reshape(-1)[valid]).to(device)
+            adv_np = adv.reshape(-1)[valid]
+            adv_np = (adv_np - adv_np.mean()) / (adv_np.std() + 1e-8)
+            adv_t = torch.from_numpy(adv_np.astype(np.float32)).to(device)
+            ret = returns.reshape(-1)[valid]
+            old_v = buf_val.reshape(-1)[valid]
+            if cfg.value_norm:
+                ret = (ret - value_norm.mean) / value_norm.std
+                old_v = (old_v - value_norm.mean) / value_norm.std
+            ret_t = torch.from_numpy(ret.astype(np.float32)).to(device)
+            old_v_t = torch.from_numpy(old_v.astype(np.float32)).to(device)
 
-        # ---------------------------------------------------------------- PPO update
-        valid = np.flatnonzero(buf_active.reshape(-1))
-        if cfg.value_norm:
-            value_norm.update(returns.reshape(-1)[valid])
-        flat_obs = {k: torch.from_numpy(v.reshape(t_len * b * n, *v.shape[3:])[valid])
-                    for k, v in buf_obs.items()}
-        flat_obs = obs_to_torch(flat_obs, device)
-        act_t = torch.from_numpy(buf_act.reshape(-1)[valid]).to(device)
-        logp_t = torch.from_numpy(buf_logp.reshape(-1)[valid]).to(device)
-        adv_np = adv.reshape(-1)[valid]
-        adv_np = (adv_np - adv_np.mean()) / (adv_np.std() + 1e-8)
-        adv_t = torch.from_numpy(adv_np.astype(np.float32)).to(device)
-        ret = returns.reshape(-1)[valid]
-        old_v = buf_val.reshape(-1)[valid]
-        if cfg.value_norm:
-            ret = (ret - value_norm.mean) / value_norm.std
-            old_v = (old_v - value_norm.mean) / value_norm.std
-        ret_t = torch.from_numpy(ret.astype(np.float32)).to(device)
-        old_v_t = torch.from_numpy(old_v.astype(np.float32)).to(device)
+            model.train()
+            stats = {"policy_loss": 0.0, "value_loss": 0.0, "entropy": 0.0, "approx_kl": 0.0,
+                     "clip_fraction": 0.0}
+            n_steps = 0
+            gen = torch.Generator().manual_seed(cfg.seed * 1_000_003 + updates_done)
+            for _ in range(cfg.epochs):
+                perm = torch.randperm(len(valid), generator=gen)
+                for mb in perm.chunk(cfg.minibatches):
+                    mb = mb.to(device)
+                    sub = {k: v[mb] for k, v in flat_obs.items()}
+                    logits, value = model(sub)
+                    dist = torch.distributions.Categorical(logits=logits)
+                    new_logp = dist.log_prob(act_t[mb])
+                    ratio = (new_logp - logp_t[mb]).exp()
+                    a = adv_t[mb]
+                    pg = -torch.min(ratio * a, ratio.clamp(1 - cfg.clip, 1 + cfg.clip) * a).mean()
+                    err = value - ret_t[mb]
+                    v_loss = _huber(err, cfg.huber_delta)
+                    if cfg.value_clip is not None:
+                        clipped = old_v_t[mb] + (value - old_v_t[mb]).clamp(-cfg.value_clip,
+                                                                              cfg.value_clip)
+                        v_loss = torch.max(v_loss, _huber(clipped - ret_t[mb], cfg.huber_delta))
+                    v_loss = v_loss.mean()
+                    entropy = dist.entropy().mean()
+                    loss = pg + cfg.value_coef * v_loss - cfg.entropy_coef * entropy
+                    if not torch.isfinite(loss):
+                        raise TrainingError(
+                            f"non-finite loss at update {updates_done + 1} (policy {pg.item()}, "
+                            f"value {v_loss.item()}); last good checkpoint: {checkpoint_path}"
+                        )
+                    optimizer.zero_grad(set_to_none=True)
+                    loss.backward()
+                    nn.utils.clip_grad_norm_(model.parameters(), cfg.max_grad_norm)
+                    optimizer.step()
+                    with torch.no_grad():
+                        log_ratio = new_logp - logp_t[mb]
+                        stats["approx_kl"] += float(((ratio - 1) - log_ratio).mean())
+                        stats["clip_fraction"] += float(((ratio - 1).abs() > cfg.clip).float().mean())
+                    stats["policy_loss"] += float(pg.detach())
+                    stats["value_loss"] += float(v_loss.detach())
+                    stats["entropy"] += float(entropy.detach())
+                    n_steps += 1
+            stats = {k: v / max(n_steps, 1) for k, v in stats.items()}
+            var_ret = float(np.var(returns.reshape(-1)[valid]))
+            stats["explained_variance"] = (
+                float(1 - np.var(returns.reshape(-1)[valid] - buf_val.reshape(-1)[valid]) / var_ret)
+                if var_ret > 0 else 0.0
+            )
+            updates_done += 1
+            elapsed = time.perf_counter() - start
+            stats["env_steps_per_s"] = (env_steps - steps_at_start) / max(elapsed, 1e-9)
+            if recent:
+                for key in ("success_rate", "fairness", "time_fraction", "total_distance"):
+                    stats[f"episode/{key}"] = float(np.mean([m[key] for m in recent]))
+                recent = []
 
-        model.train()
-        stats = {"policy_loss": 0.0, "value_loss": 0.0, "entropy": 0.0, "approx_kl": 0.0,
-                 "clip_fraction": 0.0}
-        n_steps = 0
-        gen = torch.Generator().manual_seed(cfg.seed * 1_000_003 + updates_done)
-        for _ in range(cfg.epochs):
-            perm = torch.randperm(len(valid), generator=gen)
-            for mb in perm.chunk(cfg.minibatches):
-                mb = mb.to(device)
-                sub = {k: v[mb] for k, v in flat_obs.items()}
-                logits, value = model(sub)
-                dist = torch.distributions.Categorical(logits=logits)
-                new_logp = dist.log_prob(act_t[mb])
-                ratio = (new_logp - logp_t[mb]).exp()
-                a = adv_t[mb]
-                pg = -torch.min(ratio * a, ratio.clamp(1 - cfg.clip, 1 + cfg.clip) * a).mean()
-                err = value - ret_t[mb]
-                v_loss = _huber(err, cfg.huber_delta)
-                if cfg.value_clip is not None:
-                    clipped = old_v_t[mb] + (value - old_v_t[mb]).clamp(-cfg.value_clip,
-                                                                          cfg.value_clip)
-                    v_loss = torch.max(v_loss, _huber(clipped - ret_t[mb], cfg.huber_delta))
-                v_loss = v_loss.mean()
-                entropy = dist.entropy().mean()
-                loss = pg + cfg.value_coef * v_loss - cfg.entropy_coef * entropy
-                if not torch.isfinite(loss):
-                    raise TrainingError(
-                        f"non-finite loss at update {updates_done + 1} (policy {pg.item()}, "
-                        f"value {v_loss.item()}); last good checkpoint: {checkpoint_path}"
-                    )
-                optimizer.zero_grad(set_to_none=True)
-                loss.backward()
-                nn.utils.clip_grad_norm_(model.parameters(), cfg.max_grad_norm)
-                optimizer.step()
-                with torch.no_grad():
-                    log_ratio = new_logp - logp_t[mb]
-                    stats["approx_kl"] += float(((ratio - 1) - log_ratio).mean())
-                    stats["clip_fraction"] += float(((ratio - 1).abs() > cfg.clip).float().mean())
-                stats["policy_loss"] += float(pg.detach())
-                stats["value_loss"] += float(v_loss.detach())
-                stats["entropy"] += float(entropy.detach())
-                n_steps += 1
-        stats = {k: v / max(n_steps, 1) for k, v in stats.items()}
-        var_ret = float(np.var(returns.reshape(-1)[valid]))
-        stats["explained_variance"] = (
-            float(1 - np.var(returns.reshape(-1)[valid] - buf_val.reshape(-1)[valid]) / var_ret)
-            if var_ret > 0 else 0.0
-        )
-        updates_done += 1
-        elapsed = time.perf_counter() - start
-        stats["env_steps_per_s"] = (env_steps - steps_at_start) / max(elapsed, 1e-9)
-        if recent:
-            for key in ("success_rate", "fairness", "time_fraction", "total_distance"):
-                stats[f"episode/{key}"] = float(np.mean([m[key] for m in recent]))
-            recent = []
+            # ---------------------------------------------------------------- eval, log, save
+            if cfg.eval_every and (updates_done % cfg.eval_every == 0 or updates_done == total_updates):
+                ev = evaluate_policy(model, scenario, episodes=cfg.eval_episodes, seed=10_000 + cfg.seed,
+                                     device=device)
+                last_eval = {"updates": updates_done, "env_steps": env_steps,
+                             "wall_time_s": elapsed, **ev["summary"]}
+                history.append(last_eval)
+                for key, value in ev["summary"].items():
+                    stats[f"eval/{key}"] = value
+            if logger is not None:
+                for key, value in stats.items():
+                    logger.add_scalar(key if "/" in key else f"train/{key}", value, env_steps)
+            done_now = updates_done == total_updates
+            reached = (
+                cfg.target_success is not None and last_eval is not None
+                and last_eval.get("updates") == updates_done
+                and last_eval["success_mean"] >= cfg.target_success
+            )
+            if updates_done % cfg.checkpoint_every == 0 or done_now or reached:
+                checkpoint_path = save(updates_done)
+            if progress is not None:
+                progress({"updates": updates_done, "total_updates": total_updates,
+                          "env_steps": env_steps, "total_steps": total_updates * cfg.steps_per_update,
+                          **stats, "last_eval": last_eval})
+            if reached:
+                break
 
-        # ---------------------------------------------------------------- eval, log, save
-        if cfg.eval_every and (updates_done % cfg.eval_every == 0 or updates_done == total_updates):
-            ev = evaluate_policy(model, scenario, episodes=cfg.eval_episodes, seed=10_000 + cfg.seed,
-                                 device=device)
-            last_eval = {"updates": updates_done, "env_steps": env_steps,
-                         "wall_time_s": elapsed, **ev["summary"]}
-            history.append(last_eval)
-            for key, value in ev["summary"].items():
-                stats[f"eval/{key}"] = value
-        if logger is not None:
-            for key, value in stats.items():
-                logger.add_scalar(key if "/" in key else f"train/{key}", value, env_steps)
-        done_now = updates_done == total_updates
-        reached = (
-            cfg.target_success is not None and last_eval is not None
-            and last_eval.get("updates") == updates_done
-            and last_eval["success_mean"] >= cfg.target_success
-        )
-        if updates_done % cfg.checkpoint_every == 0 or done_now or reached:
-            checkpoint_path = save(updates_done)
-        if progress is not None:
-            progress({"updates": updates_done, "total_updates": total_updates,
-                      "env_steps": env_steps, "total_steps": total_updates * cfg.steps_per_update,
-                      **stats, "last_eval": last_eval})
-        if reached:
-            break
-
-    wall = time.perf_counter() - start
-    envs.close()
+        wall = time.perf_counter() - start
+    finally:
+        if collector is not None:
+            collector.close()
+        else:
+            envs.close()
     result = TrainResult(
         env_steps=env_steps, updates=updates_done, wall_time_s=wall,
         env_steps_per_s=(env_steps - steps_at_start) / max(wall, 1e-9),

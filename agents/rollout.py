@@ -1,0 +1,131 @@
+"""Rollout collection: ``t_len`` steps of a vector env under the current policy.
+
+Shared by the trainer's in-process collection and by the Ray rollout workers
+(``agents/ray_workers.py``), so both fill the same buffer the same way.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import torch
+
+from pymunk_fair.vector import OBS_KEYS
+
+from .policy import flat_agents_to_torch
+
+__all__ = ["RolloutBuffer", "collect_rollout", "concat_buffers"]
+
+
+@dataclass
+class RolloutBuffer:
+    """One rollout of ``T`` steps from ``B`` envs with ``N`` agents each (numpy arrays).
+
+    obs: observation arrays ``(T, B, N, ...)`` (the observation each action was taken on);
+    act (int64), logp, val (denormalised value), rew (float32): ``(T, B, N)``; active, fin:
+    ``(T, B, N)`` bool (the agent acted / finished at that step); end: ``(T, B)`` bool (the
+    episode ended at that step); boot: ``(T, B, N)`` float32, the value of the last observation
+    of an episode cut by the time limit (0 elsewhere); last_value: ``(B, N)`` value of the
+    observation after the last step; metrics: ``episode_metrics`` of the episodes that ended.
+    """
+
+    obs: dict[str, np.ndarray]
+    act: np.ndarray
+    logp: np.ndarray
+    val: np.ndarray
+    rew: np.ndarray
+    active: np.ndarray
+    fin: np.ndarray
+    end: np.ndarray
+    boot: np.ndarray
+    last_value: np.ndarray
+    metrics: list[dict[str, float]] = field(default_factory=list)
+
+    @property
+    def shape(self) -> tuple[int, int, int]:
+        """``(T, B, N)``."""
+        return self.act.shape
+
+
+def collect_rollout(
+    model: Any,
+    envs: Any,
+    obs: dict[str, np.ndarray],
+    t_len: int,
+    denormalise: Callable[[np.ndarray], np.ndarray],
+    device: torch.device | str = "cpu",
+    generator: torch.Generator | None = None,
+) -> tuple[RolloutBuffer, dict[str, np.ndarray]]:
+    """Step ``envs`` (``make_vector_env``'s interface) ``t_len`` times from ``obs``.
+
+    Actions are sampled from ``model``'s policy: from torch's global RNG when ``generator`` is
+    None (what the in-process trainer does), else from ``generator``. ``denormalise`` maps the
+    critic's output to value units (the trainer's value normaliser). Returns the buffer and
+    the observations after the last step (where the next rollout continues).
+    """
+    first = next(iter(obs.values()))
+    b, n = first.shape[:2]
+    buf_obs = {k: np.zeros((t_len, *v.shape), dtype=v.dtype) for k, v in obs.items()}
+    buf_act = np.zeros((t_len, b, n), dtype=np.int64)
+    buf_logp = np.zeros((t_len, b, n), dtype=np.float32)
+    buf_val = np.zeros((t_len, b, n), dtype=np.float32)
+    buf_rew = np.zeros((t_len, b, n), dtype=np.float32)
+    buf_active = np.zeros((t_len, b, n), dtype=bool)
+    buf_fin = np.zeros((t_len, b, n), dtype=bool)
+    buf_end = np.zeros((t_len, b), dtype=bool)
+    buf_boot = np.zeros((t_len, b, n), dtype=np.float32)
+    metrics: list[dict[str, float]] = []
+
+    def values_of(o: dict[str, np.ndarray]) -> np.ndarray:
+        return denormalise(model.value(flat_agents_to_torch(o, device)).cpu().numpy())
+
+    with torch.no_grad():
+        for t in range(t_len):
+            for k in OBS_KEYS:
+                buf_obs[k][t] = obs[k]
+            logits, value = model(flat_agents_to_torch(obs, device))
+            dist = torch.distributions.Categorical(logits=logits)
+            if generator is None:
+                action = dist.sample()
+            else:  # what Categorical.sample does, from a generator of its own
+                action = torch.multinomial(dist.probs, 1, True, generator=generator)[:, 0]
+            buf_act[t] = action.view(b, n).cpu().numpy()
+            buf_logp[t] = dist.log_prob(action).view(b, n).cpu().numpy()
+            buf_val[t] = denormalise(value.view(b, n).cpu().numpy())
+            res = envs.step(buf_act[t])
+            buf_rew[t] = res.reward
+            buf_active[t] = res.active
+            buf_fin[t] = res.finished
+            buf_end[t] = res.ended
+            if res.truncated.any():
+                boot = values_of(res.final_obs)  # (ended * N,)
+                ended_idx = np.flatnonzero(res.ended)
+                trunc_rows = res.truncated[ended_idx]
+                buf_boot[t, ended_idx[trunc_rows]] = boot.reshape(len(ended_idx), n)[trunc_rows]
+            metrics.extend(res.episode_metrics)
+            obs = res.obs
+        last_value = values_of(obs).reshape(b, n)
+    buffer = RolloutBuffer(
+        obs=buf_obs, act=buf_act, logp=buf_logp, val=buf_val, rew=buf_rew, active=buf_active,
+        fin=buf_fin, end=buf_end, boot=buf_boot, last_value=last_value, metrics=metrics,
+    )
+    return buffer, obs
+
+
+def concat_buffers(parts: list[RolloutBuffer]) -> RolloutBuffer:
+    """Buffers of disjoint env slices joined along the env axis, in the order given."""
+    if len(parts) == 1:
+        return parts[0]
+
+    def cat(name: str, axis: int) -> np.ndarray:
+        return np.concatenate([getattr(p, name) for p in parts], axis=axis)
+
+    return RolloutBuffer(
+        obs={k: np.concatenate([p.obs[k] for p in parts], axis=1) for k in parts[0].obs},
+        act=cat("act", 1), logp=cat("logp", 1), val=cat("val", 1), rew=cat("rew", 1),
+        active=cat("active", 1), fin=cat("fin", 1), end=cat("end", 1), boot=cat("boot", 1),
+        last_value=cat("last_value", 0), metrics=[m for p in parts for m in p.metrics],
+    )
