@@ -33,7 +33,7 @@ from .assignment import fair_assignment, optimal_assignment
 from .env import _MASKS, N_ACTIONS, FairNavEnv
 from .observation import NODE_DIM
 from .scenario import Scenario, load_scenario
-from .vector import VectorStep, _check_actions
+from .vector import VectorStep, _check_actions, env_observation
 
 __all__ = ["BatchedVectorEnv", "batch_supported", "fair_assignment_batch"]
 
@@ -243,22 +243,13 @@ class BatchedVectorEnv:
         env.collisions_total = int(self.collisions_total[k])
         return env
 
-    def _env_obs(self, k: int) -> dict[str, np.ndarray]:
-        env = self.envs[k]
-        ob = env.obs_batch
-        return {
-            "ego": ob.ego, "nodes": ob.nodes, "node_mask": ob.node_mask,
-            "edge_index": ob.edge_index, "edge_attr": ob.edge_attr, "edge_mask": ob.edge_mask,
-            "action_mask": env.action_masks,
-        }
-
     # ------------------------------------------------------------------------------ API
     def reset(self) -> dict[str, np.ndarray]:
         """Reset every env (env k with seed ``seed + 1000 k``); stacked observations."""
         for k, env in enumerate(self.envs):
             env.reset(seed=self.seed + 1000 * k)
             self._adopt(k)
-        parts = [self._env_obs(k) for k in range(self.num_envs)]
+        parts = [env_observation(self.envs[k]) for k in range(self.num_envs)]
         self.obs = {key: np.stack([p[key] for p in parts]) for key in parts[0]}
         return self.obs
 
@@ -353,7 +344,7 @@ class BatchedVectorEnv:
                 metrics.append(self._sync_env(k).episode_metrics())
                 self.envs[k].reset()
                 self._adopt(k)
-                for key, v in self._env_obs(k).items():
+                for key, v in env_observation(self.envs[k]).items():
                     obs[key][k] = v
         self.obs = obs
         return VectorStep(

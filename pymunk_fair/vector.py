@@ -26,6 +26,15 @@ __all__ = ["OBS_KEYS", "SubprocVectorEnv", "VectorEnv", "VectorStep", "make_vect
 OBS_KEYS = ("ego", "nodes", "node_mask", "edge_index", "edge_attr", "edge_mask", "action_mask")
 
 
+def env_observation(env: FairNavEnv) -> dict[str, np.ndarray]:
+    """One env's current observations of all N agents, keyed by :data:`OBS_KEYS`."""
+    b = env.obs_batch
+    return {
+        "ego": b.ego, "nodes": b.nodes, "node_mask": b.node_mask, "edge_index": b.edge_index,
+        "edge_attr": b.edge_attr, "edge_mask": b.edge_mask, "action_mask": env.action_masks,
+    }
+
+
 def _check_actions(actions: np.ndarray, num_envs: int, n_agents: int) -> np.ndarray:
     actions = np.asarray(actions)
     if actions.shape != (num_envs, n_agents):
@@ -87,17 +96,8 @@ class VectorEnv:
         return self.envs[0].sizes
 
     def _stack(self, envs: list[FairNavEnv]) -> dict[str, np.ndarray]:
-        batches = [e.obs_batch for e in envs]
-        out = {
-            "ego": np.stack([b.ego for b in batches]),
-            "nodes": np.stack([b.nodes for b in batches]),
-            "node_mask": np.stack([b.node_mask for b in batches]),
-            "edge_index": np.stack([b.edge_index for b in batches]),
-            "edge_attr": np.stack([b.edge_attr for b in batches]),
-            "edge_mask": np.stack([b.edge_mask for b in batches]),
-            "action_mask": np.stack([e.action_masks for e in envs]),
-        }
-        return out
+        parts = [env_observation(e) for e in envs]
+        return {key: np.stack([p[key] for p in parts]) for key in OBS_KEYS}
 
     def reset(self) -> dict[str, np.ndarray]:
         """Reset every env (env k with seed ``seed + 1000 k``); stacked observations."""
