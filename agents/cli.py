@@ -34,13 +34,12 @@ def _fail_scenario(scenario: object, exc: Exception) -> None:
 
 def _agent_counts(text: str, option: str = "--agents") -> list[int]:
     """``--agents 3,5,7`` (or another count option) as positive ints, or exit 2 naming it."""
+    from pymunk_fair.bench import parse_counts
+
     try:
-        counts = [int(x) for x in text.split(",") if x.strip()]
-    except ValueError:
-        _fail(f"{option} {text}: expected comma-separated integers")
-    if not counts or min(counts) < 1:
-        _fail(f"{option} {text}: expected positive counts")
-    return counts
+        return parse_counts(text, option)
+    except ValueError as exc:
+        _fail(str(exc))
 
 
 def _overrides(sets: list[str] | None) -> dict:
@@ -121,12 +120,9 @@ def bench(
             _fail("--env-steps and --repeats must be at least 1")
         results = vector_speed_report(names, _agent_counts(envs, "--envs"), env_steps=env_steps,
                                       repeats=repeats, seed=seed, echo=typer.echo)
-        if json_out is not None:
-            json_out.write_text(json.dumps(results, indent=2))
-            typer.echo(f"wrote {json_out}")
-        return
-    counts = _agent_counts(agents)
-    results = env_speed_report(counts, steps=steps, repeats=repeats, seed=seed, echo=typer.echo)
+    else:
+        results = env_speed_report(_agent_counts(agents), steps=steps, repeats=repeats,
+                                   seed=seed, echo=typer.echo)
     if json_out is not None:
         json_out.write_text(json.dumps(results, indent=2))
         typer.echo(f"wrote {json_out}")

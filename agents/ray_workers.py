@@ -16,7 +16,6 @@ from torch's global RNG).
 
 from __future__ import annotations
 
-import math
 import pickle
 import socket
 from typing import Any
@@ -30,6 +29,7 @@ from pymunk_fair.vector import make_vector_env
 from .config import TrainConfig
 from .policy import build_model
 from .rollout import RolloutBuffer, collect_rollout, concat_buffers
+from .train import RunningMeanStd
 
 try:
     import ray
@@ -79,9 +79,9 @@ def _denormaliser(value_norm: dict[str, float] | None):
     """The trainer's ``denormalise`` from a ``RunningMeanStd.state_dict()`` (None: identity)."""
     if value_norm is None:
         return lambda v: v
-    std = math.sqrt(max(value_norm["var"], 1e-8))  # RunningMeanStd.std
-    mean = value_norm["mean"]
-    return lambda v: v * std + mean
+    norm = RunningMeanStd()
+    norm.load_state_dict(value_norm)
+    return lambda v: v * norm.std + norm.mean
 
 
 class RolloutWorker:

@@ -17,17 +17,14 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from pymunk_fair.bench import vector_speed_report
+from pymunk_fair.bench import parse_counts, vector_speed_report
 
 
 def _counts(text: str) -> list[int]:
     try:
-        counts = [int(part) for part in text.split(",") if part.strip()]
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"--envs {text!r}: expected e.g. 1,8,32") from None
-    if not counts or min(counts) < 1:
-        raise argparse.ArgumentTypeError(f"--envs {text!r}: expected positive counts")
-    return counts
+        return parse_counts(text, "--envs")
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
 
 
 def main(argv: Sequence[str] | None = None) -> int:

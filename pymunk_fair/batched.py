@@ -30,10 +30,11 @@ from typing import Any
 import numpy as np
 
 from .assignment import fair_assignment, optimal_assignment
-from .env import _MASKS, N_ACTIONS, FairNavEnv
+from .env import _MASKS, N_ACTIONS, FairNavEnv, claim_free_goals
+from .fairness import fairness_indices, fairness_reward
 from .observation import NODE_DIM
 from .scenario import Scenario, load_scenario
-from .vector import VectorStep, _check_actions, env_observation
+from .vector import VectorStep, _check_actions, env_observation, stack_observations
 
 __all__ = ["BatchedVectorEnv", "batch_supported", "fair_assignment_batch"]
 
@@ -138,7 +139,6 @@ class BatchedVectorEnv:
         first = self.envs[0]
         self.sizes = first.sizes
         builder = first._obs_builder
-        self._builder = builder
         self.n_targets = g = first.n_targets
         self.k = builder.k
         self.radius = builder.radius
@@ -167,7 +167,7 @@ class BatchedVectorEnv:
         self.vel = np.zeros((b, n, 2))
         # Scene: one point per distance column (agents, goal nodes, obstacles, [segment
         # placeholders], formation targets), and the segments' constants.
-        scene = first._obs_builder.reset(
+        scene = builder.reset(
             targets=np.zeros((g, 2)),
             goal_nodes=np.zeros((self.sizes.n_goal_nodes, 2)),
             goal_nodes_are_targets=self.goal_nodes_are_targets,
@@ -199,7 +199,6 @@ class BatchedVectorEnv:
         self._off_diag = np.broadcast_to(~np.eye(n, e, dtype=bool), (b, n, e))
         self._receiver_row = builder._receiver_row
         self._grids: dict[int, tuple[np.ndarray, np.ndarray]] = {}
-        self.obs: dict[str, np.ndarray] = {}
 
     # ------------------------------------------------------------------------------ state
     def _adopt(self, k: int) -> None:
@@ -227,9 +226,6 @@ class BatchedVectorEnv:
         self.table[k] = builder._table
         self.targets[k] = builder.targets
         self.targets_eta[k] = builder._targets_eta
-        self.dist[k] = scene.dist
-        if self.n_walls:
-            self.segment_points[k] = scene.segment_points
 
     def _sync_env(self, k: int) -> FairNavEnv:
         """Write the stacked episode state of env ``k`` back into it (for its metrics)."""
@@ -249,9 +245,7 @@ class BatchedVectorEnv:
         for k, env in enumerate(self.envs):
             env.reset(seed=self.seed + 1000 * k)
             self._adopt(k)
-        parts = [env_observation(self.envs[k]) for k in range(self.num_envs)]
-        self.obs = {key: np.stack([p[key] for p in parts]) for key in parts[0]}
-        return self.obs
+        return stack_observations(self.envs)
 
     def step(self, actions: np.ndarray):
         """Step every env with ``actions`` (B, N) ints; ended envs are reset automatically."""
@@ -305,16 +299,13 @@ class BatchedVectorEnv:
 
         # Rewards (paper eq. 4), as FairNavEnv.step computes them.
         dist_term = -rw.distance_scale * goal_dist
-        d = self.path_length
-        mean = _sum(d, axis=1) / n
-        dev = d - mean[:, None]
-        dev *= dev
-        fairness = mean / (np.sqrt(_sum(dev, axis=1) / n) + rw.fairness_epsilon)
         r_fair = 0.0
         if rw.fairness_reward:
-            r_fair = np.array(
-                [rw.fairness_lambda * np.tanh(f - rw.fairness_shift) for f in fairness.tolist()]
-            )[:, None]
+            fairness = fairness_indices(self.path_length, rw.fairness_epsilon)
+            r_fair = np.array([
+                fairness_reward(f, rw.fairness_lambda, rw.fairness_shift)
+                for f in fairness.tolist()
+            ])[:, None]
         kappa = self._last_collisions
         if rw.collision_mode != "count":
             kappa = (kappa > 0).astype(np.float64)
@@ -346,7 +337,6 @@ class BatchedVectorEnv:
                 self._adopt(k)
                 for key, v in env_observation(self.envs[k]).items():
                     obs[key][k] = v
-        self.obs = obs
         return VectorStep(
             obs=obs,
             reward=reward.astype(np.float32),
@@ -501,30 +491,15 @@ class BatchedVectorEnv:
         return out
 
     def _finish_any_free(self, target_dist: np.ndarray, active: np.ndarray) -> np.ndarray:
-        """``finish_on: any_free_goal`` (closest pairs first, one agent per target), per env."""
+        """``finish_on: any_free_goal``, per env (:func:`~pymunk_fair.env.claim_free_goals`)."""
         thr = self.scenario.goals.threshold
         newly = np.zeros_like(active)
         for k in range(self.num_envs):
-            act = np.flatnonzero(active[k])
             held = self.held[k]
             free_mask = np.ones(self.n_targets, dtype=bool)
             free_mask[held[held >= 0]] = False
-            free = np.flatnonzero(free_mask)
-            if act.size == 0 or free.size == 0:
-                continue
-            d = target_dist[k][np.ix_(act, free)]
-            cand_a, cand_g = np.nonzero(d < thr)
-            if cand_a.size == 0:
-                continue
-            order = np.lexsort((cand_g, cand_a, d[cand_a, cand_g]))
-            taken: set[int] = set()
-            for j in order.tolist():
-                i, goal = act[cand_a[j]], free[cand_g[j]]
-                if newly[k, i] or goal in taken:
-                    continue
-                newly[k, i] = True
-                held[i] = goal
-                taken.add(int(goal))
+            claim_free_goals(target_dist[k], np.flatnonzero(active[k]), np.flatnonzero(free_mask),
+                             thr, newly[k], held)
         return newly
 
     def _observe(self) -> dict[str, np.ndarray]:

@@ -22,9 +22,21 @@ import numpy as np
 from .scenario import bundled_scenarios
 
 __all__ = [
-    "env_speed", "env_speed_report", "mpe2_speed", "vector_speed", "vector_speed_report",
-    "vmas_speed",
+    "env_speed", "env_speed_report", "mpe2_speed", "parse_counts", "vector_speed",
+    "vector_speed_report", "vmas_speed",
 ]
+
+
+def parse_counts(text: str, option: str) -> list[int]:
+    """``"3,10"`` (the value of a count option such as ``--agents``) as positive ints; a
+    ValueError naming ``option`` otherwise."""
+    try:
+        counts = [int(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        raise ValueError(f"{option} {text}: expected comma-separated integers") from None
+    if not counts or min(counts) < 1:
+        raise ValueError(f"{option} {text}: expected positive counts")
+    return counts
 
 
 def _time_loop(make_env: Callable[[], Any], steps: int, seed: int) -> float:

@@ -68,6 +68,35 @@ INFO_KEYS = (
 )
 
 
+def claim_free_goals(
+    target_dist: np.ndarray,
+    active: np.ndarray,
+    free: np.ndarray,
+    threshold: float,
+    newly: np.ndarray,
+    held: np.ndarray,
+) -> None:
+    """``finish_on: any_free_goal``: active agents within ``threshold`` of a free target take
+    it, closest agent-target pairs first (ties by agent, then target), one agent per target.
+
+    ``target_dist`` (N, G); ``active``, ``free``: agent and target indices. Writes the
+    finishers into ``newly`` (N,) bool and their targets into ``held`` (N,).
+    """
+    if active.size == 0 or free.size == 0:
+        return
+    d = target_dist[np.ix_(active, free)]
+    cand_a, cand_g = np.nonzero(d < threshold)
+    order = np.lexsort((cand_g, cand_a, d[cand_a, cand_g]))
+    taken: set[int] = set()
+    for k in order:
+        i, j = active[cand_a[k]], free[cand_g[k]]
+        if newly[i] or j in taken:
+            continue
+        newly[i] = True
+        held[i] = j
+        taken.add(int(j))
+
+
 class FairNavEnv(ParallelEnv):
     """Fair multi-agent navigation / formation on a pymunk world (PettingZoo ParallelEnv).
 
@@ -408,17 +437,7 @@ class FairNavEnv(ParallelEnv):
         free = self._all_targets if free is None else free
         if free.size == 0:
             return newly
-        d = self._target_dist[np.ix_(active, free)]
-        cand_a, cand_g = np.nonzero(d < thr)
-        order = np.lexsort((cand_g, cand_a, d[cand_a, cand_g]))
-        taken: set[int] = set()
-        for k in order:
-            i, j = active[cand_a[k]], free[cand_g[k]]
-            if newly[i] or j in taken:
-                continue
-            newly[i] = True
-            self.held[i] = j
-            taken.add(int(j))
+        claim_free_goals(self._target_dist, active, free, thr, newly, self.held)
         return newly
 
     def step(self, actions: Mapping[str, Any]):

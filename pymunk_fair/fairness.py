@@ -9,7 +9,7 @@ import math
 
 import numpy as np
 
-__all__ = ["fairness_index", "fairness_reward", "gini", "jain_index"]
+__all__ = ["fairness_index", "fairness_indices", "fairness_reward", "gini", "jain_index"]
 
 _sum = np.add.reduce  # what ndarray.sum/mean/std reduce with (same pairwise summation)
 
@@ -29,6 +29,23 @@ def fairness_index(path_lengths: np.ndarray, epsilon: float = 1e-4) -> float:
     dev = d - mean
     dev *= dev
     return float(mean / (math.sqrt(_sum(dev, axis=None) / n) + epsilon))
+
+
+def fairness_indices(path_lengths: np.ndarray, epsilon: float = 1e-4) -> np.ndarray:
+    """:func:`fairness_index` of every row of ``path_lengths`` (B, N), shape (B,).
+
+    The same operations row by row (numpy's summation along the contiguous last axis, then
+    the same divisions and square root), so each entry equals :func:`fairness_index` of its
+    row bit for bit; a batched env relies on that.
+    """
+    d = np.asarray(path_lengths, dtype=np.float64)
+    n = d.shape[1]
+    if n == 0:
+        return np.zeros(d.shape[0])
+    mean = _sum(d, axis=1) / n
+    dev = d - mean[:, None]
+    dev *= dev
+    return mean / (np.sqrt(_sum(dev, axis=1) / n) + epsilon)
 
 
 def fairness_reward(fairness: float, scale: float = 1.0, shift: float = 5.0) -> float:

@@ -35,6 +35,12 @@ def env_observation(env: FairNavEnv) -> dict[str, np.ndarray]:
     }
 
 
+def stack_observations(envs: list[FairNavEnv]) -> dict[str, np.ndarray]:
+    """The envs' current observations stacked along a leading env axis, (B, N, ...) arrays."""
+    parts = [env_observation(e) for e in envs]
+    return {key: np.stack([p[key] for p in parts]) for key in OBS_KEYS}
+
+
 def _check_actions(actions: np.ndarray, num_envs: int, n_agents: int) -> np.ndarray:
     actions = np.asarray(actions)
     if actions.shape != (num_envs, n_agents):
@@ -95,15 +101,11 @@ class VectorEnv:
     def sizes(self):
         return self.envs[0].sizes
 
-    def _stack(self, envs: list[FairNavEnv]) -> dict[str, np.ndarray]:
-        parts = [env_observation(e) for e in envs]
-        return {key: np.stack([p[key] for p in parts]) for key in OBS_KEYS}
-
     def reset(self) -> dict[str, np.ndarray]:
         """Reset every env (env k with seed ``seed + 1000 k``); stacked observations."""
         for k, e in enumerate(self.envs):
             e.reset(seed=self.seed + 1000 * k)
-        return self._stack(self.envs)
+        return stack_observations(self.envs)
 
     def step(self, actions: np.ndarray) -> VectorStep:
         """Step every env with ``actions`` (B, N) ints; ended envs are reset automatically."""
@@ -132,11 +134,11 @@ class VectorEnv:
                 truncated[k] = not all(term.values())
                 ended_envs.append(e)
                 metrics.append(e.episode_metrics())
-        final_obs = self._stack(ended_envs) if ended_envs else {}
+        final_obs = stack_observations(ended_envs) if ended_envs else {}
         for e in ended_envs:
             e.reset()
         return VectorStep(
-            obs=self._stack(self.envs),
+            obs=stack_observations(self.envs),
             reward=reward,
             active=active,
             finished=finished,

@@ -33,3 +33,14 @@ def test_jain_and_gini():
     assert gini(np.array([0.0, 0.0, 3.0])) == pytest.approx(2.0 / 3.0)
     assert gini(np.array([1.0, 3.0])) == pytest.approx(0.25)
     assert gini(np.zeros(3)) == 0.0
+
+
+def test_fairness_indices_equal_the_scalar_index_row_by_row():
+    from pymunk_fair.fairness import fairness_indices
+
+    rng = np.random.default_rng(3)
+    for n in (1, 2, 3, 7, 10, 17):
+        d = rng.random((50, n)) * rng.integers(0, 3, (50, 1))  # some all-zero rows
+        got = fairness_indices(d, 1e-4)
+        assert got.shape == (50,)
+        assert got.tolist() == [fairness_index(row, 1e-4) for row in d]
