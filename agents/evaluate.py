@@ -19,6 +19,8 @@ from .policy import flat_agents_to_torch
 __all__ = ["eval_scenario", "evaluate_policy", "summarise"]
 
 METRICS = ("fairness", "success_rate", "time_fraction", "total_distance")
+#: Episode metrics aggregated when every episode has them (formations: the shape tests).
+OPTIONAL_METRICS = {"shape_success": "shape_success", "shape_time_fraction": "shape_time"}
 
 
 def eval_scenario(
@@ -46,7 +48,10 @@ def eval_scenario(
 def summarise(episodes: list[dict[str, float]]) -> dict[str, float]:
     """Paper-table aggregation: median F, T, D and mean S, plus 10/90 percentiles of each."""
     out: dict[str, float] = {"episodes": float(len(episodes))}
-    for key, short in zip(METRICS, ("fairness", "success", "time", "distance"), strict=True):
+    pairs = list(zip(METRICS, ("fairness", "success", "time", "distance"), strict=True))
+    pairs += [(k, short) for k, short in OPTIONAL_METRICS.items()
+              if episodes and all(k in e for e in episodes)]
+    for key, short in pairs:
         values = np.array([e[key] for e in episodes], dtype=np.float64)
         out[f"{short}_median"] = float(np.median(values))
         out[f"{short}_mean"] = float(values.mean())
@@ -70,10 +75,12 @@ def evaluate_policy(
     """Run ``episodes`` greedy episodes; returns per-episode metrics, summary and protocol.
 
     Episode k uses its own env seeded ``seed + 1000 k`` so results do not depend on
-    ``batch_envs``.
+    ``batch_envs``. ``model`` is anything with ``logits(obs) -> (S, 5)``; a stateful policy
+    (one that picks sub-policies over time, such as FEN's) may also define
+    ``begin_episodes(num_envs, n_agents)``, called before each batch of episodes starts.
     """
     sc = eval_scenario(scenario, n_agents, world_size, episode_length)
-    was_training = model.training
+    was_training = getattr(model, "training", False)
     model.eval()
     results: list[dict[str, float]] = []
     done = 0
@@ -81,6 +88,8 @@ def evaluate_policy(
         count = min(batch_envs, episodes - done)
         envs = make_vector_env(sc, count, seed=seed + 1000 * done)
         obs = envs.reset()
+        if hasattr(model, "begin_episodes"):
+            model.begin_episodes(count, sc.n_agents)
         pending = np.ones(count, dtype=bool)
         got: dict[int, dict[str, float]] = {}
         while pending.any():

@@ -142,6 +142,7 @@ class BatchedVectorEnv:
         self.n_targets = g = first.n_targets
         self.k = builder.k
         self.radius = builder.radius
+        self.nearest_free = builder.nearest_free
         self.g0, self.o0, self.w0 = builder.g0, builder.o0, builder.w0
         self.n_walls = builder.n_walls
         self.n_entities = e = builder.n_entities
@@ -522,7 +523,9 @@ class BatchedVectorEnv:
         # Goal slots (observation._goal_slots over the batch).
         free_dist = np.where(occupied[:, None, :], np.inf, dist_at)
         nearest_free_d = _min(free_dist, axis=2)
-        request = (nearest_free_d >= radius) & np.isfinite(nearest_free_d)
+        request = np.isfinite(nearest_free_d)
+        if not self.nearest_free:
+            request &= nearest_free_d >= radius
         key = dist_at.copy()
         if request.any():
             rb, ri = np.nonzero(request)

@@ -151,7 +151,8 @@ class FairNavEnv(ParallelEnv):
         # Per-env constants of the step (the hot path avoids recomputing them).
         self._force_table = _DIRECTIONS * self._force  # row a: the force of discrete action a
         self._obs_builder = ObservationBuilder(
-            self.sizes, sc.observation.sensing_radius, sc.observation.ego_goals
+            self.sizes, sc.observation.sensing_radius, sc.observation.ego_goals,
+            sc.observation.first_goal,
         )
         self._all_agents = np.arange(self.n_agents)
         self._diag = (self._all_agents, self._all_agents)

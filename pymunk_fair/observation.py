@@ -19,6 +19,7 @@ from .geometry import SceneDistances, pairwise_distances
 
 __all__ = [
     "EGO_FIELDS",
+    "FIRST_GOAL_RULES",
     "ENTITY_TYPES",
     "NODE_FIELDS",
     "ObservationBatch",
@@ -47,6 +48,12 @@ NODE_FIELDS = (
     "type_wall",
 )
 NODE_DIM = len(NODE_FIELDS)
+
+#: Rules for the first ego goal slot (``observation.first_goal``): "nearest" is the nearest
+#: target, unless no unoccupied target is within the sensing radius (then the nearest
+#: unoccupied one: the paper's request); "nearest_free" is always the nearest unoccupied target
+#: (the authors' code, which skips a nearest goal that a finished agent holds).
+FIRST_GOAL_RULES = ("nearest", "nearest_free")
 
 
 def EGO_FIELDS(ego_goals: int) -> tuple[str, ...]:  # noqa: N802 - reads as a constant table
@@ -133,13 +140,15 @@ def _goal_slots(
     sensing_radius: float,
     k: int,
     any_held: bool | None = None,
+    nearest_free: bool = False,
 ) -> np.ndarray:
     """Target index in each of the K ego goal slots of every agent, (N, K), -1 when missing.
 
     Slots hold the nearest targets. When no unoccupied target is within the sensing radius, the
-    first slot holds the nearest unoccupied target anywhere (the paper's request). A finished
-    agent's first slot is the target it holds. ``any_held`` (whether some agent holds a
-    target) lets the caller skip a reduction it already knows the answer to.
+    first slot holds the nearest unoccupied target anywhere (the paper's request); with
+    ``nearest_free`` it always does (the authors' code: a held nearest goal is skipped). A
+    finished agent's first slot is the target it holds. ``any_held`` (whether some agent holds
+    a target) lets the caller skip a reduction it already knows the answer to.
     """
     n, g = dist.shape
     if g == 0 or n == 0:
@@ -150,7 +159,7 @@ def _goal_slots(
     # requests; the shortcuts below skip numpy calls that would not change the result.
     free_dist = np.where(occupied[None, :], np.inf, dist) if any_held else dist
     nearest_free_d = _min(free_dist, axis=1)
-    request = nearest_free_d >= sensing_radius
+    request = np.ones(n, dtype=bool) if nearest_free else nearest_free_d >= sensing_radius
     if any_held:
         request &= np.isfinite(nearest_free_d)
     if any_held or True in request.tolist():
@@ -203,9 +212,15 @@ class ObservationBuilder:
     once to float32, so the result does not depend on this layout.
     """
 
-    def __init__(self, sizes: GraphSizes, sensing_radius: float, ego_goals: int) -> None:
+    def __init__(
+        self, sizes: GraphSizes, sensing_radius: float, ego_goals: int,
+        first_goal: str = "nearest",
+    ) -> None:
+        if first_goal not in FIRST_GOAL_RULES:
+            raise ValueError(f"first_goal {first_goal!r}: expected one of {FIRST_GOAL_RULES}")
         self.sizes = sizes
         self.radius = float(sensing_radius)
+        self.nearest_free = first_goal == "nearest_free"
         self.k = int(ego_goals)
         n, m, e = sizes.n_agents, sizes.max_nodes, sizes.n_entities
         # Plain attributes: GraphSizes' properties cost a Python call each time.
@@ -325,7 +340,7 @@ class ObservationBuilder:
                 holders = held[held >= 0]
                 eta[holders] = 1.0
                 occupied[holders] = True
-            slots = _goal_slots(dist_at, occupied, held, radius, k, any_held)
+            slots = _goal_slots(dist_at, occupied, held, radius, k, any_held, self.nearest_free)
         else:
             # _goal_slots' common case inline (nothing occupied, every slot filled): the
             # nearest targets, unless a request must come first.
@@ -455,6 +470,7 @@ def build_observations(
     sensing_radius: float,
     ego_goals: int,
     sizes: GraphSizes,
+    first_goal: str = "nearest",
 ) -> ObservationBatch:
     """Build every agent's ego vector and padded graph at once (see ``docs/observations.md``).
 
@@ -464,7 +480,7 @@ def build_observations(
 
     One-shot form of :class:`ObservationBuilder` (the env keeps a builder across steps).
     """
-    builder = ObservationBuilder(sizes, sensing_radius, ego_goals)
+    builder = ObservationBuilder(sizes, sensing_radius, ego_goals, first_goal)
     scene = builder.reset(
         targets=targets,
         goal_nodes=goal_nodes,

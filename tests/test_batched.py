@@ -75,6 +75,7 @@ def test_bundled_scenarios_match_the_loop_bit_for_bit(scenario):
         {"obstacles__motion__kind": "linear", "obstacles__motion__velocity": [0.4, 0.1]},
         {"observation__mode": "flat"},
         {"observation__ego_goals": 5},
+        {"observation__first_goal": "nearest_free"},
         {"goals__count": 5},
         {"observation__sensing_radius": 0.3},
         {"reward__collision_mode": "any", "reward__clip": [-1, 1]},

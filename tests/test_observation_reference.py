@@ -63,6 +63,7 @@ def reference_observations(
     wall_ends: np.ndarray,
     sensing_radius: float,
     ego_goals: int,
+    first_goal: str = "nearest",
 ) -> dict[str, np.ndarray]:
     """Every agent's observation, one agent at a time, straight from the spec."""
     pos, vel, tgt = _pts(agent_pos), _pts(agent_vel), _pts(targets)
@@ -93,7 +94,7 @@ def reference_observations(
         first: list[int] = []
         if held_l[i] >= 0:
             first.append(held_l[i])
-        if free and not any(_dist(pos[i], tgt[j]) < r for j in free):
+        if free and (first_goal == "nearest_free" or not any(_dist(pos[i], tgt[j]) < r for j in free)):
             first.append(free[0])  # the request: nearest unoccupied target anywhere
         rest = [j for j in by_dist if j not in first]
         slots.append((first + rest)[:k] + [-1] * max(0, k - g))
@@ -206,7 +207,7 @@ def _env_reference(env) -> dict[str, np.ndarray]:
         w.agent_pos, w.agent_vel, env.held, env.targets,
         env.landmarks if env.is_formation else env.targets, not env.is_formation,
         w.obstacle_pos, w.obstacle_vel, w.wall_starts, w.wall_ends,
-        sc.observation.sensing_radius, sc.observation.ego_goals,
+        sc.observation.sensing_radius, sc.observation.ego_goals, sc.observation.first_goal,
     )
 
 
@@ -280,6 +281,8 @@ ENV_CASES = [
     ("nav3", {"observation__mode": "flat"}),
     ("nav3", {"agents__action": "continuous", "obstacles__motion__kind": "circular"}),
     ("nav3", {"observation__ego_goals": 4}),  # more slots than targets
+    ("nav10", {"observation__first_goal": "nearest_free"}),
+    ("formation-circle", {"observation__first_goal": "nearest_free"}),
     ("nav5-walls", {"obstacles__motion__kind": "linear", "obstacles__motion__velocity": [0.4, 0.1]}),
     ("formation-arrow", {}),
     ("formation-infinity", {"agents__count": 5}),
@@ -375,10 +378,12 @@ def _check_direct(state: dict, what: str) -> None:
         (8, 8, None, 4, 2, 8, 2.5),  # everything in range
     ],
 )
-def test_build_observations_matches_reference(n, g, landmarks, o, w, k, radius) -> None:
+@pytest.mark.parametrize("first_goal", ["nearest", "nearest_free"])
+def test_build_observations_matches_reference(n, g, landmarks, o, w, k, radius, first_goal) -> None:
     rng = np.random.default_rng(n * 1000 + g * 100 + o * 10 + w)
     for trial in range(25):
         state = _random_state(rng, n, g, landmarks, o, w, k, radius)
+        state["first_goal"] = first_goal
         _check_direct(state, f"trial {trial}")
 
 
@@ -414,3 +419,24 @@ def test_request_slot_when_no_free_target_in_range() -> None:
     assert ref["goal_slots"][0].tolist() == [2, 0]  # request first, then by distance
     assert ref["goal_slots"][1].tolist() == [0, 1]  # the holder: its target, then the request
     _check_direct(state, "request")
+
+
+def test_nearest_free_first_slot_skips_a_held_nearest_goal() -> None:
+    """A free goal in range but a held one nearer: "nearest" shows the held one first,
+    "nearest_free" the free one (and the holder still sees its own goal first)."""
+    targets = np.array([[0.2, 0.0], [0.6, 0.0], [-0.9, 0.0]])
+    state = dict(
+        agent_pos=np.array([[0.0, 0.0], [0.2, 0.01]]), agent_vel=np.zeros((2, 2)),
+        held=np.array([-1, 0], dtype=np.int64), targets=targets, goal_nodes=targets,
+        goal_nodes_are_targets=True,
+        obstacle_pos=np.zeros((0, 2)), obstacle_vel=np.zeros((0, 2)),
+        wall_starts=np.zeros((0, 2)), wall_ends=np.zeros((0, 2)),
+        sensing_radius=1.0, ego_goals=2,
+    )
+    assert reference_observations(**state)["goal_slots"][0].tolist() == [0, 1]
+    _check_direct(state, "nearest")
+    state["first_goal"] = "nearest_free"
+    ref = reference_observations(**state)
+    assert ref["goal_slots"][0].tolist() == [1, 0]
+    assert ref["goal_slots"][1].tolist() == [0, 1]
+    _check_direct(state, "nearest_free")
