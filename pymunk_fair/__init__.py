@@ -10,7 +10,7 @@ Importing this package never imports torch, pygame or a display.
 """
 
 from .assignment import fair_assignment, optimal_assignment, random_assignment
-from .env import INFO_KEYS, FairNavEnv, env, parallel_env
+from .env import FORMATION_INFO_KEYS, INFO_KEYS, FairNavEnv, env, parallel_env
 from .fairness import fairness_index, fairness_reward, gini, jain_index
 from .registry import env_id, make_env_fn, register_envs
 from .scenario import Scenario, ScenarioError, bundled_scenarios, load_scenario
@@ -24,6 +24,7 @@ register_envs()
 
 __all__ = [
     "EpisodeRecord",
+    "FORMATION_INFO_KEYS",
     "INFO_KEYS",
     "FairNavEnv",
     "RecordEpisodes",

@@ -32,6 +32,7 @@ import numpy as np
 from .assignment import fair_assignment, optimal_assignment
 from .env import _MASKS, N_ACTIONS, FairNavEnv, claim_free_goals
 from .fairness import fairness_indices, fairness_reward
+from .formation import shape_test_passes
 from .observation import NODE_DIM
 from .scenario import Scenario, load_scenario
 from .vector import VectorStep, _check_actions, env_observation, stack_observations
@@ -190,6 +191,15 @@ class BatchedVectorEnv:
         self.table = np.zeros((b, *builder._table.shape))
         self.targets = np.zeros((b, g, 2))
         self.targets_eta = np.zeros((b, g, 3))
+        # Formations: each env's episode shape test (its segments; the band and the distance
+        # range are the scenario's), the agents' pass flags, and the first step of the current
+        # all-pass run (-1: none). The arrays are sized at the first reset (_adopt).
+        self.is_formation = first.is_formation
+        self._finish_needs_shape = self.is_formation and sc.formation.finish_requires_shape
+        self.shape_starts: np.ndarray | None = None
+        self.shape_ends: np.ndarray | None = None
+        self.shape_ok = np.ones((b, n), dtype=bool)
+        self.shape_since = np.full(b, -1, dtype=np.int64)
         # Index helpers.
         self._env_index = np.arange(b)
         self._agent_index = np.arange(n)
@@ -227,6 +237,17 @@ class BatchedVectorEnv:
         self.table[k] = builder._table
         self.targets[k] = builder.targets
         self.targets_eta[k] = builder._targets_eta
+        if self.is_formation:
+            test = env.shape_test
+            if self.shape_starts is None:
+                # Every episode of a scenario has the same number of segments.
+                self.shape_starts = np.zeros((self.num_envs, *test.starts.shape))
+                self.shape_ends = np.zeros((self.num_envs, *test.ends.shape))
+                self._shape_rule = (test.band, test.low, test.high)
+            self.shape_starts[k] = test.starts
+            self.shape_ends[k] = test.ends
+            self.shape_ok[k] = env.shape_ok
+            self.shape_since[k] = env.shape_since
 
     def _sync_env(self, k: int) -> FairNavEnv:
         """Write the stacked episode state of env ``k`` back into it (for its metrics)."""
@@ -238,6 +259,9 @@ class BatchedVectorEnv:
         env.step_count = int(self.step_count[k])
         env._n_finished = int(_sum(self.finished[k]))
         env.collisions_total = int(self.collisions_total[k])
+        if self.is_formation:
+            env.shape_ok = self.shape_ok[k].copy()
+            env.shape_since = int(self.shape_since[k])
         return env
 
     # ------------------------------------------------------------------------------ API
@@ -284,16 +308,20 @@ class BatchedVectorEnv:
                 self.table[k, o0:w0, 2:4] = env.world.obstacle_vel
                 self.table[k, o0:w0, 4:6] = env.world.obstacle_pos
         self._update_distances()
+        if self.is_formation:
+            self._update_shape()
         self.collisions_total += self._collisions()
         target_dist = self.dist[:, :, self.target_cols]
         assigned = self._assign(target_dist, active)
         rows = self._env_index[:, None]
+        # formation.finish_requires_shape: only agents that pass the shape test may finish.
+        may_finish = active & self.shape_ok if self._finish_needs_shape else active
         if sc.episode.finish_on == "assigned":
             goal_dist = target_dist[rows, self._agent_index[None, :], assigned]
-            newly = (goal_dist < sc.goals.threshold) & active
+            newly = (goal_dist < sc.goals.threshold) & may_finish
             self.held = np.where(newly, assigned, self.held)
         else:
-            newly = self._finish_any_free(target_dist, active)
+            newly = self._finish_any_free(target_dist, may_finish)
             goal_of = np.where(newly, self.held, assigned)
             safe = np.where(goal_of >= 0, goal_of, 0)
             goal_dist = target_dist[rows, self._agent_index[None, :], safe]
@@ -442,6 +470,18 @@ class BatchedVectorEnv:
             self.segment_points = closest
         self.dist = dist
 
+    def _update_shape(self) -> None:
+        """FairNavEnv._update_shape for every env at once: the shape test of the agents'
+        positions (the same elementwise operations on stacked segments) and the start of
+        the all-pass run."""
+        band, low, high = self._shape_rule
+        self.shape_ok = ok = shape_test_passes(self.shape_starts, self.shape_ends, self.pos,
+                                               band, low, high)
+        all_ok = ok.all(axis=1)
+        self.shape_since = np.where(
+            all_ok, np.where(self.shape_since < 0, self.step_count, self.shape_since), -1
+        )
+
     def _collisions(self) -> np.ndarray:
         """Collisions of this step per env (the collision total increment); keeps each agent's
         count in ``_last_collisions`` (B, N) for the reward."""
@@ -492,7 +532,8 @@ class BatchedVectorEnv:
         return out
 
     def _finish_any_free(self, target_dist: np.ndarray, active: np.ndarray) -> np.ndarray:
-        """``finish_on: any_free_goal``, per env (:func:`~pymunk_fair.env.claim_free_goals`)."""
+        """``finish_on: any_free_goal``, per env (:func:`~pymunk_fair.env.claim_free_goals`);
+        ``active`` (B, N): the agents that may finish."""
         thr = self.scenario.goals.threshold
         newly = np.zeros_like(active)
         for k in range(self.num_envs):

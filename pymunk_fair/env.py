@@ -39,7 +39,7 @@ from .world import World
 
 _sum = np.add.reduce  # ndarray.sum without its Python-level wrapper (same reduction)
 
-__all__ = ["FairNavEnv", "env", "parallel_env", "INFO_KEYS", "N_ACTIONS"]
+__all__ = ["FairNavEnv", "env", "parallel_env", "FORMATION_INFO_KEYS", "INFO_KEYS", "N_ACTIONS"]
 
 #: Discrete actions: 0 no-op, 1 +x, 2 -x, 3 +y, 4 -y.
 N_ACTIONS = 5
@@ -66,6 +66,10 @@ INFO_KEYS = (
     "path_length_max",
     "path_length_min",
 )
+
+#: Keys formation scenarios add to every info dict (and to the episode metrics), at reset and
+#: at every step; navigation scenarios do not have them. See docs/formations.md.
+FORMATION_INFO_KEYS = ("shape_success", "shape_time_fraction")
 
 
 def claim_free_goals(
@@ -234,6 +238,12 @@ class FairNavEnv(ParallelEnv):
             random_assignment(n, self.n_targets, rng) if sc.reward.assignment == "random" else None
         )
         w = self.world
+        if self.is_formation:
+            # The shape's success test for this episode (fixed landmarks and expected positions).
+            self.shape_test = formation_mod.shape_test(
+                sc.formation, self.landmarks, expected=self.targets, n_agents=n
+            )
+            self._finish_needs_shape = sc.formation.finish_requires_shape
         self._scene = self._obs_builder.reset(
             targets=self.targets,
             goal_nodes=self.landmarks if self.is_formation else self.targets,
@@ -246,6 +256,10 @@ class FairNavEnv(ParallelEnv):
         )
         self._wall_half = w.wall_thickness[None, :] / 2.0
         self._update_distances()
+        if self.is_formation:
+            self.shape_ok = self.shape_test.passes(w.agent_pos)
+            # First step of the current run of steps at which every agent passes (-1: none).
+            self.shape_since = 0 if self.shape_ok.all() else -1
         self.assigned = self._assign()
         self.agents = list(self.possible_agents)
         self._live = set(self.agents)
@@ -357,6 +371,14 @@ class FairNavEnv(ParallelEnv):
         self._scene.update(w.agent_pos)
         self._target_dist = self._scene.dist[:, self._obs_builder.target_cols]
 
+    def _update_shape(self) -> None:
+        """The shape test of the agents' current positions, and the all-pass run's start."""
+        self.shape_ok = ok = self.shape_test.passes(self.world.agent_pos)
+        if False in ok.tolist():
+            self.shape_since = -1
+        elif self.shape_since < 0:
+            self.shape_since = self.step_count
+
     def _active_and_free(self) -> tuple[np.ndarray, np.ndarray | None]:
         """Active agents and free targets; free is None when every target is free (no agent
         has finished: a finished agent always holds a target)."""
@@ -420,6 +442,8 @@ class FairNavEnv(ParallelEnv):
         active, _ = self._active_and_free()
         if active.size == 0:
             return newly
+        # formation.finish_requires_shape: only agents that pass the shape test may finish.
+        shape_ok = self.shape_ok if self.is_formation and self._finish_needs_shape else None
         if sc.episode.finish_on == "assigned":
             # = norm(pos[active] - targets[assigned[active]]), bit for bit.
             if goal_dist is None:
@@ -427,6 +451,8 @@ class FairNavEnv(ParallelEnv):
             else:
                 d = goal_dist if active is self._all_agents else goal_dist[active]
             close = d < thr
+            if shape_ok is not None:
+                close &= shape_ok[active]
             if True not in close.tolist():  # the usual step: nobody arrives
                 return newly
             hit = active[close]
@@ -438,6 +464,8 @@ class FairNavEnv(ParallelEnv):
         free = self._all_targets if free is None else free
         if free.size == 0:
             return newly
+        if shape_ok is not None:
+            active = active[shape_ok[active]]
         claim_free_goals(self._target_dist, active, free, thr, newly, self.held)
         return newly
 
@@ -460,6 +488,8 @@ class FairNavEnv(ParallelEnv):
             self.path_length += travelled
         self.step_count += 1
         self._update_distances()
+        if self.is_formation:
+            self._update_shape()
         collisions = self._collisions()
         self.last_collisions = collisions
         assigned = self._assign()
@@ -575,6 +605,10 @@ class FairNavEnv(ParallelEnv):
         fairness F on path lengths; success_rate S (fraction of agents finished on unique goals);
         time_fraction T (last arrival step / episode length, 1 if any agent has not arrived);
         total_distance D; collisions_total; Jain's index, Gini, max and min path length.
+        Formations add S and T by shape test (:data:`FORMATION_INFO_KEYS`): shape_success, the
+        fraction of agents whose current position passes the shape's success test, and
+        shape_time_fraction, the first step s from which every agent passes at every step up
+        to now, s / episode length (1 if some agent fails now). See docs/formations.md.
         """
         return self._metrics()
 
@@ -603,11 +637,12 @@ class FairNavEnv(ParallelEnv):
             "path_length_min": min(lengths) if lengths else 0.0,
         }
         if self.is_formation:
-            ok = formation_mod.shape_success(
-                self.scenario.formation, self.landmarks, self.world.agent_pos,
-                expected=self.targets,
-            )
-            metrics["shape_success"] = float(np.mean(ok))
+            # By shape test: the fraction of agents whose current position passes the shape's
+            # success test, and the first step from which every agent passes at every step up
+            # to now, over the episode length (1 when some agent fails now).
+            metrics["shape_success"] = self.shape_ok.tolist().count(True) / n
+            since = self.shape_since
+            metrics["shape_time_fraction"] = 1.0 if since < 0 else since / length
         return metrics
 
     def _info_dict(

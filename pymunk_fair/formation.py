@@ -15,8 +15,9 @@ Typical use by the environment, once per episode::
     n_lm = landmark_count(cfg)
     landmarks = ...  # fixed cfg.landmarks, or drawn by the env (line: start + second_landmark)
     expected = expected_positions(cfg, landmarks, n_agents, rng, agent_positions)
+    test = shape_test(cfg, landmarks, expected=expected)   # the episode's success test
     ...
-    ok = shape_success(cfg, landmarks, agent_positions, expected=expected)
+    ok = test.passes(agent_positions)   # = shape_success(cfg, landmarks, pos, expected=...)
 """
 
 from __future__ import annotations
@@ -24,6 +25,7 @@ from __future__ import annotations
 import ast
 import math
 from collections.abc import Callable
+from dataclasses import dataclass
 from functools import lru_cache
 from typing import Annotated, Any, Literal
 
@@ -39,6 +41,7 @@ __all__ = [
     "InfinityFormation",
     "LineFormation",
     "PointsFormation",
+    "ShapeTest",
     "check_agent_count",
     "compile_expression",
     "expected_positions",
@@ -47,6 +50,9 @@ __all__ = [
     "parse_formation",
     "second_landmark",
     "shape_success",
+    "shape_test",
+    "shape_test_passes",
+    "shape_time_fraction",
 ]
 
 Point = tuple[float, float]
@@ -217,6 +223,10 @@ class _FormationBase(BaseModel):
         default=0.105,
         ge=0.0,
         description="Minimum distance between randomly placed landmarks (world units).",
+    )
+    finish_requires_shape: bool = Field(
+        default=True,
+        description="An agent finishes only if it also passes the shape's success test.",
     )
 
     @model_validator(mode="after")
@@ -410,19 +420,27 @@ def _as_points(array: Any, name: str) -> np.ndarray:
     return out
 
 
-def _segment_distances(points: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Distance from each point to each segment.
+def _min_segment_distance(points: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Distance from each point to the nearest of a set of segments.
 
-    points (N, 2); a, b (M, 2) segment ends -> (N, M). Degenerate segments act as points.
+    points (..., N, 2); a, b (..., M, 2) segment ends, with the same leading axes (or none)
+    -> (..., N). A degenerate segment (a = b) is the point a, and the distance to it is
+    exactly sqrt(dx^2 + dy^2) of ``point - a``. Only elementwise operations and a min over
+    the segment axis, so a stack of problems (leading axes) gives bit for bit the answers of
+    each problem on its own: the batched env relies on this.
     """
-    d = b - a  # (M, 2)
-    length_sq = np.einsum("md,md->m", d, d)
-    rel = points[:, None, :] - a[None, :, :]  # (N, M, 2)
+    dx = b[..., 0] - a[..., 0]  # (..., M)
+    dy = b[..., 1] - a[..., 1]
+    length_sq = dx * dx + dy * dy
+    rx = points[..., :, None, 0] - a[..., None, :, 0]  # (..., N, M)
+    ry = points[..., :, None, 1] - a[..., None, :, 1]
+    dx, dy, length_sq = dx[..., None, :], dy[..., None, :], length_sq[..., None, :]
     with np.errstate(invalid="ignore", divide="ignore"):
-        s = np.einsum("nmd,md->nm", rel, d) / length_sq
+        s = (rx * dx + ry * dy) / length_sq
     s = np.where(length_sq > 0.0, np.clip(s, 0.0, 1.0), 0.0)
-    nearest = a[None, :, :] + s[..., None] * d[None, :, :]
-    return np.linalg.norm(points[:, None, :] - nearest, axis=-1)
+    gx = rx - s * dx
+    gy = ry - s * dy
+    return np.sqrt(gx * gx + gy * gy).min(axis=-1)
 
 
 def _curve_t_values(t_range: tuple[float, float], closed: bool, n: int) -> np.ndarray:
@@ -614,31 +632,83 @@ def expected_positions(
     raise TypeError(f"not a formation config: {type(cfg).__name__}")
 
 
-def shape_success(
+@dataclass(frozen=True)
+class ShapeTest:
+    """One episode's success test of a shape, reduced to segments and a distance range.
+
+    ``d`` is an agent's distance to the nearest segment (``starts[m]`` to ``ends[m]``; a
+    segment with equal ends is a point). ``band`` (circle): the agent passes iff
+    ``low < d < high``; otherwise iff ``d <= high``. Built once per episode by
+    :func:`shape_test`, so the per-step test is :func:`shape_test_passes` and nothing else.
+    """
+
+    starts: np.ndarray  # (M, 2)
+    ends: np.ndarray  # (M, 2)
+    band: bool
+    low: float
+    high: float
+
+    def passes(self, positions: Any) -> np.ndarray:
+        """Per-agent success, bool (N,), of ``positions`` (N, 2)."""
+        return shape_test_passes(
+            self.starts, self.ends, _as_points(positions, "positions"), self.band, self.low,
+            self.high,
+        )
+
+
+def shape_test_passes(
+    starts: np.ndarray,
+    ends: np.ndarray,
+    positions: np.ndarray,
+    band: bool,
+    low: float,
+    high: float,
+) -> np.ndarray:
+    """The test of a :class:`ShapeTest` for ``positions`` (..., N, 2) -> bool (..., N).
+
+    ``starts``/``ends`` (..., M, 2) may carry the same leading axes as ``positions`` (one
+    episode's segments per env of a batch); the answer for each is bit for bit the answer of
+    that problem alone.
+    """
+    d = _min_segment_distance(positions, starts, ends)
+    if band:
+        return (low < d) & (d < high)
+    return d <= high
+
+
+def shape_test(
     cfg: FormationConfig,
     landmarks: Any,
-    positions: Any,
     *,
     expected: Any = None,
-) -> np.ndarray:
-    """Per-agent formation success (paper §4.5.1): bool array (N,) for ``positions`` (N, 2).
+    n_agents: int | None = None,
+) -> ShapeTest:
+    """The per-agent success test (paper §4.5.1) of this episode's shape as a :class:`ShapeTest`.
 
     ``landmarks`` (L, 2) as for :func:`expected_positions`. ``expected`` (M, 2) is this
     episode's expected positions; only the arrow needs it, and only with ``half_angle: null``
     (the drawn angle is read back from expected position 0). The arrow's arm lengths follow
-    the number of expected positions (``expected``'s rows, else ``positions``' rows).
+    the number of expected positions (``expected``'s rows, else ``n_agents``).
+
+    * circle: the centre as a point, band ``(1 - tol) R < d < (1 + tol) R``;
+    * line: the segment between the two landmarks, ``d <= tol``;
+    * arrow: the two arms from the tip, ``d <= tol``;
+    * infinity: the two lobe-circle centres (:func:`infinity_lobes`) as points,
+      ``d <= lobe radius + tol``;
+    * points: the points, ``d <= tol``;
+    * curve: the ``samples``-point polyline, ``d <= tol``.
     """
     landmarks = _as_points(landmarks, "landmarks")
-    positions = _as_points(positions, "positions")
     centre = landmarks[0]
+    inf = -math.inf
 
     if isinstance(cfg, CircleFormation):
-        r = np.linalg.norm(positions - centre, axis=-1)
-        return ((1.0 - cfg.tolerance) * cfg.radius < r) & (r < (1.0 + cfg.tolerance) * cfg.radius)
+        pts = centre[None, :].copy()
+        return ShapeTest(pts, pts.copy(), True, (1.0 - cfg.tolerance) * cfg.radius,
+                         (1.0 + cfg.tolerance) * cfg.radius)
 
     if isinstance(cfg, LineFormation):
-        d = _segment_distances(positions, landmarks[0:1], landmarks[1:2])[:, 0]
-        return d <= cfg.tolerance
+        return ShapeTest(landmarks[0:1].copy(), landmarks[1:2].copy(), False, inf, cfg.tolerance)
 
     if isinstance(cfg, ArrowFormation):
         if cfg.half_angle is not None:
@@ -649,7 +719,12 @@ def shape_success(
             half_angle = math.atan2(first[0], -first[1])
         else:
             raise ValueError("arrow with half_angle None needs this episode's expected positions")
-        n = positions.shape[0] if expected is None else _as_points(expected, "expected").shape[0]
+        if expected is not None:
+            n = _as_points(expected, "expected").shape[0]
+        elif n_agents is not None:
+            n = n_agents
+        else:
+            raise ValueError("arrow success test needs expected positions or n_agents")
         dirs = _arrow_directions(half_angle)
         # Each arm runs from the tip to its farthest expected position plus one spacing, so an
         # agent a little beyond the last slot still counts. Agent k (k even: + arm, odd: - arm)
@@ -663,25 +738,62 @@ def shape_success(
             ]
         )
         ends = centre + lengths[:, None] * dirs
-        d = _segment_distances(positions, np.stack([centre, centre]), ends).min(axis=1)
-        return d <= cfg.tolerance
+        return ShapeTest(np.stack([centre, centre]), ends, False, inf, cfg.tolerance)
 
     if isinstance(cfg, InfinityFormation):
         offsets, radius = infinity_lobes(cfg)
-        d = np.linalg.norm(positions[:, None, :] - (centre + offsets)[None], axis=-1).min(axis=1)
-        return d <= radius + cfg.tolerance
+        pts = centre + offsets
+        return ShapeTest(pts, pts.copy(), False, inf, radius + cfg.tolerance)
 
     if isinstance(cfg, PointsFormation):
         pts = centre + np.asarray(cfg.points, dtype=float)
-        d = np.linalg.norm(positions[:, None, :] - pts[None], axis=-1).min(axis=1)
-        return d <= cfg.tolerance
+        return ShapeTest(pts, pts.copy(), False, inf, cfg.tolerance)
 
     if isinstance(cfg, CurveFormation):
         verts = centre + _curve_points(cfg.x, cfg.y, cfg.t_range, cfg.closed, cfg.samples)
-        d = _segment_distances(positions, verts[:-1], verts[1:]).min(axis=1)
-        return d <= cfg.tolerance
+        return ShapeTest(verts[:-1].copy(), verts[1:].copy(), False, inf, cfg.tolerance)
 
     raise TypeError(f"not a formation config: {type(cfg).__name__}")
+
+
+def shape_success(
+    cfg: FormationConfig,
+    landmarks: Any,
+    positions: Any,
+    *,
+    expected: Any = None,
+) -> np.ndarray:
+    """Per-agent formation success (paper §4.5.1): bool array (N,) for ``positions`` (N, 2).
+
+    ``landmarks`` (L, 2) as for :func:`expected_positions`. ``expected`` (M, 2) is this
+    episode's expected positions; only the arrow needs it, and only with ``half_angle: null``
+    (the drawn angle is read back from expected position 0). The arrow's arm lengths follow
+    the number of expected positions (``expected``'s rows, else ``positions``' rows). The
+    test itself is :func:`shape_test`'s.
+    """
+    positions = _as_points(positions, "positions")
+    test = shape_test(cfg, landmarks, expected=expected, n_agents=positions.shape[0])
+    return test.passes(positions)
+
+
+def shape_time_fraction(passes: Any, episode_length: int) -> float:
+    """The episode fraction T by shape test, from a whole record of shape-test results.
+
+    ``passes`` (S + 1, N) bool: row t is every agent's shape test after step t (row 0 at
+    reset), up to the current step S. If some agent fails at step S the answer is 1.0;
+    otherwise it is s / ``episode_length``, where s is the first step from which every agent
+    passes at every step up to S. The env computes the same number step by step (its
+    ``shape_time_fraction`` metric); this is the definition, for recorded trajectories.
+    """
+    passes = np.asarray(passes, dtype=bool)
+    if passes.ndim != 2 or passes.shape[0] < 1:
+        raise ValueError(f"passes must have shape (steps + 1, n_agents), got {passes.shape}")
+    all_pass = passes.all(axis=1)
+    if not all_pass[-1]:
+        return 1.0
+    failing = np.flatnonzero(~all_pass)
+    since = 0 if failing.size == 0 else int(failing[-1]) + 1
+    return since / episode_length
 
 
 def _require_rng(rng: np.random.Generator | None, what: str) -> np.random.Generator:

@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from pymunk_fair import bundled_scenarios, fair_assignment
+from pymunk_fair import FORMATION_INFO_KEYS, bundled_scenarios, fair_assignment
 from pymunk_fair.batched import BatchedVectorEnv, batch_supported, fair_assignment_batch
-from pymunk_fair.scenario import load_scenario
+from pymunk_fair.scenario import Scenario, load_scenario
 from pymunk_fair.vector import VectorEnv, make_vector_env
 
 STEP_FIELDS = ("reward", "active", "finished", "ended", "truncated")
@@ -26,9 +26,12 @@ def _actions(obs: dict[str, np.ndarray], rng: np.random.Generator) -> np.ndarray
     return np.where(rng.random(greedy.shape) < 0.75, greedy, noise)
 
 
-def _assert_same_run(scenario: str, steps: int = 100, num_envs: int = 4, **overrides) -> int:
+def _assert_same_run(
+    scenario: str | Scenario, steps: int = 100, num_envs: int = 4, **overrides
+) -> int:
     loop = VectorEnv(scenario, num_envs, seed=11, **overrides)
     batch = BatchedVectorEnv(scenario, num_envs, seed=11, **overrides)
+    formation = loop.envs[0].is_formation
     obs_l, obs_b = loop.reset(), batch.reset()
     for key in obs_l:
         np.testing.assert_array_equal(obs_b[key], obs_l[key], err_msg=f"reset {key}")
@@ -50,6 +53,13 @@ def _assert_same_run(scenario: str, steps: int = 100, num_envs: int = 4, **overr
         for key in res_l.final_obs:
             np.testing.assert_array_equal(res_b.final_obs[key], res_l.final_obs[key])
         assert res_b.episode_metrics == res_l.episode_metrics, t
+        for metrics in res_b.episode_metrics:  # formations only: S and T by shape test
+            assert (set(FORMATION_INFO_KEYS) <= set(metrics)) == formation, t
+            assert not (set(FORMATION_INFO_KEYS) & set(metrics)) or formation, t
+        if formation:  # the shape-test state of every env, step by step
+            for k, env in enumerate(loop.envs):
+                np.testing.assert_array_equal(batch.shape_ok[k], env.shape_ok, err_msg=f"{t}")
+                assert batch.shape_since[k] == env.shape_since, t
         finishes += int(res_l.finished.sum())
         episodes += len(res_l.episode_metrics)
         obs_l = res_l.obs
@@ -84,6 +94,49 @@ def test_bundled_scenarios_match_the_loop_bit_for_bit(scenario):
 )
 def test_variants_match_the_loop_bit_for_bit(overrides):
     assert _assert_same_run("nav3", steps=80, **overrides) > 0
+
+
+FORMATIONS = [s for s in bundled_scenarios() if s.startswith("formation-")]
+
+
+@pytest.mark.parametrize(
+    "overrides",
+    [
+        {},
+        {"episode__finish_on": "any_free_goal"},
+        {"formation__finish_requires_shape": False},
+        {"episode__finish_on": "any_free_goal", "formation__finish_requires_shape": False},
+        {"agents__count": 5},
+        {"reward__variant": "OA", "observation__mode": "flat"},
+    ],
+    ids=lambda o: ",".join(f"{k}={v}" for k, v in o.items()) or "default",
+)
+@pytest.mark.parametrize("scenario", FORMATIONS)
+def test_formation_variants_match_the_loop_bit_for_bit(scenario, overrides):
+    assert len(FORMATIONS) >= 4
+    assert _assert_same_run(scenario, steps=75, num_envs=3, **overrides) > 0
+
+
+def _with_formation(block: dict, n_agents: int = 3) -> Scenario:
+    base = load_scenario("formation-circle", agents__count=n_agents)
+    return Scenario.model_validate({**base.model_dump(exclude={"formation"}), "formation": block})
+
+
+@pytest.mark.parametrize(
+    "block",
+    [
+        {"shape": "points", "points": [[0.0, 0.0], [0.2, 0.0], [0.0, 0.2]]},
+        {"shape": "curve", "x": "0.4*cos(t)", "y": "0.25*sin(2*t)", "tolerance": 0.03},
+        {"shape": "curve", "x": "0.6*t - 0.3", "y": "0.2*t*t", "t_range": [0, 1],
+         "closed": False},
+        {"shape": "circle", "phase": "random", "radius": 0.3},
+        {"shape": "arrow", "half_angle": 0.7},
+        {"shape": "line", "start": None, "length": 0.8},
+    ],
+    ids=lambda b: b["shape"],
+)
+def test_custom_formations_match_the_loop_bit_for_bit(block):
+    assert _assert_same_run(_with_formation(block), steps=75, num_envs=3) > 0
 
 
 def test_seven_agents_use_the_per_env_fair_solver_and_still_match():

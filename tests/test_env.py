@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 import pymunk_fair
-from pymunk_fair import INFO_KEYS
+from pymunk_fair import FORMATION_INFO_KEYS, INFO_KEYS
 from pymunk_fair.fairness import fairness_index
 
 
@@ -181,17 +181,33 @@ def test_remove_finished_option():
     assert env.world.frozen[0]
 
 
-def test_info_keys_are_the_same_at_reset_and_every_step():
-    env = pymunk_fair.parallel_env("nav3-walls")
+@pytest.mark.parametrize(
+    "name", ["nav3-walls", "nav5", "formation-circle", "formation-line", "formation-arrow",
+             "formation-infinity"],
+)
+def test_info_keys_are_the_same_at_reset_and_every_step(name):
+    env = pymunk_fair.parallel_env(name)
+    formation = name.startswith("formation-")
+    numeric = INFO_KEYS + (FORMATION_INFO_KEYS if formation else ())
     _, infos = env.reset(seed=0)
     keys = set(infos["agent_0"])
     assert set(INFO_KEYS) <= keys
+    # S and T by shape test: in every formation info dict, in no navigation one.
+    assert (set(FORMATION_INFO_KEYS) <= keys) == formation
+    assert not set(FORMATION_INFO_KEYS) & keys or formation
+    assert (set(FORMATION_INFO_KEYS) <= set(env.episode_metrics())) == formation
+    steps = 0
     while env.agents:
         _, _, _, _, infos = env.step({a: env.action_space(a).sample() for a in env.agents})
+        steps += 1
         for info in infos.values():
             assert set(info) == keys
-            for k in INFO_KEYS:
+            for k in numeric:
                 assert isinstance(info[k], (int, float)), k
+            if formation:
+                assert 0.0 <= info["shape_success"] <= 1.0
+                assert 0.0 <= info["shape_time_fraction"] <= 1.0
+    assert steps > 0
 
 
 def test_formation_infos_carry_shape_success():

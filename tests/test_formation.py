@@ -8,6 +8,9 @@ import numpy as np
 import pytest
 from pydantic import BaseModel, ValidationError
 
+import pymunk_fair
+from pymunk_fair import formation
+from pymunk_fair.batched import BatchedVectorEnv
 from pymunk_fair.formation import (
     ArrowFormation,
     CircleFormation,
@@ -25,6 +28,8 @@ from pymunk_fair.formation import (
     second_landmark,
     shape_success,
 )
+from pymunk_fair.scenario import load_scenario
+from pymunk_fair.vector import VectorEnv
 
 N_AGENTS = [1, 3, 5, 7, 10]
 HALF_SIZE = 1.0  # default arena [-1, 1]^2
@@ -469,3 +474,335 @@ def test_compile_expression_functions() -> None:
     assert float(compile_expression("2*pi", variables=())()) == pytest.approx(2 * math.pi)
     with pytest.raises(ValueError, match="'os.system'"):
         compile_expression("os.system('x')")
+
+
+# ----------------------------------------------------------- shape tests as episode metrics
+
+
+def _shape_cases():
+    """(cfg, n) for every shape, with on-shape positions that are not on an expected one."""
+    return [
+        (CircleFormation(), 3),
+        (CircleFormation(phase="random"), 5),
+        (LineFormation(), 3),
+        (LineFormation(), 5),
+        (ArrowFormation(), 3),
+        (ArrowFormation(half_angle=0.6), 5),
+        (InfinityFormation(), 3),
+        (InfinityFormation(), 5),
+        (_points_cfg(3), 3),
+        (CurveFormation(x="0.4*cos(t)", y="0.25*sin(2*t)"), 4),
+    ]
+
+
+def _on_shape(cfg: FormationConfig, landmarks, expected) -> np.ndarray:
+    """One position per agent that passes the shape test; off the expected positions by more
+    than the goal threshold (0.05) wherever the shape allows it (not for ``points``)."""
+    n = len(expected)
+    centre = landmarks[0]
+    k = np.arange(n)
+    if isinstance(cfg, CircleFormation):  # mid-arc between neighbouring slots
+        rel = expected - centre
+        theta = np.arctan2(rel[:, 1], rel[:, 0]) + math.pi / n
+        return centre + cfg.radius * np.stack([np.cos(theta), np.sin(theta)], axis=1)
+    if isinstance(cfg, LineFormation):  # along the segment between slots, a little aside
+        end = landmarks[1]
+        direction = (end - centre) / np.linalg.norm(end - centre)
+        normal = np.array([-direction[1], direction[0]])
+        frac = (k % (n - 1) + 0.5) / (n - 1)  # midway between neighbouring slots
+        return centre + frac[:, None] * (end - centre) + 0.05 * normal
+    if isinstance(cfg, ArrowFormation):  # on an arm, halfway between two slots of that arm
+        first = expected[0] - centre
+        a = math.atan2(first[0], -first[1])
+        dirs = np.array([[math.sin(a), -math.cos(a)], [-math.sin(a), -math.cos(a)]])
+        return centre + cfg.spacing * (k + 2)[:, None] * dirs[k % 2]
+    if isinstance(cfg, InfinityFormation):  # near the lobe-circle centres
+        offsets, _ = infinity_lobes(cfg)
+        return centre + offsets[k % 2] + np.stack([np.zeros(n), 0.02 * k], axis=1)
+    if isinstance(cfg, PointsFormation):  # only the points themselves pass
+        return expected + np.array([0.03, 0.0])
+    if isinstance(cfg, CurveFormation):  # the curve between two samples
+        t = np.linspace(0.0, 2 * math.pi, n, endpoint=False) + math.pi / n
+        return centre + np.stack([0.4 * np.cos(t), 0.25 * np.sin(2 * t)], axis=1)
+    raise TypeError(cfg)
+
+
+# Rows: steps 0 (reset) .. 10; columns: agents (a fourth and fifth agent copy agent 0).
+_PATTERN = np.array(
+    [
+        [0, 0, 0],
+        [1, 0, 0],
+        [1, 1, 0],
+        [1, 1, 1],  # every agent passes from step 3 ...
+        [1, 1, 1],
+        [1, 0, 1],  # ... until agent 1 leaves the shape at step 5
+        [1, 1, 1],  # and every agent passes again from step 6 to the end
+        [1, 1, 1],
+        [1, 1, 1],
+        [1, 1, 1],
+        [1, 1, 1],
+    ],
+    dtype=bool,
+)
+
+
+def _trajectory(pattern: np.ndarray, on: np.ndarray, off: np.ndarray) -> np.ndarray:
+    n = len(on)
+    cols = [min(i, pattern.shape[1] - 1) if i < pattern.shape[1] else 0 for i in range(n)]
+    mask = pattern[:, cols]
+    return np.where(mask[..., None], on[None], off[None])
+
+
+@pytest.mark.parametrize("case", range(len(_shape_cases())), ids=lambda i: _shape_cases()[i][0].shape)
+def test_shape_metrics_on_known_trajectories(case: int) -> None:
+    cfg, n = _shape_cases()[case]
+    landmarks, _, expected = _episode(cfg, n, seed=case)
+    test = formation.shape_test(cfg, landmarks, expected=expected)
+    on = _on_shape(cfg, landmarks, expected)
+    off = np.repeat(landmarks[:1] + 3.0, n, axis=0)  # far outside every shape
+    assert test.passes(on).all() and not test.passes(off).any()
+    np.testing.assert_array_equal(test.passes(on), _success(cfg, landmarks, on, expected))
+    if not isinstance(cfg, PointsFormation):
+        # The two measures disagree here: on the shape, yet off every expected position.
+        gap = np.linalg.norm(on[:, None] - expected[None], axis=-1).min(axis=1)
+        assert (gap > 0.05).all()
+
+    length = 10
+    traj = _trajectory(_PATTERN, on, off)
+    passes = np.stack([test.passes(p) for p in traj])
+    assert formation.shape_time_fraction(passes, length) == pytest.approx(0.6)  # from step 6
+    assert passes[-1].mean() == 1.0  # shape_success at the end
+    # Up to step 4 the run started at step 3; at step 5 agent 1 fails: T = 1.
+    assert formation.shape_time_fraction(passes[:5], length) == pytest.approx(0.3)
+    assert formation.shape_time_fraction(passes[:6], length) == 1.0
+    # Agent 2 off the shape at the end: T = 1 and shape_success (n - 1) / n or less.
+    ending = _PATTERN.copy()
+    ending[-1, 2] = False
+    passes = np.stack([test.passes(p) for p in _trajectory(ending, on, off)])
+    assert formation.shape_time_fraction(passes, length) == 1.0
+    assert passes[-1].mean() < 1.0
+    # In the shape from the reset on: T = 0.
+    still = np.stack([test.passes(on)] * (length + 1))
+    assert formation.shape_time_fraction(still, length) == 0.0
+    with pytest.raises(ValueError, match="shape"):
+        formation.shape_time_fraction(np.ones(3, dtype=bool), length)
+
+
+def test_shape_test_circle_band_is_open_at_its_exact_edges() -> None:
+    cfg = CircleFormation(radius=0.5, tolerance=0.05)
+    test = formation.shape_test(cfg, np.zeros((1, 2)))
+    assert test.band and (test.low, test.high) == (0.95 * 0.5, 1.05 * 0.5)
+    r = np.array([test.low, np.nextafter(test.low, 1), np.nextafter(test.high, 0), test.high])
+    assert test.passes(np.stack([np.zeros(4), r], axis=1)).tolist() == [False, True, True, False]
+    line = formation.shape_test(LineFormation(), [[0.0, 0.0], [1.0, 0.0]])
+    edge = np.array([[0.5, line.high], [0.5, np.nextafter(line.high, 1)]])
+    assert line.passes(edge).tolist() == [True, False]  # the others include their edge
+
+
+@pytest.mark.parametrize(
+    "cfg", [LineFormation(), ArrowFormation(), InfinityFormation(), CircleFormation()],
+    ids=lambda c: c.shape,
+)
+def test_which_shape_tests_the_goal_threshold_implies(cfg: FormationConfig) -> None:
+    """Within 0.05 of an expected position implies the line, arrow and infinity tests with
+    their default tolerances; the circle's band (+-0.025) is narrower, so it does not."""
+    angles = np.linspace(0.0, 2 * math.pi, 64, endpoint=False)
+    ring = 0.0499 * np.stack([np.cos(angles), np.sin(angles)], axis=1)
+    failures = 0
+    for n in N_AGENTS:
+        for seed in range(5):
+            landmarks, _, expected = _episode(cfg, n, seed=seed)
+            near = (expected[:, None, :] + ring[None]).reshape(-1, 2)
+            ok = formation.shape_test(cfg, landmarks, expected=expected).passes(near)
+            failures += int((~ok).sum())
+    if isinstance(cfg, CircleFormation):
+        assert failures > 0
+    else:
+        assert failures == 0
+
+
+def test_finish_requires_shape_is_a_validated_option() -> None:
+    for shape in ("circle", "line", "arrow", "infinity", "points", "curve"):
+        assert parse_formation({"shape": shape}).finish_requires_shape is True
+    assert parse_formation({"shape": "circle", "finish_requires_shape": False}) \
+        .finish_requires_shape is False
+    with pytest.raises(ValidationError, match="finish_requires_shape"):
+        parse_formation({"shape": "circle", "finish_requires_shape": "maybe"})
+    sc = load_scenario("formation-circle", formation__finish_requires_shape=False)
+    assert sc.formation.finish_requires_shape is False
+
+
+# ------------------------------------------------------------------ finishing in the envs
+
+# Circle of radius 0.5 about (0, 0), slot k at angle 2 pi k / 3. Agent 0 is 0.04 from slot 0
+# but at radius 0.46, outside the band 0.475..0.525; agent 1 is 0.02 from slot 1, at radius
+# 0.52, inside the band; agent 2 is far from every slot.
+_SLOT1 = np.array([math.cos(2 * math.pi / 3), math.sin(2 * math.pi / 3)])
+_HAND_BUILT = {
+    "formation.landmarks": [[0.0, 0.0]],
+    "formation.phase": 0.0,
+    "agents.count": None,
+    "agents.points": [[0.46, 0.0], (0.52 * _SLOT1).tolist(), [-0.6, -0.6]],
+}
+
+
+def _hand_built(finish_on: str, requires: bool | None) -> dict:
+    extra = {"episode.finish_on": finish_on}
+    if requires is not None:
+        extra["formation.finish_requires_shape"] = requires
+    return {**_HAND_BUILT, **extra}
+
+
+@pytest.mark.parametrize("finish_on", ["assigned", "any_free_goal"])
+@pytest.mark.parametrize("requires", [None, True, False], ids=["default", "true", "false"])
+def test_circle_agent_near_a_slot_but_off_the_band_does_not_finish(finish_on, requires):
+    overrides = _hand_built(finish_on, requires)
+    env = pymunk_fair.parallel_env("formation-circle", **overrides)
+    _, infos = env.reset(seed=0)
+    c = env.landmarks[0]
+    np.testing.assert_allclose(env.targets[:2], [[0.5, 0.0], 0.5 * _SLOT1], atol=1e-12)
+    dist = np.linalg.norm(env.world.agent_pos[:2] - env.targets[:2], axis=1)
+    radius = np.linalg.norm(env.world.agent_pos - c, axis=1)
+    assert (dist < env.scenario.goals.threshold).all()  # both within 0.05 of their slot
+    assert radius[0] < 0.475 < radius[1] < 0.525  # only agent 1 inside the band
+    assert infos["agent_0"]["shape_success"] == pytest.approx(1 / 3)
+    want = [requires is False, True, False]
+    for _ in range(3):  # no-ops: nobody moves, so nothing changes after the first step
+        _, _, _, _, infos = env.step({a: 0 for a in env.agents})
+        assert [infos[a]["finished"] for a in env.possible_agents] == want
+    assert infos["agent_0"]["success_rate"] == pytest.approx(sum(want) / 3)
+    assert infos["agent_0"]["shape_success"] == pytest.approx(1 / 3)
+    assert infos["agent_0"]["shape_time_fraction"] == 1.0
+
+    # The batched env and the loop over single envs finish the same agents.
+    dunder = {k.replace(".", "__"): v for k, v in overrides.items()}
+    batch = BatchedVectorEnv("formation-circle", 2, **dunder)
+    loop = VectorEnv("formation-circle", 2, **dunder)
+    batch.reset()
+    loop.reset()
+    zeros = np.zeros((2, 3), dtype=np.int64)
+    res_b, res_l = batch.step(zeros), loop.step(zeros)
+    np.testing.assert_array_equal(res_b.finished, [want, want])
+    np.testing.assert_array_equal(res_l.finished, [want, want])
+    np.testing.assert_array_equal(batch.shape_ok, [[False, True, False]] * 2)
+
+
+def test_finished_agents_pass_the_shape_test_in_long_runs():
+    """With the default (finish_requires_shape: true) every finished agent is inside the
+    circle's band, in both finishing semantics; without it some finish outside."""
+    outside = {}
+    for requires in (True, False):
+        for finish_on in ("assigned", "any_free_goal"):
+            env = pymunk_fair.parallel_env(
+                "formation-circle", **{"episode.finish_on": finish_on,
+                                       "formation.finish_requires_shape": requires}
+            )
+            rng = np.random.default_rng(1)
+            count = finished = 0
+            for episode in range(6):
+                obs, _ = env.reset(seed=episode)
+                while env.agents:
+                    obs, *_ = env.step({a: _greedy(obs[a]["ego"], rng) for a in env.agents})
+                ok = env.shape_test.passes(env.world.agent_pos)
+                count += int((env.finished & ~ok).sum())
+                finished += int(env.finished.sum())
+            assert finished > 0
+            outside[requires, finish_on] = count
+    assert outside[True, "assigned"] == outside[True, "any_free_goal"] == 0
+    assert outside[False, "assigned"] + outside[False, "any_free_goal"] > 0
+
+
+def _greedy(ego: np.ndarray, rng: np.random.Generator) -> int:
+    """Towards the first goal slot, braking ahead of it (a no-op step keeps 3/4 of the
+    velocity, so an agent coasts about 0.4 x its speed), with some noise."""
+    if rng.random() < 0.1:
+        return int(rng.integers(5))
+    dx = float(ego[4]) - 0.4 * float(ego[2])
+    dy = float(ego[5]) - 0.4 * float(ego[3])
+    if max(abs(dx), abs(dy)) < 0.01:
+        return 0
+    if abs(dx) > abs(dy):
+        return 1 if dx > 0 else 2
+    return 3 if dy > 0 else 4
+
+
+FORMATION_SCENARIOS = ["formation-circle", "formation-line", "formation-arrow",
+                       "formation-infinity"]
+
+
+@pytest.mark.parametrize("requires", [True, False])
+@pytest.mark.parametrize("scenario", FORMATION_SCENARIOS)
+def test_env_shape_metrics_equal_the_definition_on_its_trajectory(scenario, requires):
+    """shape_success and shape_time_fraction in the infos, at every step, are the offline
+    definitions applied to the trajectory so far."""
+    env = pymunk_fair.parallel_env(scenario, **{"formation.finish_requires_shape": requires})
+    length = env.scenario.episode.length
+    rng = np.random.default_rng(3)
+    below_one = 0
+    for episode in range(8):
+        obs, infos = env.reset(seed=100 + episode)
+        sc = env.scenario.formation
+        history = []
+        while True:
+            ok = shape_success(sc, env.landmarks, env.world.agent_pos, expected=env.targets)
+            history.append(ok)
+            passes = np.stack(history)
+            info = infos[next(iter(infos))]
+            assert info["shape_success"] == pytest.approx(ok.mean(), abs=0)
+            assert info["shape_time_fraction"] == formation.shape_time_fraction(passes, length)
+            metrics = env.episode_metrics()
+            assert metrics["shape_time_fraction"] == info["shape_time_fraction"]
+            assert metrics["shape_success"] == info["shape_success"]
+            if requires:  # finished agents are frozen inside the shape
+                assert info["shape_success"] >= info["success_rate"]
+                assert info["shape_time_fraction"] <= info["time_fraction"]
+            if not env.agents:
+                break
+            obs, _, _, _, infos = env.step({a: _greedy(obs[a]["ego"], rng) for a in env.agents})
+        below_one += info["shape_time_fraction"] < 1.0
+    if requires or scenario != "formation-circle":
+        assert below_one > 0  # the runs reach the shape, so T < 1 is exercised
+    else:  # agents freeze within 0.05 of a slot, most of them off the band: T stays 1
+        assert below_one == 0
+
+
+def test_shape_time_fraction_restarts_when_an_agent_leaves_the_shape():
+    """A scripted circle episode: every agent on the ring (mid-arc, so nobody finishes) from
+    the reset, agent 0 pushed out at step 1, back in the band at step 7."""
+    ang = np.array([1, 3, 5]) * math.pi / 3
+    overrides = {
+        "formation.landmarks": [[0.0, 0.0]],
+        "formation.phase": 0.0,
+        "agents.count": None,
+        "agents.points": (0.5 * np.stack([np.cos(ang), np.sin(ang)], axis=1)).tolist(),
+    }
+    script = [3, 0, 4] + [0] * 22  # agent 0: +y, coast, -y, then no-ops to the end (25 steps)
+    env = pymunk_fair.parallel_env("formation-circle", **overrides)
+    _, infos = env.reset(seed=0)
+    seen = [(infos["agent_0"]["shape_success"], infos["agent_0"]["shape_time_fraction"])]
+    for a0 in script:
+        _, _, _, _, infos = env.step({"agent_0": a0, "agent_1": 0, "agent_2": 0})
+        seen.append((infos["agent_0"]["shape_success"], infos["agent_0"]["shape_time_fraction"]))
+    assert not env.agents and not env.finished.any()
+    assert seen[0] == (1.0, 0.0) and seen[1] == (1.0, 0.0)  # in the band from the reset on
+    for t in range(2, 7):  # agent 0 off the band (radius > 0.525): T = 1
+        assert seen[t] == (pytest.approx(2 / 3), 1.0), t
+    for t in range(7, 26):  # all back in the band from step 7: T = 7 / 25
+        assert seen[t] == (1.0, 7 / 25), t
+
+    # The batched env and the loop report the same episode metrics at the episode's end.
+    dunder = {k.replace(".", "__"): v for k, v in overrides.items()}
+    batch = BatchedVectorEnv("formation-circle", 2, **dunder)
+    loop = VectorEnv("formation-circle", 2, **dunder)
+    batch.reset()
+    loop.reset()
+    for t, a0 in enumerate(script):
+        actions = np.zeros((2, 3), dtype=np.int64)
+        actions[:, 0] = a0
+        res_b, res_l = batch.step(actions), loop.step(actions)
+        if t < len(script) - 1:
+            np.testing.assert_array_equal(batch.shape_since, [0, 0] if t < 1 else
+                                          ([-1, -1] if t < 6 else [7, 7]))
+    assert res_b.episode_metrics == res_l.episode_metrics
+    assert [m["shape_time_fraction"] for m in res_b.episode_metrics] == [7 / 25] * 2
+    assert [m["shape_success"] for m in res_b.episode_metrics] == [1.0] * 2

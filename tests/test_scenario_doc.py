@@ -7,6 +7,7 @@ import pydantic
 import pytest
 import yaml
 
+from pymunk_fair.formation import _FormationBase
 from pymunk_fair.placement import place
 from pymunk_fair.scenario import MotionConfig, Scenario, WallSegment, load_scenario
 
@@ -38,6 +39,7 @@ def _fmt(v):
 BLOCKS = [(n, f.annotation) for n, f in Scenario.model_fields.items()
           if isinstance(f.annotation, type) and issubclass(f.annotation, pydantic.BaseModel)]
 BLOCKS += [("obstacles.motion", MotionConfig), ("walls.segments[]", WallSegment)]
+BLOCKS += [("formation", _FormationBase)]  # the fields every shape has (formations.md: the rest)
 
 
 @pytest.mark.parametrize("title, model", BLOCKS, ids=[b[0] for b in BLOCKS])
