@@ -4,6 +4,7 @@ config, written atomically (temporary file + rename) so a kill never leaves a to
 from __future__ import annotations
 
 import os
+import pickle
 import tempfile
 from pathlib import Path
 from typing import Any
@@ -68,8 +69,16 @@ def load_checkpoint(path: str | Path) -> dict[str, Any]:
     if not path.is_file():
         raise CheckpointError(f"{path}: no such checkpoint")
     try:
-        payload = torch.load(path, map_location="cpu", weights_only=False)
-    except Exception as exc:  # noqa: BLE001 - any unpickling failure means a broken file
+        # A checkpoint is a file from a stranger: torch's safe loader rebuilds tensors and
+        # plain containers only and refuses anything that would run code when unpickled.
+        payload = torch.load(path, map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError as exc:
+        what = str(exc).split("Unsupported global: ")[-1].split(" was not")[0].strip()
+        what = what.splitlines()[0][:120] if what else "a non-tensor object"
+        raise CheckpointError(
+            f"{path}: refused: it holds {what}, not only tensors and plain data "
+            "(loading it could run code)") from None
+    except Exception as exc:  # noqa: BLE001 - any other failure means a broken file
         reason = str(exc).splitlines()[0].split(". ")[0] if str(exc) else type(exc).__name__
         raise CheckpointError(f"{path}: is truncated or not a checkpoint ({reason})") from None
     if not isinstance(payload, dict):

@@ -132,6 +132,30 @@ def test_bad_checkpoints(tmp_path):
     assert res.returncode == 2 and "no ckpt" in res.stderr
 
 
+class _CreatesFile:
+    """Unpickling this runs code: it would create the file named in its argument."""
+
+    def __init__(self, target: str) -> None:
+        self.target = target
+
+    def __reduce__(self):
+        return (Path.touch, (Path(self.target),))
+
+
+def test_checkpoint_that_would_run_code_is_refused(tmp_path):
+    target = tmp_path / "pwned"
+    good = load_checkpoint(Path(__file__).resolve().parents[1] / "models" / "nav3-fafr.pt")
+    evil = tmp_path / "evil.pt"
+    torch.save({**{k: v for k, v in good.items() if k != "path"}, "extra": _CreatesFile(str(target))},
+               evil)
+    with pytest.raises(CheckpointError, match="refused"):
+        load_checkpoint(evil)
+    res = cli("eval", str(evil), "--agents", "3", "--episodes", "1")
+    assert res.returncode == 2 and "refused" in res.stderr
+    assert len(res.stderr.strip().splitlines()) == 1
+    assert not target.exists()
+
+
 def test_atomic_save_keeps_newest(tmp_path):
     for k in range(5):
         save_checkpoint(tmp_path / f"ckpt-{k:07d}.pt", {"x": k}, keep=2)
