@@ -456,6 +456,128 @@ def eval_(
         typer.echo(f"wrote {plot}")
 
 
+@app.command()
+def reproduce(
+    experiments: Annotated[
+        Optional[list[str]],  # noqa: UP045
+        typer.Argument(help="nav, walls, formation, fen, example, or all.", show_default=False),
+    ] = None,
+    seeds: Annotated[int, typer.Option(help="Training seeds per model (0 .. N-1).")] = 3,
+    jobs: Annotated[int, typer.Option(help="Runs trained at once, one process each.")] = 2,
+    out: Annotated[Path, typer.Option(help="Sweep folder: one sub-folder per run.")] = Path(
+        "runs/reproduce"),
+    steps: Annotated[
+        Optional[int],  # noqa: UP045
+        typer.Option(help="Env steps per run (default: each scenario's train.total_steps)."),
+    ] = None,
+    agents: Annotated[
+        Optional[str],  # noqa: UP045
+        typer.Option(help="Evaluate only these agent counts (quick checks), e.g. 3,5."),
+    ] = None,
+    episodes: Annotated[
+        Optional[int],  # noqa: UP045
+        typer.Option(help="Episodes per evaluation (default 100, as the paper)."),
+    ] = None,
+    variants: Annotated[
+        Optional[str],  # noqa: UP045
+        typer.Option(help="Only these models, comma separated, e.g. OA,FA+FR (default: all)."),
+    ] = None,
+    report: Annotated[
+        bool, typer.Option("--report", help="Regenerate the results page from --out.")
+    ] = False,
+    page: Annotated[Path, typer.Option(help="Results page written by --report.")] = Path(
+        "docs/results.md"),
+    set_: SetOption = None,
+) -> None:
+    """Train and evaluate the paper's experiments; rerunning skips finished runs and resumes
+    unfinished ones. --report writes the results page (tables beside the paper's, figures)."""
+    from pymunk_fair.scenario import ScenarioError
+
+    from .experiments import EXPERIMENTS
+    from .reproduce import ReproduceError, plan_runs, run_sweep
+
+    names = list(experiments or [])
+    if names == ["all"]:
+        names = list(EXPERIMENTS)
+    if not names and not report:
+        _fail("reproduce: name an experiment (nav, walls, formation, fen, example, all) "
+              "or pass --report")
+    if seeds < 1:
+        _fail(f"--seeds {seeds}: expected at least 1")
+    if jobs < 1:
+        _fail(f"--jobs {jobs}: expected at least 1")
+    if steps is not None and steps < 1:
+        _fail(f"--steps {steps}: expected at least 1")
+    if episodes is not None and episodes < 1:
+        _fail(f"--episodes {episodes}: expected at least 1")
+    counts = tuple(_agent_counts(agents)) if agents else None
+    chosen = tuple(v.strip() for v in variants.split(",")) if variants else None
+    if chosen is not None:
+        known = {v for n in names for v in EXPERIMENTS[n].variants} if names and all(
+            n in EXPERIMENTS for n in names) else None
+        bad = [v for v in chosen if known is not None and v not in known]
+        if bad:
+            _fail(f"--variants {variants}: {bad[0]!r} is not a model of "
+                  f"{', '.join(names)} (expected {', '.join(sorted(known))})")
+    if names:
+        if "fen" in names:
+            import importlib.util
+
+            if importlib.util.find_spec("agents.fen") is None:
+                _fail("reproduce fen: the FEN baseline (agents/fen.py) is not in this install")
+        try:
+            plans = plan_runs(names, out, seeds, _overrides(set_), steps, counts, episodes,
+                              chosen)
+        except (ReproduceError, ScenarioError) as exc:
+            _fail(str(exc))
+        failures = _run_sweep_with_progress(plans, jobs, run_sweep)
+        for line in failures:
+            typer.echo(line, err=True)
+        if failures:
+            raise typer.Exit(code=1)
+    if report:
+        from .results_page import write_results_page
+
+        page.parent.mkdir(parents=True, exist_ok=True)
+        write_results_page(out, page, page.parent / "media")
+        typer.echo(f"wrote {page}")
+
+
+def _run_sweep_with_progress(plans: list, jobs: int, run_sweep) -> list[str]:
+    """One progress display for the sweep (stderr): runs done, each active run's steps, ETA."""
+    from rich.console import Console
+    from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+
+    pending = [p for p in plans if not p.done()]
+    typer.echo(f"{len(plans)} runs, {len(plans) - len(pending)} done already, "
+               f"{len(pending)} to train or evaluate ({jobs} at once)", err=True)
+    if not pending:
+        return []
+    columns = (TextColumn("{task.description}"), BarColumn(),
+               TextColumn("{task.completed:,.0f}/{task.total:,.0f}"),
+               TextColumn("{task.fields[rate]}"), TimeRemainingColumn())
+    with Progress(*columns, console=Console(stderr=True)) as bar:
+        sweep = bar.add_task("runs done", total=len(plans), completed=len(plans) - len(pending),
+                             rate="")
+        tasks: dict[str, int] = {}
+
+        def on_status(status: dict) -> None:
+            bar.update(sweep, completed=status["done"])
+            live = {a["label"] for a in status["active"]}
+            for label in list(tasks):
+                if label not in live:
+                    bar.remove_task(tasks.pop(label))
+            for a in status["active"]:
+                if a["label"] not in tasks:
+                    tasks[a["label"]] = bar.add_task(a["label"], total=a["total_steps"], rate="")
+                rate = "evaluating" if a.get("phase") == "eval" else \
+                    f"{a['env_steps_per_s']:,.0f} steps/s"
+                bar.update(tasks[a["label"]], completed=a["env_steps"], total=a["total_steps"],
+                           rate=rate)
+
+        return run_sweep(plans, jobs, on_status)
+
+
 def _scenario_from_payload(payload: dict):
     from pymunk_fair.scenario import Scenario
 

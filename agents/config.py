@@ -41,7 +41,9 @@ class TrainConfig(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
-    total_steps: int = Field(5_000_000, ge=1, description="Env steps to train (reference 5M).")
+    total_steps: int = Field(
+        1_200_000, ge=1, description="Env steps to train (reference 5M; docs/training.md)."
+    )
     num_envs: int = Field(128, ge=1, description="Envs collected in parallel (reference 128).")
     env_workers: int = Field(
         0, ge=0, description="Subprocesses stepping the envs (0: in the training process)."
@@ -79,8 +81,8 @@ class TrainConfig(BaseModel):
     )
     checkpoint_every: int = Field(25, ge=1, description="Updates between checkpoints.")
     keep_checkpoints: int = Field(3, ge=1, description="Checkpoints kept (the newest ones).")
-    eval_every: int = Field(50, ge=0, description="Updates between greedy evaluations (0: off).")
-    eval_episodes: int = Field(50, ge=1, description="Episodes per evaluation during training.")
+    eval_every: int = Field(25, ge=0, description="Updates between greedy evaluations (0: off).")
+    eval_episodes: int = Field(100, ge=1, description="Episodes per evaluation during training.")
     target_success: float | None = Field(
         None, ge=0, le=1, description="Stop early once evaluation S reaches this (e.g. 0.95)."
     )

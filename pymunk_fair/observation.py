@@ -214,7 +214,7 @@ class ObservationBuilder:
 
     def __init__(
         self, sizes: GraphSizes, sensing_radius: float, ego_goals: int,
-        first_goal: str = "nearest",
+        first_goal: str = "nearest_free",
     ) -> None:
         if first_goal not in FIRST_GOAL_RULES:
             raise ValueError(f"first_goal {first_goal!r}: expected one of {FIRST_GOAL_RULES}")
@@ -470,7 +470,7 @@ def build_observations(
     sensing_radius: float,
     ego_goals: int,
     sizes: GraphSizes,
-    first_goal: str = "nearest",
+    first_goal: str = "nearest_free",
 ) -> ObservationBatch:
     """Build every agent's ego vector and padded graph at once (see ``docs/observations.md``).
 

@@ -219,7 +219,7 @@ class ObservationConfig(_Strict):
     sensing_radius: float = Field(1.0, gt=0, description="Entities closer than this are graph nodes.")
     ego_goals: int = Field(2, ge=1, le=8, description="Nearest goals in the ego vector.")
     first_goal: Literal["nearest", "nearest_free"] = Field(
-        "nearest",
+        "nearest_free",
         description="Slot 1: nearest target (request if none free in range) or nearest free one.",
     )
     mode: Literal["dict", "flat"] = Field(

@@ -63,7 +63,7 @@ def reference_observations(
     wall_ends: np.ndarray,
     sensing_radius: float,
     ego_goals: int,
-    first_goal: str = "nearest",
+    first_goal: str = "nearest_free",
 ) -> dict[str, np.ndarray]:
     """Every agent's observation, one agent at a time, straight from the spec."""
     pos, vel, tgt = _pts(agent_pos), _pts(agent_vel), _pts(targets)
@@ -431,7 +431,7 @@ def test_nearest_free_first_slot_skips_a_held_nearest_goal() -> None:
         goal_nodes_are_targets=True,
         obstacle_pos=np.zeros((0, 2)), obstacle_vel=np.zeros((0, 2)),
         wall_starts=np.zeros((0, 2)), wall_ends=np.zeros((0, 2)),
-        sensing_radius=1.0, ego_goals=2,
+        sensing_radius=1.0, ego_goals=2, first_goal="nearest",
     )
     assert reference_observations(**state)["goal_slots"][0].tolist() == [0, 1]
     _check_direct(state, "nearest")

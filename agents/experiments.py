@@ -1,0 +1,202 @@
+"""The paper's experiments as data: which runs to train and how to evaluate them.
+
+An :class:`Experiment` is a list of runs (scenario, variant, seed, algorithm) and a list of
+evaluations (agent counts, protocol, scenario). Nothing here trains or evaluates;
+:mod:`agents.reproduce` does, and :mod:`agents.results_page` turns the results into tables.
+
+Runs are identified by what is trained, not by which experiment asked for them: the ``example``
+experiment reuses the ``nav`` runs of seed 0, so ``reproduce all`` trains each model once.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import PurePosixPath
+
+__all__ = [
+    "EVAL_SEED",
+    "EXPERIMENTS",
+    "EvalSpec",
+    "Experiment",
+    "RunSpec",
+    "experiment_names",
+    "variant_slug",
+]
+
+#: Seed of every evaluation of ``reproduce`` (episode k is seeded EVAL_SEED + 1000 k). No
+#: training choice was made on episodes of this seed; the training-time greedy evaluations use
+#: 10_000 + the run seed.
+EVAL_SEED = 100_000
+
+
+def variant_slug(variant: str) -> str:
+    """File-name form of a variant: ``FA+FR`` -> ``fafr``."""
+    return variant.lower().replace("+", "")
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """One training run: a folder ``group/slug-sSEED`` under the sweep's output folder."""
+
+    group: str
+    """Folder the run lives in (runs shared between experiments share a group)."""
+    scenario: str
+    """Bundled scenario the run trains on."""
+    variant: str
+    """Paper model: RA, OA, FA, FA+FR (reward.variant) or FEN."""
+    seed: int
+    """Training seed (envs, network initialisation, sampling)."""
+    algorithm: str = "mappo"
+    """mappo (agents.train) or fen (agents.fen)."""
+
+    @property
+    def folder(self) -> PurePosixPath:
+        return PurePosixPath(self.group) / f"{variant_slug(self.variant)}-s{self.seed}"
+
+    @property
+    def scenario_overrides(self) -> dict[str, object]:
+        """Dotted scenario overrides that select the variant."""
+        if self.algorithm == "fen":
+            return {"reward.variant": "FA"}  # FEN ignores the assignment's fairness; see fen.md
+        return {"reward.variant": self.variant}
+
+
+@dataclass(frozen=True)
+class EvalSpec:
+    """One evaluation protocol, run on every finished run of an experiment."""
+
+    name: str
+    """Short name, used in file names (``eval-NAME.json``) and table captions."""
+    agents: tuple[int, ...]
+    """Agent counts m."""
+    world_size: float | None = None
+    """Arena side at the reference count; None: the scenario's own."""
+    episode_length: int | None = None
+    """Steps per episode; None: the scenario's own."""
+    scenario: str | None = None
+    """Scenario to evaluate on; None: the one the run was trained on."""
+    density_from: int | None = None
+    """For m above this count, grow the arena side by sqrt(m / density_from), so that agents
+    per unit area stay those of density_from agents."""
+    episodes: int = 100
+    seed: int = EVAL_SEED
+    kind: str = "metrics"
+    """metrics: the paper's statistics over ``episodes`` episodes; example: one recorded
+    episode (:data:`agents.reproduce.EXAMPLE_EPISODE`) with its trajectory."""
+
+    def world_size_for(self, m: int, base: float) -> float:
+        """Arena side for m agents; ``base``: the protocol's (or the scenario's) side."""
+        size = self.world_size if self.world_size is not None else base
+        if self.density_from is not None and m > self.density_from:
+            size *= math.sqrt(m / self.density_from)
+        return round(size, 6)
+
+    @property
+    def caption(self) -> str:
+        size = f"{self.world_size:g} x {self.world_size:g} arena" if self.world_size else \
+            "the training arena"
+        steps = f"{self.episode_length}-step episodes" if self.episode_length else \
+            "the training episode length"
+        grow = (f"; above {self.density_from} agents the arena grows to keep the density of "
+                f"{self.density_from}") if self.density_from else ""
+        on = f" on {self.scenario}" if self.scenario else ""
+        return f"{size}, {steps}{grow}{on}"
+
+
+@dataclass(frozen=True)
+class Experiment:
+    """A named experiment: the runs it needs (per seed) and how they are evaluated."""
+
+    name: str
+    description: str
+    scenario: str
+    variants: tuple[str, ...]
+    evals: tuple[EvalSpec, ...]
+    algorithm: str = "mappo"
+    group: str | None = None
+    """Run folder group (default: the experiment's name)."""
+    seeds_override: tuple[int, ...] | None = None
+    """Fixed seeds (the example uses seed 0 only); None: 0 .. seeds-1."""
+    paper_table: str | None = None
+    """Key of :data:`agents.paper_results.PAPER_TABLES` this experiment reproduces."""
+    notes: tuple[str, ...] = field(default_factory=tuple)
+
+    def runs(self, seeds: int, variants: tuple[str, ...] | None = None) -> list[RunSpec]:
+        """The runs of seeds 0 .. seeds-1 (or the fixed seeds), optionally only ``variants``."""
+        chosen = self.seeds_override if self.seeds_override is not None else tuple(range(seeds))
+        group = self.group or self.name
+        return [RunSpec(group, self.scenario, v, s, self.algorithm)
+                for s in chosen for v in self.variants if variants is None or v in variants]
+
+
+PAPER = dict(world_size=3.0, episode_length=50)  # the protocol the paper's numbers need
+NAV_COUNTS = (3, 5, 7, 10)
+NAV_VARIANTS = ("RA", "OA", "FA", "FA+FR")
+
+EXPERIMENTS: dict[str, Experiment] = {
+    e.name: e
+    for e in (
+        Experiment(
+            name="nav",
+            description="Goal coverage: RA, OA, FA and FA+FR trained on nav3, evaluated with 3 "
+                        "to 10 agents (and 20, 50 in an arena grown to keep the 10-agent density)",
+            scenario="nav3",
+            variants=NAV_VARIANTS,
+            evals=(
+                EvalSpec("paper", NAV_COUNTS + (20, 50), density_from=10, **PAPER),
+                EvalSpec("training", NAV_COUNTS + (20, 50), density_from=10),
+            ),
+            paper_table="nav",
+        ),
+        Experiment(
+            name="walls",
+            description="Congestion: the four variants trained on nav3-walls (two random walls), "
+                        "evaluated with 3 to 10 agents",
+            scenario="nav3-walls",
+            variants=NAV_VARIANTS,
+            evals=(EvalSpec("paper", NAV_COUNTS, **PAPER), EvalSpec("training", NAV_COUNTS)),
+        ),
+        Experiment(
+            name="formation",
+            description="Formation: OA, FA and FA+FR trained on a circle with 3 agents, evaluated "
+                        "on the circle with 3 to 10 agents and on line, arrow and infinity with 5",
+            scenario="formation-circle",
+            variants=("OA", "FA", "FA+FR"),
+            evals=(
+                EvalSpec("paper", NAV_COUNTS, **PAPER),
+                EvalSpec("training", NAV_COUNTS),
+                *(EvalSpec(f"{shape}-paper", (5,), scenario=f"formation-{shape}", **PAPER)
+                  for shape in ("circle", "line", "arrow", "infinity")),
+            ),
+            paper_table="formation",
+        ),
+        Experiment(
+            name="fen",
+            description="The FEN baseline (Jiang & Lu 2019) trained on nav3, evaluated with 3 to "
+                        "10 agents",
+            scenario="nav3",
+            variants=("FEN",),
+            algorithm="fen",
+            evals=(EvalSpec("paper", NAV_COUNTS, **PAPER), EvalSpec("training", NAV_COUNTS)),
+            paper_table="fen",
+        ),
+        Experiment(
+            name="example",
+            description="The paper's single-episode comparison: the four nav models (seed 0) on "
+                        "one shared episode, one trajectory figure each",
+            scenario="nav3",
+            variants=NAV_VARIANTS,
+            group="nav",
+            seeds_override=(0,),
+            evals=(EvalSpec("example", (3,), world_size=3.0, episode_length=50, episodes=1,
+                            kind="example"),),
+            paper_table="example",
+        ),
+    )
+}
+
+
+def experiment_names() -> list[str]:
+    """Experiment names in the order ``all`` runs them."""
+    return list(EXPERIMENTS)

@@ -1,0 +1,467 @@
+"""The results page, generated from a sweep's JSON: ``pymunk-fair reproduce --report``.
+
+Reads every run folder of a sweep (``run.json``, ``result.json``, ``eval-*.json``) and writes a
+Markdown page with the paper's tables, ours beside the paper's: for each metric the mean over
+training seeds of the per-seed statistic the paper reports (median F, mean S, median T, median
+D over 100 episodes), with a 95 % t-interval over seeds; the paper's headline comparisons
+computed from ours; the goals met or missed; learning curves; violins. Nothing on the page is
+typed by hand: rerun the command after new runs finish.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections import defaultdict
+from pathlib import Path
+from typing import Any
+
+from .experiments import EXPERIMENTS, Experiment
+from .paper_results import PAPER_HEADLINES, PAPER_TABLES
+
+__all__ = ["load_sweep", "write_results_page"]
+
+STATS = (("fairness_median", "F", 1.0), ("success_mean", "S %", 100.0),
+         ("time_median", "T", 1.0), ("distance_median", "D", 1.0))
+SHAPE_STATS = (("shape_success_mean", "S % (shape)", 100.0),
+               ("shape_time_median", "T (shape)", 1.0))
+
+
+# ------------------------------------------------------------------------------- loading
+
+
+def load_sweep(out: Path) -> dict[str, Any]:
+    """Every run under ``out``: ``{"runs": {folder: {...}}}`` with its config, training result
+    and evaluations (``evals[name][m]`` = summary and episodes)."""
+    runs: dict[str, Any] = {}
+    for run_json in sorted(Path(out).glob("*/*/run.json")):
+        folder = run_json.parent
+        entry: dict[str, Any] = {"config": json.loads(run_json.read_text()), "evals": {}}
+        result = folder / "result.json"
+        entry["result"] = json.loads(result.read_text()) if result.is_file() else None
+        entry["finished"] = (folder / "final.pt").is_file()
+        for path in sorted(folder.glob("eval-*.json")):
+            data = json.loads(path.read_text())
+            entry["evals"][data["eval"]] = {
+                "caption": data["caption"], "env_steps": data["env_steps"],
+                "by_m": {r["protocol"]["agents"]: r for r in data["results"]},
+            }
+        runs[f"{folder.parent.name}/{folder.name}"] = entry
+    return {"runs": runs}
+
+
+def _runs_of(sweep: dict[str, Any], exp: Experiment) -> dict[str, list[dict[str, Any]]]:
+    """Finished runs of an experiment by variant."""
+    group = exp.group or exp.name
+    out: dict[str, list[dict[str, Any]]] = defaultdict(list)
+    for entry in sweep["runs"].values():
+        spec = entry["config"]["spec"]
+        if spec["group"] == group and spec["scenario"] == exp.scenario and entry["finished"]:
+            if exp.seeds_override is None or spec["seed"] in exp.seeds_override:
+                out[spec["variant"]].append(entry)
+    for entries in out.values():
+        entries.sort(key=lambda e: e["config"]["spec"]["seed"])
+    return out
+
+
+# ------------------------------------------------------------------------------- statistics
+
+
+def seed_interval(values: list[float]) -> tuple[float, float | None]:
+    """Mean over seeds and the half-width of its 95 % t-interval (None for one seed)."""
+    n = len(values)
+    mean = sum(values) / n
+    if n < 2:
+        return mean, None
+    from scipy.stats import t
+
+    sd = math.sqrt(sum((v - mean) ** 2 for v in values) / (n - 1))
+    return mean, float(t.ppf(0.975, n - 1) * sd / math.sqrt(n))
+
+
+def _fmt(mean: float, half: float | None, digits: int) -> str:
+    if half is None:
+        return f"{mean:.{digits}f}"
+    return f"{mean:.{digits}f} ± {half:.{digits}f}"
+
+
+def _cell_values(entries: list[dict[str, Any]], eval_name: str, m: int, key: str,
+                 scale: float) -> list[float]:
+    vals = []
+    for e in entries:
+        res = e["evals"].get(eval_name, {}).get("by_m", {}).get(m)
+        if res is not None and key in res["summary"]:
+            vals.append(res["summary"][key] * scale)
+    return vals
+
+
+def _table(exp: Experiment, by_variant: dict[str, list[dict]], eval_name: str,
+           paper: dict[tuple, tuple] | None, rows: list[tuple[Any, int]],
+           stats: tuple = STATS, row_label: str = "m") -> tuple[str, dict]:
+    """A Markdown table, and {(row, variant, stat): mean} for the comparisons."""
+    head = f"| {row_label} | model | seeds |"
+    sep = "|---|---|---|"
+    for _, name, _ in stats:
+        head += f" {name} ours |" + (f" {name} paper |" if paper is not None else "")
+        sep += "---|" + ("---|" if paper is not None else "")
+    lines = [head, sep]
+    means: dict[tuple, float] = {}
+    for row_key, m in rows:
+        for variant in exp.variants:
+            entries = by_variant.get(variant, [])
+            vals0 = _cell_values(entries, eval_name, m, stats[0][0], stats[0][2])
+            if not vals0:
+                continue
+            line = f"| {row_key} | {variant} | {len(vals0)} |"
+            for key, _, scale in stats:
+                vals = _cell_values(entries, eval_name, m, key, scale)
+                digits = 1 if scale == 100.0 else 2
+                if vals:
+                    mean, half = seed_interval(vals)
+                    means[(row_key, variant, key)] = mean
+                    line += f" {_fmt(mean, half, digits)} |"
+                else:
+                    line += " – |"
+                if paper is not None:
+                    ref = paper.get((row_key, variant))
+                    idx = [s[0] for s in STATS].index(key) if key in [s[0] for s in STATS] else None
+                    line += f" {ref[idx]:.{digits}f} |" if ref is not None and idx is not None \
+                        else " – |"
+            lines.append(line)
+    return "\n".join(lines), means
+
+
+def _pct(a: float, b: float) -> float:
+    return 100.0 * (a - b) / b
+
+
+# ------------------------------------------------------------------------------- figures
+
+
+def _learning_curves(exp: Experiment, by_variant: dict[str, list[dict]], path: Path) -> bool:
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(10, 4), layout="constrained")
+    FigureCanvasAgg(fig)
+    ax_s, ax_f = fig.subplots(1, 2)
+    drew = False
+    for variant in exp.variants:
+        curves = [e["result"]["history"] for e in by_variant.get(variant, [])
+                  if e.get("result") and e["result"].get("history")]
+        if not curves:
+            continue
+        steps = sorted({h["env_steps"] for c in curves for h in c})
+        for ax, key, scale in ((ax_s, "success_mean", 100.0), (ax_f, "fairness_median", 1.0)):
+            mean, lo, hi = [], [], []
+            for s in steps:
+                vals = [h[key] * scale for c in curves for h in c if h["env_steps"] == s]
+                mean.append(sum(vals) / len(vals))
+                lo.append(min(vals))
+                hi.append(max(vals))
+            ax.plot(steps, mean, label=f"{variant} ({len(curves)} seeds)")
+            ax.fill_between(steps, lo, hi, alpha=0.2)
+        drew = True
+    if not drew:
+        return False
+    ax_s.set(xlabel="env steps", ylabel="S % (greedy, training protocol)", title="success")
+    ax_f.set(xlabel="env steps", ylabel="median F", title="fairness")
+    for ax in (ax_s, ax_f):
+        ax.grid(alpha=0.3)
+    ax_s.legend(fontsize=8)
+    fig.savefig(path, dpi=100)
+    return True
+
+
+def _violins(exp: Experiment, by_variant: dict[str, list[dict]], eval_name: str,
+             counts: tuple[int, ...], path: Path) -> bool:
+    import numpy as np
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    keys = (("fairness", "F"), ("total_distance", "D"), ("success_rate", "S"))
+    fig = Figure(figsize=(3.2 * len(counts), 8), layout="constrained")
+    FigureCanvasAgg(fig)
+    axes = fig.subplots(len(keys), len(counts), squeeze=False)
+    drew = False
+    for col, m in enumerate(counts):
+        for row, (key, label) in enumerate(keys):
+            data, names = [], []
+            for variant in exp.variants:
+                eps = [ep[key] for e in by_variant.get(variant, [])
+                       for ep in e["evals"].get(eval_name, {}).get("by_m", {}).get(m, {})
+                       .get("episodes", []) if key in ep]
+                if eps:
+                    data.append(np.asarray(eps, dtype=float))
+                    names.append(variant)
+            ax = axes[row][col]
+            if data:
+                ax.violinplot(data, showmedians=True)
+                ax.set_xticks(range(1, len(names) + 1), names, fontsize=8)
+                drew = True
+            ax.set_title(f"m={m}: {label}", fontsize=9)
+            ax.grid(alpha=0.3)
+    if drew:
+        fig.savefig(path, dpi=90)
+    return drew
+
+
+# ------------------------------------------------------------------------------- sections
+
+
+def _compute_line(by_variant: dict[str, list[dict]]) -> str:
+    entries = [e for es in by_variant.values() for e in es if e.get("result")]
+    if not entries:
+        return ""
+    wall = sum(e["result"]["wall_time_s"] for e in entries)
+    steps = sum(e["result"]["env_steps"] for e in entries)
+    from .reproduce import total_steps
+
+    per = {total_steps(e["config"]) for e in entries}
+    return (f"Compute: {len(entries)} training runs, {steps:,} env steps in all "
+            f"({', '.join(f'{p:,}' for p in sorted(per))} per run), {wall / 60:.0f} min of "
+            "training wall time (one torch thread per run).")
+
+
+def _nav_goals(means: dict[tuple, float], counts: tuple[int, ...]) -> list[str]:
+    lines = ["| goal | m | ours | met |", "|---|---|---|---|"]
+
+    def get(m: int, v: str, k: str) -> float | None:
+        return means.get((m, v, k))
+
+    for m in counts:
+        f_fr, f_oa = get(m, "FA+FR", "fairness_median"), get(m, "OA", "fairness_median")
+        d_fr, d_oa = get(m, "FA+FR", "distance_median"), get(m, "OA", "distance_median")
+        d_ra = get(m, "RA", "distance_median")
+        if f_fr is not None and f_oa is not None:
+            r = f_fr / f_oa
+            lines.append(f"| F(FA+FR) ≥ 1.15·F(OA) | {m} | {r:.2f}× | {'yes' if r >= 1.15 else 'no'} |")
+        if d_fr is not None and d_oa is not None:
+            r = d_fr / d_oa
+            lines.append(f"| D(FA+FR) ≤ 1.10·D(OA) | {m} | {r:.2f}× | {'yes' if r <= 1.10 else 'no'} |")
+        if d_fr is not None and d_ra is not None:
+            r = d_fr / d_ra
+            lines.append(f"| D(FA+FR) ≤ 0.90·D(RA) | {m} | {r:.2f}× | {'yes' if r <= 0.90 else 'no'} |")
+        s = {v: get(m, v, "success_mean") for v in ("RA", "OA", "FA", "FA+FR")}
+        if all(x is not None for x in s.values()):
+            lowest = min(s, key=lambda v: s[v])
+            lines.append(f"| S(RA) the lowest | {m} | lowest: {lowest} | "
+                         f"{'yes' if lowest == 'RA' else 'no'} |")
+        target = {3: 99.0, 10: 96.0}.get(m)
+        if target is not None and s.get("FA+FR") is not None:
+            lines.append(f"| S(FA+FR) ≥ {target:g} % | {m} | {s['FA+FR']:.1f} % | "
+                         f"{'yes' if s['FA+FR'] >= target else 'no'} |")
+    return lines if len(lines) > 2 else []
+
+
+def _headlines(means: dict[tuple, float], counts: tuple[int, ...], a: str, b: str) -> str | None:
+    """Relative change of F and D of model a against model b, per m and averaged over m (the
+    ± is the 95 % t-interval over agent counts, as the paper's headline numbers)."""
+    used, df, dd = [], [], []
+    for m in counts:
+        fa, fb = means.get((m, a, "fairness_median")), means.get((m, b, "fairness_median"))
+        da, db = means.get((m, a, "distance_median")), means.get((m, b, "distance_median"))
+        if None not in (fa, fb, da, db):
+            used.append(m)
+            df.append(_pct(fa, fb))
+            dd.append(_pct(da, db))
+    if not df:
+        return None
+    mf, hf = seed_interval(df)
+    md, hd = seed_interval(dd)
+
+    def signed(mean: float, half: float | None) -> str:
+        return f"{mean:+.1f}" + ("" if half is None else f" ± {half:.1f}")
+
+    per = ", ".join(f"m={m}: F {x:+.1f} %, D {y:+.1f} %" for m, x, y in zip(used, df, dd,
+                                                                           strict=True))
+    return (f"{a} vs {b} (ours, mean over m = {', '.join(map(str, used))}): "
+            f"fairness {signed(mf, hf)} %, distance {signed(md, hd)} % ({per})")
+
+
+def _shipped(by_variant: dict[str, list[dict]], exp: Experiment, eval_name: str,
+             counts: tuple[int, ...]) -> list[str]:
+    lines = []
+    for variant in exp.variants:
+        seed0 = [e for e in by_variant.get(variant, []) if e["config"]["spec"]["seed"] == 0]
+        if not seed0 or eval_name not in seed0[0]["evals"]:
+            continue
+        ev = seed0[0]["evals"][eval_name]["by_m"]
+        for m in counts:
+            if m in ev:
+                s = ev[m]["summary"]
+                lines.append(f"| {m} | {variant} | {s['fairness_median']:.2f} | "
+                             f"{100 * s['success_mean']:.1f} | {s['time_median']:.2f} | "
+                             f"{s['distance_median']:.2f} |")
+    if not lines:
+        return []
+    return ["| m | model | F | S % | T | D |", "|---|---|---|---|---|---|", *lines]
+
+
+def model_file(exp: Experiment, variant: str) -> str:
+    """Name of the shipped seed-0 model of an experiment's variant."""
+    from .experiments import variant_slug
+
+    return f"models/{exp.scenario}-{variant_slug(variant)}.pt"
+
+
+def write_results_page(out: Path, page: Path, media: Path) -> Path:
+    """Generate the results page from the sweep in ``out``; figures go to ``media``."""
+    sweep = load_sweep(out)
+    media.mkdir(parents=True, exist_ok=True)
+    rel_media = Path("media") if media.parent == page.parent else media
+    parts = [
+        "# Results",
+        "",
+        "This page is generated by `pymunk-fair reproduce --report` from the JSON files of the "
+        "runs (run folders under `results/reproduce/`); do not edit it by hand.",
+        "",
+        "**How to read it.** Each training seed's model is evaluated on 100 episodes (episode "
+        "k seeded `100000 + 1000 k`; no training choice was ever made on these episodes). For "
+        "each seed we take the statistic the paper reports: the median F, the mean S, the "
+        "median T and the median D over the episodes. A cell shows the mean of that statistic "
+        "over the training seeds ± the half-width of its 95 % t-interval over seeds (no "
+        "interval with one seed). Evaluation follows the paper: no assignment, an agent "
+        "finishes and is frozen on reaching any free goal, greedy actions. *Paper protocol*: a "
+        "3 × 3 arena with 50-step episodes, which is what the paper's numbers need (the "
+        "authors' evaluation script takes both from its command line; their shipped weights "
+        "reproduce the paper's navigation table only there). *Training protocol*: the 2 × 2 "
+        "arena and 25-step episodes the models were trained in.",
+        "",
+        "**Why ours can differ from the paper.** Our world is pymunk rigid bodies with "
+        "physical contacts, where the authors used MPE's soft contact forces; our "
+        "observation follows the paper's definitions (occupancy η = clip(1 − d, 0, 1) for "
+        "every goal, no goal-history id), not the authors' code; the paper's models trained "
+        "for 5M env steps (RA 3M) with a 3-layer encoder and a GRU, ours for the budget "
+        "stated per experiment; and the paper reports one seed per model with no interval.",
+        "",
+    ]
+    missing = []
+    for name, exp in EXPERIMENTS.items():
+        by_variant = _runs_of(sweep, exp)
+        if not by_variant:
+            missing.append(name)
+            continue
+        parts += [f"## `{name}`: {exp.description}", ""]
+        compute = _compute_line(by_variant)
+        if compute:
+            parts += [compute, ""]
+        paper = PAPER_TABLES.get(exp.paper_table) if exp.paper_table else None
+        if name == "example":
+            parts += _example_section(exp, by_variant, out, media, rel_media)
+            continue
+        nav_means = None
+        for ev in exp.evals:
+            counts = ev.agents
+            if ev.scenario is not None:
+                continue  # the shapes table below gathers these
+            rows = [(m, m) for m in counts]
+            use_paper = paper if ev.name == "paper" else None
+            stats = STATS + (SHAPE_STATS if exp.scenario.startswith("formation") else ())
+            table, means = _table(exp, by_variant, ev.name, use_paper, rows, stats)
+            parts += [f"### {ev.name.capitalize()} protocol: {ev.caption}", "", table, ""]
+            if ev.name == "paper":
+                nav_means = means
+        if exp.name == "formation":
+            shape_rows = [(e.scenario.split("-", 1)[1], e) for e in exp.evals if e.scenario]
+            if shape_rows:
+                parts += _shapes_section(exp, by_variant, shape_rows)
+        if nav_means and exp.name in ("nav", "walls", "formation"):
+            counts = tuple(m for m in exp.evals[0].agents if m <= 10)
+            heads = []
+            if exp.name == "formation":
+                h = _headlines(nav_means, counts, "FA+FR", "OA")
+                if h:
+                    heads += [f"- {h}. Paper: {PAPER_HEADLINES['circle_fafr_vs_oa']}."]
+            else:
+                for a, b, key in (("FA+FR", "OA", "fafr_vs_oa"), ("FA+FR", "RA", "fafr_vs_ra")):
+                    h = _headlines(nav_means, counts, a, b)
+                    if h:
+                        heads += [f"- {h}. Paper: {PAPER_HEADLINES[key]}."]
+            if heads:
+                parts += ["### Headline comparisons (paper protocol)", "", *heads, ""]
+            if exp.name == "nav":
+                goals = _nav_goals(nav_means, counts)
+                if goals:
+                    parts += ["### Goals (paper protocol, mean over seeds)", "", *goals, ""]
+        curve = media / f"curves-{name}.png"
+        if _learning_curves(exp, by_variant, curve):
+            parts += [f"![learning curves of {name}]({rel_media / curve.name})", "",
+                      "Learning curves: greedy evaluations during training (training protocol, "
+                      "episodes seeded 10000 + seed), mean over seeds with the min-max band.", ""]
+        if exp.name == "walls":
+            vio = media / "violins-walls.png"
+            if _violins(exp, by_variant, "paper", exp.evals[0].agents, vio):
+                parts += [f"![violins of walls]({rel_media / vio.name})", "",
+                          "Per-episode F, D and S of every seed pooled, paper protocol.", ""]
+        if exp.name in ("nav", "walls", "formation", "fen") and exp.evals:
+            shipped = _shipped(by_variant, exp, "paper",
+                               tuple(m for m in exp.evals[0].agents if m <= 10))
+            if shipped:
+                files = ", ".join(f"`{model_file(exp, v)}`" for v in exp.variants)
+                parts += [
+                    "### The shipped models (seed 0)", "",
+                    f"{files}. Each row is reproduced exactly by `pymunk-fair eval MODEL "
+                    "--agents 3,5,7,10 --episodes 100 --seed 100000 --world-size 3 "
+                    "--episode-length 50`.", "", *shipped, ""]
+    if missing:
+        parts += ["## Not run yet", "",
+                  "No finished runs for: " + ", ".join(f"`{m}`" for m in missing)
+                  + ". `pymunk-fair reproduce NAME` trains and evaluates them.", ""]
+    page.write_text("\n".join(parts).rstrip() + "\n")
+    return page
+
+
+def _shapes_section(exp: Experiment, by_variant: dict[str, list[dict]],
+                    shape_rows: list[tuple[str, Any]]) -> list[str]:
+    paper = PAPER_TABLES["formation-shapes"]
+    lines_all: list[str] = []
+    first = True
+    for shape, ev in shape_rows:
+        m = ev.agents[0]
+        table, _ = _table(exp, by_variant, ev.name, paper, [(shape, m)],
+                          STATS + SHAPE_STATS, row_label="shape")
+        rows = table.splitlines()
+        lines_all += rows if first else rows[2:]
+        first = False
+    return ["### Circle-trained models on every shape (5 agents, paper protocol)", "",
+            "S % and T by expected position (an agent within 0.05 of a unique expected "
+            "position, what the authors' evaluation computed) and by each shape's own test "
+            "(S % (shape), T (shape); the paper's definitions).", "", *lines_all, ""]
+
+
+def _example_section(exp: Experiment, by_variant: dict[str, list[dict]], out: Path,
+                     media: Path, rel_media: Path) -> list[str]:
+    from pymunk_fair.trajectory import plot_trajectory
+
+    from .experiments import variant_slug
+    from .reproduce import record_from_json
+
+    lines = ["| model | F | S % | T | D | paper F | paper S % | paper T | paper D |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    paper = PAPER_TABLES["example"]
+    figs, caption = [], ""
+    for variant in exp.variants:
+        entries = by_variant.get(variant)
+        if not entries:
+            continue
+        spec = entries[0]["config"]["spec"]
+        path = out / spec["group"] / f"{variant_slug(variant)}-s0" / "eval-example.json"
+        if not path.is_file():
+            continue
+        data = json.loads(path.read_text())
+        caption, metrics = data["caption"], data["metrics"]
+        fig = media / f"example-{variant_slug(variant)}.png"
+        plot_trajectory(record_from_json(data["record"]), fig, size_in=4.0, dpi=100,
+                        title=f"{variant}: F {metrics['fairness']:.2f}, "
+                              f"D {metrics['total_distance']:.2f}")
+        p = paper[("episode", variant)]
+        lines.append(f"| {variant} | {metrics['fairness']:.2f} | {100 * metrics['success_rate']:.1f}"
+                     f" | {metrics['time_fraction']:.2f} | {metrics['total_distance']:.2f} | "
+                     f"{p[0]:.2f} | {p[1]:.1f} | {p[2]:.2f} | {p[3]:.2f} |")
+        figs.append(f"![{variant}]({rel_media / fig.name})")
+    if not figs:
+        return ["No example episode recorded yet: `pymunk-fair reproduce example`.", ""]
+    return [f"One shared episode ({caption}), each seed-0 model from the same start. The "
+            "paper's episode is another one, so only the ordering compares.", "",
+            *lines, "", " ".join(figs), ""]

@@ -1,0 +1,193 @@
+"""`pymunk-fair reproduce`: experiments as data, the resumable sweep, the generated results page."""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from agents.experiments import EXPERIMENTS, EvalSpec, variant_slug
+from agents.reproduce import ReproduceError, plan_runs
+from agents.results_page import load_sweep, seed_interval, write_results_page
+
+CLI = [sys.executable, "-c", "from agents.cli import main; main()"]
+
+
+def _cli(*args: str, cwd: Path) -> subprocess.CompletedProcess:
+    return subprocess.run([*CLI, *args], cwd=cwd, capture_output=True, text=True, timeout=600)
+
+
+# ------------------------------------------------------------------------------- data
+
+
+def test_experiments_cover_the_paper() -> None:
+    assert set(EXPERIMENTS) == {"nav", "walls", "formation", "fen", "example"}
+    nav = EXPERIMENTS["nav"]
+    runs = nav.runs(3)
+    assert len(runs) == 12 and {r.variant for r in runs} == {"RA", "OA", "FA", "FA+FR"}
+    assert {r.seed for r in runs} == {0, 1, 2}
+    assert str(runs[3].folder) == "nav/fafr-s0"
+    # The example reuses the seed-0 nav runs instead of training its own.
+    assert {str(r.folder) for r in EXPERIMENTS["example"].runs(3)} == {
+        f"nav/{variant_slug(v)}-s0" for v in ("RA", "OA", "FA", "FA+FR")}
+    paper = nav.evals[0]
+    assert paper.agents == (3, 5, 7, 10, 20, 50)
+    assert paper.world_size_for(10, 2.0) == 3.0
+    assert paper.world_size_for(20, 2.0) == pytest.approx(3.0 * math.sqrt(2))
+    assert paper.world_size_for(50, 2.0) == pytest.approx(3.0 * math.sqrt(5))
+    assert EXPERIMENTS["nav"].evals[1].world_size_for(50, 2.0) == pytest.approx(2 * math.sqrt(5))
+    shapes = {e.scenario for e in EXPERIMENTS["formation"].evals if e.scenario}
+    assert shapes == {f"formation-{s}" for s in ("circle", "line", "arrow", "infinity")}
+
+
+def test_plan_refuses_an_unknown_experiment_and_a_foreign_folder(tmp_path: Path) -> None:
+    with pytest.raises(ReproduceError, match="experiment 'navv'"):
+        plan_runs(["navv"], tmp_path, 1)
+    plans = plan_runs(["nav"], tmp_path, 1, steps=1000)
+    plans[0].folder.mkdir(parents=True)
+    (plans[0].folder / "run.json").write_text(json.dumps(plans[0].config))
+    assert len(plan_runs(["nav"], tmp_path, 1, steps=1000)) == 4  # same config: fine
+    with pytest.raises(ReproduceError, match=r"train\.total_steps differs"):
+        plan_runs(["nav"], tmp_path, 1, steps=2000)
+
+
+# ------------------------------------------------------------------------------- the sweep
+
+
+def test_sweep_runs_end_to_end_skips_done_runs_and_resumes(tmp_path: Path) -> None:
+    """The real CLI on a tiny budget: nav runs trained and evaluated, then nothing to do; a
+    run cut short (checkpoint, no final model) resumes from its checkpoint."""
+    out = tmp_path / "sweep"
+    tiny = ["--seeds", "1", "--variants", "OA,FA+FR", "--steps", "400", "--agents", "3", "--episodes", "2",
+            "--set", "train.num_envs=8", "--set", "train.eval_every=1",
+            "--set", "train.eval_episodes=2", "--set", "train.checkpoint_every=1",
+            "--out", str(out), "--jobs", "2"]
+    first = _cli("reproduce", "nav", *tiny, cwd=tmp_path)
+    assert first.returncode == 0, first.stderr
+    assert "2 runs, 0 done already" in first.stderr
+    for v in ("oa", "fafr"):
+        folder = out / "nav" / f"{v}-s0"
+        assert (folder / "final.pt").is_file()
+        paper = json.loads((folder / "eval-paper.json").read_text())
+        (res,) = paper["results"]
+        assert res["protocol"] == {**res["protocol"], "agents": 3, "world_size": 3.0,
+                                   "episode_length": 50, "episodes": 2, "seed": 100_000}
+        assert len(res["episodes"]) == 2
+        assert json.loads((folder / "result.json").read_text())["env_steps"] == 400
+    again = _cli("reproduce", "nav", *tiny, cwd=tmp_path)
+    assert again.returncode == 0 and "2 runs, 2 done already" in again.stderr
+    # The example reuses the trained seed-0 run: nothing trains, one episode is recorded.
+    example = _cli("reproduce", "example", *tiny, cwd=tmp_path)
+    assert example.returncode == 0, example.stderr
+    recorded = json.loads((out / "nav" / "fafr-s0" / "eval-example.json").read_text())
+    assert len(recorded["record"]["positions"][0]) == 3 and "fairness" in recorded["metrics"]
+
+    # Cut one run short: keep its first checkpoint only; the sweep resumes from it.
+    folder = out / "nav" / "oa-s0"
+    for name in ("final.pt", "eval-paper.json", "eval-training.json", "result.json"):
+        (folder / name).unlink()
+    for ck in sorted(folder.glob("ckpt-*.pt"))[1:]:
+        ck.unlink()
+    (first_ckpt,) = folder.glob("ckpt-*.pt")
+    assert first_ckpt.name == "ckpt-0000001.pt"
+    resumed = _cli("reproduce", "nav", *tiny, cwd=tmp_path)
+    assert resumed.returncode == 0, resumed.stderr
+    assert "2 runs, 1 done already" in resumed.stderr
+    result = json.loads((folder / "result.json").read_text())
+    assert result["resumed_from"] == {"updates": 1, "env_steps": 200}
+    assert result["env_steps"] == 400 and (folder / "eval-paper.json").is_file()
+
+    other = _cli("reproduce", "nav", *tiny[:4], "--steps", "600", *tiny[6:], cwd=tmp_path)
+    assert other.returncode == 2
+    assert len(other.stderr.strip().splitlines()) == 1 and "total_steps differs" in other.stderr
+
+    page = tmp_path / "docs" / "results.md"
+    rep = _cli("reproduce", "--report", "--out", str(out), "--page", str(page), cwd=tmp_path)
+    assert rep.returncode == 0, rep.stderr
+    text = page.read_text()
+    assert "| 3 | FA+FR | 1 |" in text and (tmp_path / "docs" / "media" / "curves-nav.png").is_file()
+    assert (tmp_path / "docs" / "media" / "example-fafr.png").is_file()
+
+
+def test_bad_cli_input_is_one_line(tmp_path: Path) -> None:
+    for args, needle in ((["reproduce"], "name an experiment"),
+                         (["reproduce", "nav", "--seeds", "0"], "--seeds 0"),
+                         (["reproduce", "nav", "--jobs", "0"], "--jobs 0"),
+                         (["reproduce", "bogus"], "experiment 'bogus'"),
+                         (["reproduce", "nav", "--variants", "FEN"], "'FEN' is not a model")):
+        res = _cli(*args, "--out", str(tmp_path / "x"), cwd=tmp_path)
+        assert res.returncode == 2, args
+        assert len(res.stderr.strip().splitlines()) == 1 and needle in res.stderr, res.stderr
+
+
+# ------------------------------------------------------------------------------- the page
+
+#: Fixture: per-seed summary statistics (F, S, T, D) of each variant at m = 3 and 10.
+FIXTURE = {
+    "RA": [(1.5, 0.80, 0.9, 5.0), (1.7, 0.84, 0.8, 5.4)],
+    "OA": [(1.6, 1.00, 0.4, 4.0), (1.8, 0.98, 0.5, 4.2)],
+    "FA": [(1.9, 0.99, 0.4, 4.1), (2.1, 1.00, 0.4, 4.1)],
+    "FA+FR": [(2.0, 1.00, 0.4, 4.2), (2.2, 0.99, 0.4, 4.4)],
+}
+
+
+def _write_fixture(out: Path) -> None:
+    for variant, per_seed in FIXTURE.items():
+        for seed, (f, s, t, d) in enumerate(per_seed):
+            folder = out / "nav" / f"{variant_slug(variant)}-s{seed}"
+            folder.mkdir(parents=True)
+            spec = {"group": "nav", "scenario": "nav3", "variant": variant, "seed": seed,
+                    "algorithm": "mappo"}
+            (folder / "run.json").write_text(json.dumps(
+                {"spec": spec, "scenario": {}, "train": {"total_steps": 1000}}))
+            (folder / "final.pt").write_bytes(b"")
+            history = [{"env_steps": 500, "success_mean": s / 2, "fairness_median": f / 2},
+                       {"env_steps": 1000, "success_mean": s, "fairness_median": f}]
+            (folder / "result.json").write_text(json.dumps(
+                {"env_steps": 1000, "wall_time_s": 60.0, "history": history}))
+            results = []
+            for m, scale in ((3, 1.0), (10, 0.9)):
+                summary = {"fairness_median": f * scale, "success_mean": s * scale,
+                           "time_median": t, "distance_median": d * m / 3}
+                eps = [{"fairness": f, "success_rate": s, "time_fraction": t,
+                        "total_distance": d}] * 3
+                results.append({"protocol": {"agents": m}, "summary": summary, "episodes": eps})
+            (folder / "eval-paper.json").write_text(json.dumps(
+                {"eval": "paper", "caption": "fixture", "spec": spec, "env_steps": 1000,
+                 "results": results}))
+
+
+def test_results_page_from_a_fixture(tmp_path: Path) -> None:
+    out = tmp_path / "sweep"
+    _write_fixture(out)
+    assert len(load_sweep(out)["runs"]) == 8
+    page = write_results_page(out, tmp_path / "results.md", tmp_path / "media")
+    text = page.read_text()
+    # FA+FR at m=3: F seeds 2.0 and 2.2 -> mean 2.10, t(0.975, 1) * sd / sqrt(2) = 1.27.
+    mean, half = seed_interval([2.0, 2.2])
+    assert mean == pytest.approx(2.1) and half == pytest.approx(12.7062 * 0.1414214 / 1.4142136,
+                                                                rel=1e-4)
+    assert "| 3 | FA+FR | 2 | 2.10 ± 1.27 | 2.09 | 99.5 ± 6.4 | 99.7 |" in text
+    # The paper's m = 10 row is beside ours.
+    assert "| 10 | OA | 2 | 1.53 ± 1.14 | 1.05 |" in text
+    # Goals computed from the means: F(FA+FR)/F(OA) = 2.1/1.7 = 1.24 -> met; D ratio 4.3/4.1.
+    assert "| F(FA+FR) ≥ 1.15·F(OA) | 3 | 1.24× | yes |" in text
+    assert "| D(FA+FR) ≤ 1.10·D(OA) | 3 | 1.05× | yes |" in text
+    assert "| D(FA+FR) ≤ 0.90·D(RA) | 3 | 0.83× | yes |" in text
+    assert "| S(RA) the lowest | 3 | lowest: RA | yes |" in text
+    assert "| S(FA+FR) ≥ 99 % | 3 | 99.5 % | yes |" in text
+    assert "| S(FA+FR) ≥ 96 % | 10 | 89.5 % | no |" in text
+    assert "FA+FR vs OA (ours, mean over m = 3, 10): fairness +23.5" in text
+    assert (tmp_path / "media" / "curves-nav.png").is_file()
+    assert "`walls`" in text.split("## Not run yet")[1]  # experiments without runs are named
+    assert "| 3 | FA+FR | 2.00 | 100.0 | 0.40 | 4.20 |" in text  # the seed-0 model's own row
+
+
+def test_eval_spec_caption_states_the_protocol() -> None:
+    spec = EvalSpec("paper", (3, 20), world_size=3.0, episode_length=50, density_from=10)
+    assert spec.caption == ("3 x 3 arena, 50-step episodes; above 10 agents the arena grows "
+                            "to keep the density of 10")
