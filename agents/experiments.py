@@ -145,7 +145,7 @@ EXPERIMENTS: dict[str, Experiment] = {
             variants=NAV_VARIANTS,
             evals=(
                 EvalSpec("paper", NAV_COUNTS + (20, 50), density_from=10, **PAPER),
-                EvalSpec("training", NAV_COUNTS + (20, 50), density_from=10),
+                EvalSpec("training", NAV_COUNTS),
             ),
             paper_table="nav",
         ),

@@ -276,6 +276,12 @@ def run_sweep(
     """
     for key, value in MALLOC_ENV.items():  # inherited by the child processes
         os.environ.setdefault(key, value)
+    import signal
+    import threading
+
+    if threading.current_thread() is threading.main_thread():
+        # A plain `kill` stops the sweep like Ctrl-C does: children are stopped, not orphaned.
+        signal.signal(signal.SIGTERM, signal.default_int_handler)
     todo = [p for p in plans if not p.done()]
     total = len(plans)
     done = total - len(todo)

@@ -39,7 +39,7 @@ def test_experiments_cover_the_paper() -> None:
     assert paper.world_size_for(10, 2.0) == 3.0
     assert paper.world_size_for(20, 2.0) == pytest.approx(3.0 * math.sqrt(2))
     assert paper.world_size_for(50, 2.0) == pytest.approx(3.0 * math.sqrt(5))
-    assert EXPERIMENTS["nav"].evals[1].world_size_for(50, 2.0) == pytest.approx(2 * math.sqrt(5))
+    assert EXPERIMENTS["nav"].evals[1].agents == (3, 5, 7, 10)
     shapes = {e.scenario for e in EXPERIMENTS["formation"].evals if e.scenario}
     assert shapes == {f"formation-{s}" for s in ("circle", "line", "arrow", "infinity")}
 
