@@ -588,6 +588,8 @@ def _label(payload: dict, path: Path) -> str:
     """The paper variant a checkpoint was trained with, else the checkpoint's file name."""
     from pymunk_fair.scenario import REWARD_VARIANTS, RewardConfig
 
+    if payload.get("algorithm") == "fen":
+        return "FEN"
     name = RewardConfig.model_validate(payload["scenario"].get("reward", {})).variant_name
     return name if name in REWARD_VARIANTS else Path(path).stem
 

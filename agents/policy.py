@@ -75,9 +75,21 @@ class TrainedPolicy:
         return {a: int(actions[i]) for i, a in enumerate(names)}
 
 
-def load_policy(path: str | Path, deterministic: bool = True) -> tuple[TrainedPolicy, dict]:
-    """Load a checkpoint as a greedy policy; returns (policy, checkpoint payload)."""
+def load_policy(path: str | Path, deterministic: bool = True) -> tuple[Any, dict]:
+    """Load a checkpoint as a greedy policy; returns (policy, checkpoint payload).
+
+    A MAPPO checkpoint gives a :class:`TrainedPolicy`; a FEN checkpoint (``algorithm: fen``)
+    gives an :class:`agents.fen.FenPolicy`. Both map a PettingZoo observation dict to actions
+    and expose ``.model`` for :func:`agents.evaluate.evaluate_policy`.
+    """
     ckpt = load_checkpoint(path)
+    algorithm = ckpt.get("algorithm", "mappo")
+    if algorithm == "fen":
+        from .fen import load_fen_policy
+
+        return load_fen_policy(ckpt["path"])
+    if algorithm != "mappo":
+        raise CheckpointError(f"{ckpt['path']}: algorithm {algorithm!r}, expected mappo or fen")
     try:
         model = ActorCritic(NetworkConfig(**ckpt["network"]))
         model.load_state_dict(ckpt["model"])

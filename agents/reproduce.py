@@ -170,17 +170,11 @@ def evaluate_run(plan: RunPlan, evals: list[EvalSpec] | None = None) -> None:
 
     from .evaluate import evaluate_policy
 
+    from .policy import load_policy
+
     ckpt = plan.folder / "final.pt"
-    if plan.spec.algorithm == "fen":
-        from .fen import load_fen_policy
-
-        policy, payload = load_fen_policy(ckpt)
-        model = policy
-    else:
-        from .policy import load_policy
-
-        policy, payload = load_policy(ckpt)
-        model = policy.model
+    policy, payload = load_policy(ckpt)  # MAPPO or FEN
+    model = policy.model
     trained_on = Scenario.model_validate(payload["scenario"])
     for spec in evals if evals is not None else plan.missing_evals():
         if spec.kind == "example":

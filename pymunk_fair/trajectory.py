@@ -126,6 +126,8 @@ def record_episode(
         policy = random_policy(env, seed)
     rec = TrajectoryRecorder()
     obs, _ = env.reset(seed=seed)
+    if hasattr(policy, "begin_episodes"):  # a stateful policy (FEN) starts afresh
+        policy.begin_episodes(1, len(env.agents))
     rec.start(env)
     step = 0
     while env.agents and (max_steps is None or step < max_steps):

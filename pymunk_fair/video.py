@@ -344,6 +344,8 @@ def record_video(
         with VideoWriter(path, fps, hold_last_s=hold_last_s) as writer:
             for ep in range(episodes):
                 obs, _ = env.reset(seed=seed if ep == 0 else None)
+                if hasattr(policy, "begin_episodes"):  # a stateful policy (FEN) starts afresh
+                    policy.begin_episodes(1, len(env.agents))
                 writer.append(env.render())
                 if on_step is not None:
                     on_step(env, ep, 0)

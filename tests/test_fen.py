@@ -265,6 +265,22 @@ def test_tiny_training_checkpoints_resume_and_evaluation(tmp_path):
     assert all(math.isfinite(v) for v in ev["summary"].values())
     assert 0.0 <= ev["summary"]["success_mean"] <= 1.0
 
+    # The CLI's eval and render take a FEN checkpoint like any other, labelled FEN.
+    from typer.testing import CliRunner
+
+    from agents.cli import app
+
+    runner = CliRunner()
+    res = runner.invoke(app, ["eval", str(out), "--agents", "3", "--episodes", "2",
+                              "--json", str(tmp_path / "fen.json")])
+    assert res.exit_code == 0, res.output
+    (row,) = json.loads((tmp_path / "fen.json").read_text())
+    assert row["model"] == "FEN" and len(row["episodes"]) == 2
+    res = runner.invoke(app, ["render", "nav2-open", "--checkpoint", str(out), "--steps", "5",
+                              "--trajectory", str(tmp_path / "fen.png")])
+    assert res.exit_code == 0, res.output
+    assert (tmp_path / "fen.png").stat().st_size > 0
+
 
 def test_not_a_fen_checkpoint_is_one_line(tmp_path):
     sc = pymunk_fair.load_scenario("nav2-open")
