@@ -169,7 +169,6 @@ def evaluate_run(plan: RunPlan, evals: list[EvalSpec] | None = None) -> None:
     from pymunk_fair.scenario import Scenario, load_scenario
 
     from .evaluate import evaluate_policy
-
     from .policy import load_policy
 
     ckpt = plan.folder / "final.pt"
