@@ -487,6 +487,10 @@ def reproduce(
     ] = False,
     page: Annotated[Path, typer.Option(help="Results page written by --report.")] = Path(
         "docs/results.md"),
+    readme: Annotated[
+        Optional[Path],  # noqa: UP045
+        typer.Option(help="README whose marked navigation table --report refreshes."),
+    ] = None,
     set_: SetOption = None,
 ) -> None:
     """Train and evaluate the paper's experiments; rerunning skips finished runs and resumes
@@ -541,6 +545,16 @@ def reproduce(
         page.parent.mkdir(parents=True, exist_ok=True)
         write_results_page(out, page, page.parent / "media")
         typer.echo(f"wrote {page}")
+        if readme is not None:
+            from .results_page import update_readme
+
+            if not readme.is_file():
+                _fail(f"--readme {readme}: no such file")
+            if update_readme(out, readme):
+                typer.echo(f"updated the navigation table of {readme}")
+            else:
+                typer.echo(f"{readme}: no navigation runs or no table markers; left as it is",
+                           err=True)
 
 
 def _run_sweep_with_progress(plans: list, jobs: int, run_sweep) -> list[str]:

@@ -187,6 +187,21 @@ def test_results_page_from_a_fixture(tmp_path: Path) -> None:
     assert "| 3 | FA+FR | 2.00 | 100.0 | 0.40 | 4.20 |" in text  # the seed-0 model's own row
 
 
+def test_readme_table_between_markers(tmp_path: Path) -> None:
+    from agents.results_page import README_END, README_START, update_readme
+
+    out = tmp_path / "sweep"
+    _write_fixture(out)
+    readme = tmp_path / "README.md"
+    readme.write_text(f"intro\n{README_START}\nold table\n{README_END}\noutro\n")
+    assert update_readme(out, readme)
+    text = readme.read_text()
+    assert "old table" not in text and text.startswith("intro\n") and text.endswith("outro\n")
+    assert "| 3 | FA+FR | 2 | 2.10 ± 1.27 | 2.09 |" in text
+    readme.write_text("no markers\n")
+    assert not update_readme(out, readme) and readme.read_text() == "no markers\n"
+
+
 def test_eval_spec_caption_states_the_protocol() -> None:
     spec = EvalSpec("paper", (3, 20), world_size=3.0, episode_length=50, density_from=10)
     assert spec.caption == ("3 x 3 arena, 50-step episodes; above 10 agents the arena grows "
