@@ -185,9 +185,14 @@ def evaluate_run(plan: RunPlan, evals: list[EvalSpec] | None = None) -> None:
                 "metrics": metrics, "record": record_to_json(record),
             })
             continue
-        base = trained_on if spec.scenario is None else load_scenario(spec.scenario).override(
-            **{"reward.variant": trained_on.reward.variant_name}
-            if trained_on.reward.variant_name in ("RA", "OA", "FA", "FA+FR") else {})
+        if spec.scenario is None:
+            base = trained_on
+        else:
+            # Another shape: its own world, formation and placement, with the observation the
+            # model was trained on (any other setting would change what the policy sees).
+            other = load_scenario(spec.scenario).model_dump(mode="json")
+            other["observation"] = trained_on.observation.model_dump(mode="json")
+            base = Scenario.model_validate(other)
         results = []
         for m in spec.agents:
             res = evaluate_policy(

@@ -218,7 +218,8 @@ def _compute_line(by_variant: dict[str, list[dict]]) -> str:
     from .reproduce import total_steps
 
     per = {total_steps(e["config"]) for e in entries}
-    return (f"Compute: {len(entries)} training runs, {steps:,} env steps in all "
+    runs = f"{len(entries)} training run" + ("" if len(entries) == 1 else "s")
+    return (f"Compute: {runs}, {steps:,} env steps in all "
             f"({', '.join(f'{p:,}' for p in sorted(per))} per run), {wall / 60:.0f} min of "
             "training wall time (one torch thread per run).")
 
