@@ -68,8 +68,14 @@ def validate(
     from pymunk_fair.placement import place
     from pymunk_fair.scenario import ScenarioError, load_scenario
 
+    from .config import train_config
+
     try:
         sc = load_scenario(scenario, **_overrides(set_))
+        try:
+            train_config(sc)  # the train: block, exactly as `train` reads it
+        except ScenarioError as exc:  # "name: train.field: ..." -> "FILE: train.field: ..."
+            raise ScenarioError(str(exc).removeprefix(f"{sc.name}: ")) from None
         import numpy as np
 
         for seed in range(seeds):

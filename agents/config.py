@@ -12,13 +12,11 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from pymunk_fair.scenario import Scenario, ScenarioError, _apply_overrides
 
-from .networks import NetworkConfig
-
 __all__ = ["TrainConfig", "train_config"]
 
 
 class NetworkFields(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
 
     embed_dim: int = Field(16, ge=1, description="Width of the embedding and attention layers.")
     heads: int = Field(3, ge=1, description="Attention heads per TransformerConv layer.")
@@ -30,7 +28,11 @@ class NetworkFields(BaseModel):
         True, description="One GNN encoder for actor and critic (reference: two copies)."
     )
 
-    def to_network_config(self, node_dim: int, ego_dim: int, n_actions: int) -> NetworkConfig:
+    def to_network_config(self, node_dim: int, ego_dim: int, n_actions: int) -> Any:
+        """The :class:`agents.networks.NetworkConfig` (imported here: torch is heavy and
+        ``pymunk-fair validate`` checks train blocks without it)."""
+        from .networks import NetworkConfig
+
         return NetworkConfig(
             node_dim=node_dim, ego_dim=ego_dim, n_actions=n_actions, **self.model_dump()
         )
@@ -39,7 +41,7 @@ class NetworkFields(BaseModel):
 class TrainConfig(BaseModel):
     """MAPPO settings. Every field is overridable with ``--set train.FIELD=VALUE``."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
 
     total_steps: int = Field(
         1_200_000, ge=1, description="Env steps to train (reference 5M; docs/training.md)."

@@ -62,7 +62,7 @@ N_ACTIONS = 5
 
 # ------------------------------------------------------------------------------------ settings
 class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
 
 
 class DiscriminatorFields(_Strict):

@@ -54,7 +54,11 @@ class ScenarioError(ValueError):
 
 
 class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", validate_assignment=False, frozen=False)
+    # Non-finite numbers are refused everywhere: an infinite mass or NaN lambda would pass
+    # the range checks and then crash pymunk or poison every reward.
+    model_config = ConfigDict(
+        extra="forbid", validate_assignment=False, frozen=False, allow_inf_nan=False
+    )
 
 
 def _check_box(box: Box | None, what: str) -> None:

@@ -30,6 +30,17 @@ def test_validate_ok(name):
         ("agents: [1,\n", "line 2, column 1: YAML syntax error"),
         ("agents: {count: 40, region: [[0, 0], [0.3, 0.3]]}\ngoals: {count: 40}\n",
          "agents: could not place 40 bodies"),
+        # Non-finite numbers would pass the range checks and then abort pymunk or poison
+        # every reward: the schema refuses them.
+        ("agents: {count: 3, mass: .inf}\n", "agents.mass: Input should be a finite number"),
+        ("world: {dt: .inf}\n", "world.dt: Input should be a finite number"),
+        ("world: {force: .inf}\n", "world.force: Input should be a finite number"),
+        ("reward: {fairness_lambda: .nan}\n", "reward.fairness_lambda: Input should be a finite"),
+        ("reward: {goal_reward: .inf}\n", "reward.goal_reward: Input should be a finite"),
+        ("agents: {count: 2, points: [[0, .inf], [0, 0]]}\n", "agents.points.0.1: Input should"),
+        # The train: block is checked exactly as `train` reads it.
+        ("train: {total_stepz: 1000}\n", "train.total_stepz: unknown key"),
+        ("train: {learning_rate: .nan}\n", "train.learning_rate: Input should be a finite"),
     ],
 )
 def test_validate_bad_file(tmp_path, text, fragment):
