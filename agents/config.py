@@ -27,6 +27,9 @@ class NetworkFields(BaseModel):
     share_encoder: bool = Field(
         True, description="One GNN encoder for actor and critic (reference: two copies)."
     )
+    critic: Literal["ego", "team"] = Field(
+        "ego", description="Critic input: the ego graph, or also the mean of its env's graphs."
+    )
 
     def to_network_config(self, node_dim: int, ego_dim: int, n_actions: int) -> Any:
         """The :class:`agents.networks.NetworkConfig` (imported here: torch is heavy and

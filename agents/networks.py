@@ -48,6 +48,9 @@ class NetworkConfig:
     """Width of the actor and critic MLPs."""
     share_encoder: bool = False
     """One encoder for actor and critic (cheaper) instead of two copies (reference)."""
+    critic: str = "ego"
+    """ego: the critic sees its agent's ego graph (pooled); team: also the mean of the pooled
+    ego graphs of every agent in the same env (a centralised critic; training only)."""
 
 
 class GraphEncoder(nn.Module):
@@ -132,8 +135,11 @@ class ActorCritic(nn.Module):
         d = cfg.embed_dim
         self.actor_norm = nn.LayerNorm(d + cfg.ego_dim)
         self.actor_head = _mlp(d + cfg.ego_dim, cfg.hidden, cfg.n_actions, out_gain=0.01)
-        self.critic_norm = nn.LayerNorm(d)
-        self.critic_head = _mlp(d, cfg.hidden, 1, out_gain=1.0)
+        if cfg.critic not in ("ego", "team"):
+            raise ValueError(f"critic {cfg.critic!r}: expected ego or team")
+        critic_in = 2 * d if cfg.critic == "team" else d
+        self.critic_norm = nn.LayerNorm(critic_in)
+        self.critic_head = _mlp(critic_in, cfg.hidden, 1, out_gain=1.0)
 
     def logits(self, obs: dict[str, Tensor], embeddings: Tensor | None = None) -> Tensor:
         """Masked action logits ``(S, n_actions)``; illegal actions get the dtype's minimum."""
@@ -145,17 +151,30 @@ class ActorCritic(nn.Module):
             logits = logits.masked_fill(~mask.bool(), torch.finfo(logits.dtype).min)
         return logits
 
-    def value(self, obs: dict[str, Tensor], embeddings: Tensor | None = None) -> Tensor:
-        """Value ``(S,)`` from the mean embedding of the ego graph's real nodes."""
+    def value(self, obs: dict[str, Tensor], embeddings: Tensor | None = None,
+              team: int | None = None) -> Tensor:
+        """Value ``(S,)`` from the mean embedding of the ego graph's real nodes.
+
+        With ``critic: team``, ``team`` is the number of agents per env: the batch must hold
+        whole envs, env-major (S = envs x team), and each value also sees the mean pooled
+        embedding of its env's agents.
+        """
         emb = self.critic_encoder(obs) if embeddings is None else embeddings
         mask = obs["node_mask"].to(emb.dtype)[..., None]
         pooled = (emb * mask).sum(1) / mask.sum(1).clamp(min=1.0)
+        if self.cfg.critic == "team":
+            if team is None or pooled.shape[0] % team:
+                raise ValueError(f"critic team: a batch of {pooled.shape[0]} ego graphs is not "
+                                 f"whole envs of {team} agents")
+            d = pooled.shape[1]
+            ctx = pooled.view(-1, team, d).mean(1, keepdim=True).expand(-1, team, d)
+            pooled = torch.cat([pooled, ctx.reshape(-1, d)], dim=-1)
         return self.critic_head(self.critic_norm(pooled))[:, 0]
 
-    def forward(self, obs: dict[str, Tensor]) -> tuple[Tensor, Tensor]:
+    def forward(self, obs: dict[str, Tensor], team: int | None = None) -> tuple[Tensor, Tensor]:
         """(logits, value); the encoder runs once when it is shared."""
         if self.cfg.share_encoder:
             emb = self.actor_encoder(obs)
-            return self.logits(obs, emb), self.value(obs, emb)
-        return self.logits(obs), self.value(obs)
+            return self.logits(obs, emb), self.value(obs, emb, team)
+        return self.logits(obs), self.value(obs, team=team)
 

@@ -80,13 +80,13 @@ def collect_rollout(
     metrics: list[dict[str, float]] = []
 
     def values_of(o: dict[str, np.ndarray]) -> np.ndarray:
-        return denormalise(model.value(flat_agents_to_torch(o, device)).cpu().numpy())
+        return denormalise(model.value(flat_agents_to_torch(o, device), team=n).cpu().numpy())
 
     with torch.no_grad():
         for t in range(t_len):
             for k in OBS_KEYS:
                 buf_obs[k][t] = obs[k]
-            logits, value = model(flat_agents_to_torch(obs, device))
+            logits, value = model(flat_agents_to_torch(obs, device), team=n)
             dist = torch.distributions.Categorical(logits=logits)
             if generator is None:
                 action = dist.sample()

@@ -124,6 +124,11 @@ def _learning(train_dump: dict[str, Any]) -> dict[str, Any]:
     return {k: v for k, v in train_dump.items() if k not in PLACEMENT_FIELDS}
 
 
+def _mean(x: torch.Tensor, weight: torch.Tensor | None) -> torch.Tensor:
+    """Mean of ``x``, over the rows where ``weight`` is 1 when a weight is given."""
+    return x.mean() if weight is None else (x * weight).sum() / weight.sum()
+
+
 def _huber(x: torch.Tensor, delta: float) -> torch.Tensor:
     a = x.abs()
     return torch.where(a <= delta, 0.5 * x**2, delta * (a - 0.5 * delta))
@@ -245,16 +250,24 @@ def train(
             valid = np.flatnonzero(buf_active.reshape(-1))
             if cfg.value_norm:
                 value_norm.update(returns.reshape(-1)[valid])
-            flat_obs = {k: torch.from_numpy(v.reshape(t_len * b * n, *v.shape[3:])[valid])
+            # The team critic needs every agent of an env step in the same minibatch, finished
+            # ones included (their graphs feed the others' values; the losses skip them).
+            team = cfg.network.critic == "team"
+            rows = np.arange(t_len * b * n) if team else valid
+            flat_obs = {k: torch.from_numpy(v.reshape(t_len * b * n, *v.shape[3:])[rows])
                         for k, v in buf_obs.items()}
             flat_obs = obs_to_torch(flat_obs, device)
-            act_t = torch.from_numpy(buf_act.reshape(-1)[valid]).to(device)
-            logp_t = torch.from_numpy(buf_logp.reshape(-1)[valid]).to(device)
-            adv_np = adv.reshape(-1)[valid]
-            adv_np = (adv_np - adv_np.mean()) / (adv_np.std() + 1e-8)
+            act_t = torch.from_numpy(buf_act.reshape(-1)[rows]).to(device)
+            logp_t = torch.from_numpy(buf_logp.reshape(-1)[rows]).to(device)
+            adv_np = adv.reshape(-1)[rows]
+            adv_valid = adv.reshape(-1)[valid]
+            adv_np = (adv_np - adv_valid.mean()) / (adv_valid.std() + 1e-8)
             adv_t = torch.from_numpy(adv_np.astype(np.float32)).to(device)
-            ret = returns.reshape(-1)[valid]
-            old_v = buf_val.reshape(-1)[valid]
+            ret = returns.reshape(-1)[rows]
+            old_v = buf_val.reshape(-1)[rows]
+            # Loss weights: None (every row is an active agent), or the active mask (team).
+            weight_t = (torch.from_numpy(buf_active.reshape(-1).astype(np.float32)).to(device)
+                        if team else None)
             if cfg.value_norm:
                 ret = (ret - value_norm.mean) / value_norm.std
                 old_v = (old_v - value_norm.mean) / value_norm.std
@@ -267,24 +280,33 @@ def train(
             n_steps = 0
             gen = torch.Generator().manual_seed(cfg.seed * 1_000_003 + updates_done)
             for _ in range(cfg.epochs):
-                perm = torch.randperm(len(valid), generator=gen)
-                for mb in perm.chunk(cfg.minibatches):
+                if team:  # minibatches of whole env steps: N consecutive rows each
+                    steps = torch.randperm(t_len * b, generator=gen)
+                    chunks = [(c[:, None] * n + torch.arange(n)).reshape(-1)
+                              for c in steps.chunk(cfg.minibatches)]
+                else:
+                    chunks = torch.randperm(len(valid), generator=gen).chunk(cfg.minibatches)
+                for mb in chunks:
                     mb = mb.to(device)
+                    w = None if weight_t is None else weight_t[mb]
+                    if w is not None and not bool(w.any()):
+                        continue  # every agent of these env steps had finished
                     sub = {k: v[mb] for k, v in flat_obs.items()}
-                    logits, value = model(sub)
+                    logits, value = model(sub, team=n)
                     dist = torch.distributions.Categorical(logits=logits)
                     new_logp = dist.log_prob(act_t[mb])
                     ratio = (new_logp - logp_t[mb]).exp()
                     a = adv_t[mb]
-                    pg = -torch.min(ratio * a, ratio.clamp(1 - cfg.clip, 1 + cfg.clip) * a).mean()
+                    pg = -_mean(torch.min(ratio * a, ratio.clamp(1 - cfg.clip, 1 + cfg.clip) * a),
+                                w)
                     err = value - ret_t[mb]
                     v_loss = _huber(err, cfg.huber_delta)
                     if cfg.value_clip is not None:
                         clipped = old_v_t[mb] + (value - old_v_t[mb]).clamp(-cfg.value_clip,
                                                                               cfg.value_clip)
                         v_loss = torch.max(v_loss, _huber(clipped - ret_t[mb], cfg.huber_delta))
-                    v_loss = v_loss.mean()
-                    entropy = dist.entropy().mean()
+                    v_loss = _mean(v_loss, w)
+                    entropy = _mean(dist.entropy(), w)
                     loss = pg + cfg.value_coef * v_loss - cfg.entropy_coef * entropy
                     if not torch.isfinite(loss):
                         raise TrainingError(
@@ -297,8 +319,9 @@ def train(
                     optimizer.step()
                     with torch.no_grad():
                         log_ratio = new_logp - logp_t[mb]
-                        stats["approx_kl"] += float(((ratio - 1) - log_ratio).mean())
-                        stats["clip_fraction"] += float(((ratio - 1).abs() > cfg.clip).float().mean())
+                        stats["approx_kl"] += float(_mean((ratio - 1) - log_ratio, w))
+                        stats["clip_fraction"] += float(
+                            _mean(((ratio - 1).abs() > cfg.clip).float(), w))
                     stats["policy_loss"] += float(pg.detach())
                     stats["value_loss"] += float(v_loss.detach())
                     stats["entropy"] += float(entropy.detach())

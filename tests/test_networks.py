@@ -83,3 +83,25 @@ def test_trained_policy_on_env_observations():
     fobs, _ = flat.reset(seed=0)
     with pytest.raises(ValueError, match="dict observations"):
         policy(fobs)
+
+
+def test_team_critic_sees_its_envs_other_agents():
+    """critic: team adds the mean pooled graph of the env's agents: an agent's value changes
+    when another agent of its env changes, never when an agent of another env does, and the
+    actor is the ego critic's."""
+    torch.manual_seed(0)
+    sc = pymunk_fair.load_scenario("nav3")
+    model = build_model(sc, TrainConfig(network={"critic": "team"}))
+    one, _ = _batch("nav3", seed=0)
+    two, _ = _batch("nav3", seed=1)
+    both = obs_to_torch({k: np.concatenate([one[k], two[k]]) for k in one})  # 2 envs x 3
+    base = model.value(both, team=3)
+    changed = {k: v.clone() for k, v in both.items()}
+    changed["nodes"][5] += 0.5  # env 1, agent 2 sees something else
+    moved = model.value(changed, team=3)
+    assert torch.equal(moved[:3], base[:3])  # env 0 is untouched
+    assert not torch.allclose(moved[3:5], base[3:5])  # env 1's other agents see the change
+    with pytest.raises(ValueError, match="not whole envs of 4 agents"):
+        model.value(both, team=4)
+    logits, value = model(both, team=3)
+    assert torch.equal(value, base) and logits.shape == (6, 5)

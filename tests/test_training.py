@@ -248,3 +248,19 @@ def test_cli_train_logs_and_side_by_side_eval(tmp_path):
     assert "Protocol: 2 x 2 arena, 25-step episodes" in ev.stdout
     runs = json.loads((tmp_path / "e.json").read_text())
     assert [r["model"] for r in runs] == ["FA+FR", "OA"]
+
+
+def test_team_critic_trains(tmp_path):
+    """train.network.critic=team: minibatches of whole env steps, finished agents feed the
+    others' values but not the losses; a short run updates every part of the model."""
+    sc = pymunk_fair.load_scenario("nav3")
+    cfg = train_config(sc, total_steps=600, num_envs=8, eval_every=0, checkpoint_every=1,
+                       **{"network.critic": "team"})
+    res = train(sc, cfg, tmp_path)
+    assert res.updates == 3
+    first = torch.load(tmp_path / "ckpt-0000001.pt", weights_only=True)["model"]
+    last = torch.load(tmp_path / "ckpt-0000003.pt", weights_only=True)["model"]
+    assert last["critic_norm.weight"].shape == (32,)  # own pooled graph + the env's mean
+    for prefix in ("actor_head.", "critic_head.", "actor_encoder."):
+        assert any(not torch.equal(first[k], v) for k, v in last.items() if k.startswith(prefix))
+    assert all(torch.isfinite(v).all() for v in last.values())
