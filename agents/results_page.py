@@ -135,6 +135,26 @@ def _pct(a: float, b: float) -> float:
     return 100.0 * (a - b) / b
 
 
+def _vs_paper(means: dict[tuple, float], paper: dict[tuple, tuple]) -> str | None:
+    """One line: how far ours is from the paper, per metric, averaged over the table's rows
+    that both have (relative for F, T, D; in points for S)."""
+    parts = []
+    for idx, (key, name, scale) in enumerate(STATS):
+        diffs = []
+        for (row, variant), ref in paper.items():
+            ours = means.get((row, variant, key))
+            if ours is not None:
+                diffs.append(ours - ref[idx] if scale == 100.0 else _pct(ours, ref[idx]))
+        if diffs:
+            mean = sum(diffs) / len(diffs)
+            unit = " points" if scale == 100.0 else " %"
+            parts.append(f"{name.split()[0]} {mean:+.1f}{unit}")
+    if not parts:
+        return None
+    return ("Ours minus the paper, mean over the rows both have: " + ", ".join(parts)
+            + " (S in percentage points, the others relative).")
+
+
 # ------------------------------------------------------------------------------- figures
 
 
@@ -384,6 +404,10 @@ def write_results_page(out: Path, page: Path, media: Path) -> Path:
             stats = STATS + (SHAPE_STATS if exp.scenario.startswith("formation") else ())
             table, means = _table(exp, by_variant, ev.name, use_paper, rows, stats)
             parts += [f"### {ev.name.capitalize()} protocol: {ev.caption}", "", table, ""]
+            if use_paper is not None:
+                line = _vs_paper(means, use_paper)
+                if line:
+                    parts += [line, ""]
             if ev.name == "paper":
                 nav_means = means
         if exp.name == "formation":

@@ -182,6 +182,14 @@ def test_results_page_from_a_fixture(tmp_path: Path) -> None:
     assert "| S(FA+FR) ≥ 99 % | 3 | 99.5 % | yes |" in text
     assert "| S(FA+FR) ≥ 96 % | 10 | 89.5 % | no |" in text
     assert "FA+FR vs OA (ours, mean over m = 3, 10): fairness +23.5" in text
+    # RA at m=3: S 82 vs the paper's 87.7 -> -5.7 points; ...; F: mean of 8 relative gaps.
+    gaps = [FIXTURE[v][0][0] / 2 + FIXTURE[v][1][0] / 2 for v in FIXTURE]
+    paper_f3 = {"RA": 1.84, "OA": 1.86, "FA": 2.11, "FA+FR": 2.09}
+    paper_f10 = {"RA": 1.32, "OA": 1.05, "FA": 1.30, "FA+FR": 1.30}
+    rel = [100 * (g - paper_f3[v]) / paper_f3[v] for g, v in zip(gaps, FIXTURE, strict=True)]
+    rel += [100 * (0.9 * g - paper_f10[v]) / paper_f10[v] for g, v in zip(gaps, FIXTURE,
+                                                                            strict=True)]
+    assert f"Ours minus the paper, mean over the rows both have: F {sum(rel) / 8:+.1f} %" in text
     assert (tmp_path / "media" / "curves-nav.png").is_file()
     assert "`walls`" in text.split("## Not run yet")[1]  # experiments without runs are named
     assert "| 3 | FA+FR | 2.00 | 100.0 | 0.40 | 4.20 |" in text  # the seed-0 model's own row
