@@ -38,6 +38,12 @@ def test_validate_ok(name):
         ("reward: {fairness_lambda: .nan}\n", "reward.fairness_lambda: Input should be a finite"),
         ("reward: {goal_reward: .inf}\n", "reward.goal_reward: Input should be a finite"),
         ("agents: {count: 2, points: [[0, .inf], [0, 0]]}\n", "agents.points.0.1: Input should"),
+        # Untrusted YAML: duplicate keys, deep nesting and alias bombs are refused early.
+        ("agents: {count: 3}\nagents: {count: 4}\n", "line 2, column 1: YAML: duplicate key"),
+        ("agents: " + "[" * 100_000 + "\n", "YAML: nested deeper than 50 levels"),
+        ("a0: &a0 [x, x, x, x, x, x, x, x, x, x]\n"
+         + "".join(f"a{i}: &a{i} [" + ", ".join([f"*a{i - 1}"] * 10) + "]\n" for i in range(1, 9))
+         + "agents: {points: *a8}\n", "more than 200,000 values once its aliases are expanded"),
         # The train: block is checked exactly as `train` reads it.
         ("train: {total_stepz: 1000}\n", "train.total_stepz: unknown key"),
         ("train: {learning_rate: .nan}\n", "train.learning_rate: Input should be a finite"),
@@ -53,6 +59,19 @@ def test_validate_bad_file(tmp_path, text, fragment):
     assert len(lines) == 1, out.stderr  # no traceback
     assert lines[0].startswith(f"{path}: ")
     assert fragment in lines[0]
+
+
+def test_validate_refuses_non_utf8_and_huge_files(tmp_path):
+    latin = tmp_path / "latin.yaml"
+    latin.write_bytes("name: caf\u00e9\n".encode("latin-1"))
+    out = run("validate", str(latin))
+    assert out.returncode == 2 and out.stderr.strip() == (
+        f"{latin}: not UTF-8 text (byte 9 is 0xe9); save it as UTF-8")
+    huge = tmp_path / "huge.yaml"
+    huge.write_text("# padding\n" * 200_000)
+    out = run("validate", str(huge))
+    assert out.returncode == 2 and "a scenario file is at most 1,000,000 bytes" in out.stderr
+    assert len(out.stderr.strip().splitlines()) == 1
 
 
 def test_validate_with_set_override():
