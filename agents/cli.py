@@ -32,6 +32,27 @@ def _fail_scenario(scenario: object, exc: Exception) -> None:
     _fail(msg if msg.startswith(label) else f"{label}: {msg}")
 
 
+def _check_seed(seed: int | None, option: str = "--seed") -> None:
+    if seed is not None and seed < 0:
+        _fail(f"{option} {seed}: expected 0 or more (numpy seeds are non-negative)")
+
+
+def _check_output(path: Path | None, option: str) -> None:
+    """Refuse an output path that cannot be written before any work is done, so that a long
+    run never ends in a traceback with its results lost."""
+    if path is None:
+        return
+    import os
+
+    parent = path.parent if str(path.parent) else Path(".")
+    if path.is_dir():
+        _fail(f"{option} {path}: is a folder; expected a file name")
+    if not parent.is_dir():
+        _fail(f"{option} {path}: the folder {parent} does not exist")
+    if not os.access(parent, os.W_OK) or (path.exists() and not os.access(path, os.W_OK)):
+        _fail(f"{option} {path}: not writable")
+
+
 def _agent_counts(text: str, option: str = "--agents") -> list[int]:
     """``--agents 3,5,7`` (or another count option) as positive ints, or exit 2 naming it."""
     from pymunk_fair.bench import parse_counts
@@ -113,6 +134,12 @@ def bench(
     count) in the same run when vmas is installed."""
     from pymunk_fair.bench import env_speed_report, vector_speed_report
 
+    _check_seed(seed)
+    _check_output(json_out, "--json")
+    if repeats < 1:
+        _fail(f"--repeats {repeats}: expected at least 1")
+    if steps < 1:
+        _fail(f"--steps {steps}: expected at least 1")
     if vector:
         names = [s.strip() for s in scenarios.split(",") if s.strip()]
         from pymunk_fair.scenario import ScenarioError, load_scenario
@@ -191,8 +218,15 @@ def render(
         _fail(f"--episodes {episodes}: expected at least 1")
     if fps is not None and not fps > 0:
         _fail(f"--fps {fps}: expected a positive number")
-    if hold < 0:
+    import math
+
+    if not math.isfinite(hold) or hold < 0:
         _fail(f"--hold {hold}: expected 0 or more seconds")
+    if fps is not None and (not math.isfinite(fps) or fps <= 0):
+        _fail(f"--fps {fps}: expected a positive number of frames per second")
+    _check_seed(seed)
+    _check_output(out, "--out")
+    _check_output(trajectory, "--trajectory")
     try:
         sc = load_scenario(scenario, **_overrides(set_))
         if steps is not None and steps > sc.episode.length:
@@ -292,6 +326,10 @@ def train(
 
     if device is not None and device not in ("cpu", "cuda"):
         _fail(f"--device {device}: expected cpu or cuda")
+    _check_seed(seed)
+    _check_output(json_out, "--json")
+    if out is not None and out.exists() and not out.is_dir():
+        _fail(f"--out {out}: is a file; expected a run folder")
     if workers is not None and workers < 0:
         _fail(f"--workers {workers}: expected 0 (in-process) or more Ray workers")
     try:
@@ -423,6 +461,11 @@ def eval_(
     counts = _agent_counts(agents)
     if episodes < 1:
         _fail(f"--episodes {episodes}: expected at least 1")
+    _check_seed(seed)
+    _check_output(json_out, "--json")
+    _check_output(plot, "--plot")
+    if video is not None and video.exists() and not video.is_dir():
+        _fail(f"--video {video}: is a file; expected a folder")
     runs = []
     for ck in checkpoints:
         try:

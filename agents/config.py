@@ -79,7 +79,7 @@ class TrainConfig(BaseModel):
     huber_delta: float = Field(10.0, gt=0, description="Huber delta of the value loss (reference 10).")
     max_grad_norm: float = Field(10.0, gt=0, description="Gradient-norm clip (reference 10).")
     value_norm: bool = Field(True, description="Normalise value targets with running statistics.")
-    seed: int = Field(0, description="Seed of envs, network initialisation and sampling.")
+    seed: int = Field(0, ge=0, description="Seed of envs, network initialisation and sampling.")
     device: Literal["cpu", "cuda"] = Field("cpu", description="Torch device.")
     torch_threads: int = Field(
         1, ge=0, description="torch.set_num_threads (1 measured fastest on 2 cores); 0: torch's default."

@@ -105,7 +105,7 @@ class FenBudget(_Strict):
     adam_eps: float = Field(1e-5, gt=0, description="Adam epsilon.")
     epochs: int = Field(4, ge=1, description="PPO passes over each rollout.")
     minibatches: int = Field(4, ge=1, description="Minibatches per pass (per network).")
-    seed: int = Field(0, description="Seed of envs, network initialisation and sampling.")
+    seed: int = Field(0, ge=0, description="Seed of envs, network initialisation and sampling.")
     torch_threads: int = Field(
         1, ge=0, description="torch.set_num_threads (1 measured fastest on 2 cores); 0: torch's default."
     )

@@ -120,3 +120,27 @@ def test_bench_vector_runs_and_writes_json(tmp_path):
     assert out.returncode == 2 and "--envs 0" in out.stderr
     out = run("bench", "--vector", "--scenarios", "nope")
     assert out.returncode == 2 and out.stderr.startswith("nope: ")
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["train", "nav2-open", "--seed", "-1", "--steps", "10"], "--seed -1: expected 0 or more"),
+        (["train", "nav2-open", "--set", "train.seed=-2"], "train.seed: Input should be greater"),
+        (["render", "nav3", "--hold", "nan", "--out", "x.gif"], "--hold nan: expected 0 or more"),
+        (["render", "nav3", "--fps", "0", "--out", "x.gif"], "--fps 0.0: expected a positive"),
+        (["bench", "--repeats", "0"], "--repeats 0: expected at least 1"),
+        (["bench", "--steps", "0"], "--steps 0: expected at least 1"),
+        (["eval", "models/nav3-fafr.pt", "--json", "no/such/dir/x.json"],
+         "--json no/such/dir/x.json: the folder no/such/dir does not exist"),
+        (["eval", "models/nav3-fafr.pt", "--seed", "-3"], "--seed -3: expected 0 or more"),
+        (["bench", "--json", "docs"], "--json docs: is a folder; expected a file name"),
+    ],
+)
+def test_bad_options_are_one_line_before_any_work(args, message):
+    from pathlib import Path
+
+    out = run(*args, cwd=Path(__file__).resolve().parents[1])
+    assert out.returncode == 2, out.stderr
+    assert out.stderr.strip().splitlines() == [out.stderr.strip()]
+    assert message in out.stderr
