@@ -291,7 +291,8 @@ def run_sweep(
             while todo and len(active) < max(1, jobs):
                 plan = todo.pop(0)
                 plan.folder.mkdir(parents=True, exist_ok=True)
-                _write_json(plan.folder / "run.json", plan.config)
+                if not (plan.folder / "run.json").is_file():  # it records what was trained
+                    _write_json(plan.folder / "run.json", plan.config)
                 (plan.folder / "error.txt").unlink(missing_ok=True)
                 proc = ctx.Process(
                     target=_child, name=plan.label,
