@@ -12,7 +12,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from pymunk_fair.scenario import Scenario, ScenarioError, _apply_overrides
 
-__all__ = ["TrainConfig", "train_config"]
+__all__ = ["TrainConfig", "config_conflict", "train_config"]
 
 
 class NetworkFields(BaseModel):
@@ -112,3 +112,20 @@ def train_config(scenario: Scenario, **overrides: Any) -> TrainConfig:
         loc = ".".join(str(p) for p in err["loc"])
         msg = "unknown key" if err["type"] == "extra_forbidden" else err["msg"]
         raise ScenarioError(f"{scenario.name}: train.{loc}: {msg}") from None
+
+
+def config_conflict(old: Any, new: Any, path: str = "") -> str | None:
+    """The first dotted path where a recorded config and a new one disagree, or None.
+
+    A key that only one side has is no conflict: it is a field added to (or dropped from) the
+    schema since the record was written, at its default. Used to resume runs and sweeps
+    across versions of this package.
+    """
+    if isinstance(old, dict) and isinstance(new, dict):
+        for key in old:
+            if key in new:
+                found = config_conflict(old[key], new[key], f"{path}.{key}" if path else key)
+                if found is not None:
+                    return found
+        return None
+    return None if old == new else path

@@ -24,6 +24,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from .config import config_conflict
 from .experiments import EXPERIMENTS, EvalSpec, Experiment, RunSpec
 
 __all__ = ["ReproduceError", "RunPlan", "plan_runs", "run_sweep", "evaluate_run"]
@@ -134,25 +135,12 @@ def plan_runs(
     for plan in plans.values():
         recorded = plan.folder / "run.json"
         if recorded.is_file():
-            where = _conflict(json.loads(recorded.read_text()), plan.config)
+            where = config_conflict(json.loads(recorded.read_text()), plan.config)
             if where is not None:
                 raise ReproduceError(
                     f"{recorded}: this folder trained another configuration ({where} differs: "
                     "other --steps or --set); use another --out or delete the folder")
     return list(plans.values())
-
-
-def _conflict(old: Any, new: Any, path: str = "") -> str | None:
-    """The first dotted path where two configs disagree, or None. A key that only the new
-    config has is no conflict: it is a field added to the schema since, at its default."""
-    if isinstance(old, dict) and isinstance(new, dict):
-        for key in old:
-            if key in new:
-                found = _conflict(old[key], new[key], f"{path}.{key}" if path else key)
-                if found is not None:
-                    return found
-        return None
-    return None if old == new else path
 
 
 # ------------------------------------------------------------------------------- one run

@@ -28,7 +28,7 @@ from pymunk_fair.scenario import Scenario
 from pymunk_fair.vector import make_vector_env
 
 from .checkpoint import load_checkpoint, save_checkpoint
-from .config import TrainConfig
+from .config import TrainConfig, config_conflict
 from .evaluate import evaluate_policy
 from .policy import build_model, obs_to_torch
 from .rollout import collect_rollout
@@ -169,10 +169,12 @@ def train(
 
     if resume:
         ckpt = load_checkpoint(out_dir)
-        if ckpt["scenario"] != scenario_dump or _learning(ckpt["train"]) != _learning(train_dump):
+        where = (config_conflict(ckpt["scenario"], scenario_dump, "scenario")
+                 or config_conflict(_learning(ckpt["train"]), _learning(train_dump), "train"))
+        if where is not None:
             raise TrainingError(
-                f"{ckpt['path']}: --resume with a different scenario or train config; "
-                "resume with the same arguments or start a new --out"
+                f"{ckpt['path']}: --resume with a different scenario or train config ({where} "
+                "differs); resume with the same arguments or start a new --out"
             )
         model.load_state_dict(ckpt["model"])
         optimizer.load_state_dict(ckpt["optimizer"])

@@ -264,3 +264,26 @@ def test_team_critic_trains(tmp_path):
     for prefix in ("actor_head.", "critic_head.", "actor_encoder."):
         assert any(not torch.equal(first[k], v) for k, v in last.items() if k.startswith(prefix))
     assert all(torch.isfinite(v).all() for v in last.values())
+
+
+def test_resume_across_a_schema_change_but_not_a_config_change(tmp_path):
+    """A checkpoint written before a field existed resumes (the field is at its default); a
+    value that differs is refused, naming it."""
+    from agents.config import config_conflict
+
+    assert config_conflict({"a": 1, "b": {"c": 2}}, {"a": 1, "b": {"c": 2, "d": 3}}) is None
+    assert config_conflict({"a": 1, "b": {"c": 2}}, {"a": 1, "b": {"c": 5}}) == "b.c"
+    sc = pymunk_fair.load_scenario("nav2-open")
+    cfg = train_config(sc, total_steps=400, num_envs=8, eval_every=0, checkpoint_every=1)
+    train(sc, cfg, tmp_path)
+    ckpt_path = tmp_path / "ckpt-0000002.pt"
+    payload = torch.load(ckpt_path, weights_only=True)
+    del payload["train"]["network"]["critic"]  # as written by a version without the field
+    del payload["scenario"]["observation"]["first_goal"]
+    payload.pop("format_version")
+    save_checkpoint(ckpt_path, payload)
+    more = train_config(sc, total_steps=600, num_envs=8, eval_every=0, checkpoint_every=1)
+    with pytest.raises(TrainingError, match=r"train\.total_steps differs"):
+        train(sc, more, tmp_path, resume=True)
+    res = train(sc, cfg, tmp_path, resume=True)  # the same config: the check passes
+    assert res.updates == 2 and res.env_steps == 400
