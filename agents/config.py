@@ -41,7 +41,26 @@ class NetworkFields(BaseModel):
         )
 
 
-class TrainConfig(BaseModel):
+class RunFields(BaseModel):
+    """Seeding, threads, checkpoints and evaluations: the bookkeeping every trainer here
+    shares (MAPPO's TrainConfig, FEN's budget)."""
+
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+
+    seed: int = Field(0, ge=0, description="Seed of envs, network initialisation and sampling.")
+    torch_threads: int = Field(
+        1, ge=0, description="torch.set_num_threads (1 measured fastest on 2 cores); 0: torch's default."
+    )
+    checkpoint_every: int = Field(25, ge=1, description="Updates between checkpoints.")
+    keep_checkpoints: int = Field(3, ge=1, description="Checkpoints kept (the newest ones).")
+    eval_every: int = Field(25, ge=0, description="Updates between greedy evaluations (0: off).")
+    eval_episodes: int = Field(100, ge=1, description="Episodes per evaluation during training.")
+    target_success: float | None = Field(
+        None, ge=0, le=1, description="Stop early once evaluation S reaches this (e.g. 0.95)."
+    )
+
+
+class TrainConfig(RunFields):
     """MAPPO settings. Every field is overridable with ``--set train.FIELD=VALUE``."""
 
     model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
@@ -79,18 +98,7 @@ class TrainConfig(BaseModel):
     huber_delta: float = Field(10.0, gt=0, description="Huber delta of the value loss (reference 10).")
     max_grad_norm: float = Field(10.0, gt=0, description="Gradient-norm clip (reference 10).")
     value_norm: bool = Field(True, description="Normalise value targets with running statistics.")
-    seed: int = Field(0, ge=0, description="Seed of envs, network initialisation and sampling.")
     device: Literal["cpu", "cuda"] = Field("cpu", description="Torch device.")
-    torch_threads: int = Field(
-        1, ge=0, description="torch.set_num_threads (1 measured fastest on 2 cores); 0: torch's default."
-    )
-    checkpoint_every: int = Field(25, ge=1, description="Updates between checkpoints.")
-    keep_checkpoints: int = Field(3, ge=1, description="Checkpoints kept (the newest ones).")
-    eval_every: int = Field(25, ge=0, description="Updates between greedy evaluations (0: off).")
-    eval_episodes: int = Field(100, ge=1, description="Episodes per evaluation during training.")
-    target_success: float | None = Field(
-        None, ge=0, le=1, description="Stop early once evaluation S reaches this (e.g. 0.95)."
-    )
     network: NetworkFields = Field(default_factory=NetworkFields, description="Policy sizes.")
 
     @property

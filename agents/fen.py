@@ -26,7 +26,6 @@ trained in the update where it completes.
 
 from __future__ import annotations
 
-import json
 import math
 import time
 from collections.abc import Callable
@@ -44,12 +43,12 @@ from pymunk_fair.scenario import Scenario
 from pymunk_fair.vector import OBS_KEYS, make_vector_env
 
 from .checkpoint import CheckpointError, load_checkpoint, save_checkpoint
-from .config import NetworkFields
+from .config import NetworkFields, RunFields
 from .evaluate import evaluate_policy
 from .networks import ActorCritic, NetworkConfig
 from .policy import flat_agents_to_torch, obs_to_torch
 from .rollout import RolloutBuffer
-from .train import RunningMeanStd, TrainingError, TrainResult, _huber, compute_gae
+from .train import RunningMeanStd, TrainingError, TrainResult, _huber, compute_gae, finish_run
 
 __all__ = [
     "Discriminator", "FenBudget", "FenConfig", "FenNetworks", "FenPolicy", "controller_advantages",
@@ -93,7 +92,7 @@ class PpoFields(_Strict):
     value_norm: bool = Field(True, description="Normalise value targets, one normaliser per network.")
 
 
-class FenBudget(_Strict):
+class FenBudget(RunFields):
     """How much is trained and how (field names and meanings as in ``agents.config.TrainConfig``)."""
 
     total_steps: int = Field(
@@ -105,17 +104,6 @@ class FenBudget(_Strict):
     adam_eps: float = Field(1e-5, gt=0, description="Adam epsilon.")
     epochs: int = Field(4, ge=1, description="PPO passes over each rollout.")
     minibatches: int = Field(4, ge=1, description="Minibatches per pass (per network).")
-    seed: int = Field(0, ge=0, description="Seed of envs, network initialisation and sampling.")
-    torch_threads: int = Field(
-        1, ge=0, description="torch.set_num_threads (1 measured fastest on 2 cores); 0: torch's default."
-    )
-    checkpoint_every: int = Field(25, ge=1, description="Updates between checkpoints.")
-    keep_checkpoints: int = Field(3, ge=1, description="Checkpoints kept (the newest ones).")
-    eval_every: int = Field(25, ge=0, description="Updates between greedy evaluations (0: off).")
-    eval_episodes: int = Field(100, ge=1, description="Episodes per evaluation during training.")
-    target_success: float | None = Field(
-        None, ge=0, le=1, description="Stop early once evaluation S reaches this (e.g. 0.95)."
-    )
 
     @property
     def steps_per_update(self) -> int:
@@ -859,20 +847,8 @@ def train_fen(
     finally:
         envs.close()
 
-    result = TrainResult(
-        env_steps=env_steps, updates=updates_done, wall_time_s=wall,
-        env_steps_per_s=(env_steps - steps_at_start) / max(wall, 1e-9),
-        last_eval=last_eval, checkpoint=checkpoint_path, history=history,
-    )
-    (out_dir / "result.json").write_text(json.dumps({
-        "env_steps": result.env_steps, "updates": result.updates,
-        "resumed_from": {"updates": updates_at_start, "env_steps": steps_at_start}
-        if resume else None,
-        "wall_time_s": result.wall_time_s, "env_steps_per_s": result.env_steps_per_s,
-        "last_eval": result.last_eval, "checkpoint": str(result.checkpoint),
-        "history": history,
-    }, indent=2))
-    return result
+    return finish_run(out_dir, env_steps, updates_done, wall, checkpoint_path, history,
+                      (updates_at_start, steps_at_start) if resume else None)
 
 
 # ------------------------------------------------------------------------------------ loading

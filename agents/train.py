@@ -33,7 +33,7 @@ from .evaluate import evaluate_policy
 from .policy import build_model, obs_to_torch
 from .rollout import collect_rollout
 
-__all__ = ["RunningMeanStd", "TrainResult", "TrainingError", "compute_gae", "train"]
+__all__ = ["RunningMeanStd", "TrainResult", "TrainingError", "compute_gae", "finish_run", "train"]
 
 
 class TrainingError(RuntimeError):
@@ -375,17 +375,34 @@ def train(
             collector.close()
         else:
             envs.close()
+    return finish_run(out_dir, env_steps, updates_done, wall, checkpoint_path, history,
+                      (updates_at_start, steps_at_start) if resume else None)
+
+
+def finish_run(
+    out_dir: Path,
+    env_steps: int,
+    updates: int,
+    wall: float,
+    checkpoint: Path | None,
+    history: list[dict[str, float]],
+    resumed_from: tuple[int, int] | None,
+) -> TrainResult:
+    """The run's TrainResult, also written to ``out_dir/result.json`` (every trainer here
+    writes the same summary). ``wall``: seconds of this sitting; ``resumed_from``: (updates,
+    env steps) at the start of a resumed sitting, None for a fresh run."""
+    start_updates, start_steps = resumed_from or (0, 0)
     result = TrainResult(
-        env_steps=env_steps, updates=updates_done, wall_time_s=wall,
-        env_steps_per_s=(env_steps - steps_at_start) / max(wall, 1e-9),
-        last_eval=last_eval, checkpoint=checkpoint_path, history=history,
+        env_steps=env_steps, updates=updates, wall_time_s=wall,
+        env_steps_per_s=(env_steps - start_steps) / max(wall, 1e-9),
+        last_eval=history[-1] if history else None, checkpoint=checkpoint, history=history,
     )
-    (out_dir / "result.json").write_text(json.dumps({
-        "env_steps": result.env_steps, "updates": result.updates,
-        "resumed_from": {"updates": updates_at_start, "env_steps": steps_at_start} if resume else None,
-        "wall_time_s": result.wall_time_s, "env_steps_per_s": result.env_steps_per_s,
-        "last_eval": result.last_eval, "checkpoint": str(result.checkpoint),
-        "history": history,
+    (Path(out_dir) / "result.json").write_text(json.dumps({
+        "env_steps": env_steps, "updates": updates,
+        "resumed_from": None if resumed_from is None else
+        {"updates": start_updates, "env_steps": start_steps},
+        "wall_time_s": wall, "env_steps_per_s": result.env_steps_per_s,
+        "last_eval": result.last_eval, "checkpoint": str(checkpoint), "history": history,
     }, indent=2))
     return result
 
