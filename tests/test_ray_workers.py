@@ -26,7 +26,7 @@ TINY = ["--set", "train.num_envs=4", "--set", "train.rollout_steps=10",
         "--set", "train.eval_every=0", "--set", "train.checkpoint_every=2"]
 
 
-def cli(*args, timeout=180):
+def cli(*args, timeout=480):  # a bound, not a speed check: Ray starts slowly on a busy machine
     cmd = [CLI, *args] if CLI else [sys.executable, "-m", "agents.cli", *args]
     return subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, env=ENV)
 
