@@ -14,6 +14,8 @@ A finished agent is frozen where it finished, its only legal action is no-op and
 
 from __future__ import annotations
 
+import warnings
+from collections import deque
 from collections.abc import Mapping
 from typing import Any
 
@@ -109,6 +111,19 @@ class FairNavEnv(ParallelEnv):
     scenario : bundled name (``"nav3"``), YAML path, or a :class:`Scenario`.
     render_mode : ``None``, ``"rgb_array"`` or ``"human"``.
     **overrides : scenario overrides, e.g. ``reward__assignment="optimal"``.
+
+    Copying and pickling: ``pickle``, cloudpickle, ``copy.copy`` and ``copy.deepcopy`` work at
+    any point (new, reset, mid-episode, ended). A copy carries the scenario as plain data, the
+    render mode, the random generator's state and the current episode, as the generator's
+    state when the episode was reset plus the forces of its steps; the copy rebuilds its pymunk
+    world by replaying that episode, so for the same actions it gives bit for bit the same
+    observations, rewards, flags and infos as the original, and the same random stream at
+    later resets. (Replay, not a snapshot of the bodies: a pymunk space restored from a
+    snapshot, pymunk's own pickling included, does not continue bit for bit while bodies touch.)
+    The renderer, its window and pygame surfaces are not copied: a copy that renders opens its
+    own, with the original's agent trails. Copies of a reset env share its random stream
+    (reseed the ones that must differ); copies of a new env draw their own fresh entropy at
+    their first unseeded reset. Attributes set on the env from outside are not copied.
     """
 
     metadata = {
@@ -152,6 +167,11 @@ class FairNavEnv(ParallelEnv):
         self.state_space = spaces.Box(-np.inf, np.inf, (self._state_size(),), np.float32)
         self._renderer = None
         self._ready = False
+        # The current episode for copies (__getstate__): the generator's state when reset
+        # began drawing and every step's forces; a copy's trails until it renders.
+        self._episode_rng: dict[str, Any] | None = None
+        self._episode_forces: list[np.ndarray] = []
+        self._copied_trail: deque[np.ndarray] | None = None
         # Per-env constants of the step (the hot path avoids recomputing them).
         self._force_table = _DIRECTIONS * self._force  # row a: the force of discrete action a
         self._obs_builder = ObservationBuilder(
@@ -221,6 +241,9 @@ class FairNavEnv(ParallelEnv):
             self._rng = np.random.default_rng()
         sc = self.scenario
         rng = self._rng
+        self._episode_rng = rng.bit_generator.state
+        self._episode_forces = []
+        self._copied_trail = None
         self.layout = place(sc, rng)
         self.world.build(self.layout, rng)
         self.targets = self.layout.targets
@@ -473,7 +496,18 @@ class FairNavEnv(ParallelEnv):
         """Advance one step. Returns (observations, rewards, terminations, truncations, infos)."""
         if not self._ready or not self.agents:
             raise RuntimeError("step() called before reset() or after the episode ended")
-        forces = self._parse_actions(actions)
+        out = self._advance(self._parse_actions(actions))
+        if self._renderer is not None:
+            self._renderer.after_step(self)
+        elif self._copied_trail is not None:
+            self._copied_trail.append(self.world.agent_pos.copy())
+        if self.render_mode == "human":
+            self.render()
+        return out
+
+    def _advance(self, forces: np.ndarray):
+        """The step with validated ``forces`` (N, 2), without rendering; recorded for copies."""
+        self._episode_forces.append(forces)
         sc = self.scenario
         rw = sc.reward
         acting = list(self.agents)
@@ -552,10 +586,6 @@ class FairNavEnv(ParallelEnv):
         self.agents = [a for a in acting if not (terminations[a] or truncations[a])]
         if len(self.agents) != len(acting):
             self._live = set(self.agents)
-        if self._renderer is not None:
-            self._renderer.after_step(self)
-        if self.render_mode == "human":
-            self.render()
         return obs, rewards, terminations, truncations, infos
 
     # ------------------------------------------------------------------------------ outputs
@@ -713,12 +743,76 @@ class FairNavEnv(ParallelEnv):
 
         if self._renderer is None:
             self._renderer = Renderer(self, mode=self.render_mode)
+            if self._copied_trail is not None:  # a copy's first render: the original's trails
+                self._renderer._trail.clear()
+                self._renderer._trail.extend(self._copied_trail)
+                self._copied_trail = None
         return self._renderer.render(self)
 
     def close(self) -> None:
         if self._renderer is not None:
             self._renderer.close()
             self._renderer = None
+
+    # ------------------------------------------------------------------------------ copies
+    def __getstate__(self) -> dict[str, Any]:
+        """Plain data for pickle and copy (see the class docstring): no pymunk or pygame."""
+        state: dict[str, Any] = {
+            "scenario": self.scenario.model_dump(mode="json"),
+            "render_mode": self.render_mode,
+            "rng": None if self._rng is None else self._rng.bit_generator.state,
+            "episode": None,
+        }
+        if self._ready:
+            forces = self._episode_forces
+            trail = self._renderer._trail if self._renderer is not None else self._copied_trail
+            w = self.world
+            state["episode"] = {
+                "rng": self._episode_rng,
+                "forces": np.stack(forces) if forces else np.zeros((0, self.n_agents, 2)),
+                "trail": None if trail is None else np.stack(trail),
+                # What the replay must reproduce (checked by __setstate__).
+                "step_count": self.step_count,
+                "agent_pos": w.agent_pos.copy(),
+                "agent_vel": w.agent_vel.copy(),
+            }
+        return state
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        """Rebuild from :meth:`__getstate__`'s data: a new world, the episode replayed."""
+        FairNavEnv.__init__(
+            self, Scenario.model_validate(state["scenario"]), render_mode=state["render_mode"]
+        )
+        episode = state["episode"]
+        if episode is not None:
+            self._rng = _generator(episode["rng"])
+            FairNavEnv.reset(self)
+            for forces in episode["forces"]:
+                self._advance(forces)
+            w = self.world
+            if (
+                self.step_count != episode["step_count"]
+                or not np.array_equal(w.agent_pos, episode["agent_pos"])
+                or not np.array_equal(w.agent_vel, episode["agent_vel"])
+            ):
+                warnings.warn(
+                    "FairNavEnv copy: replaying the episode did not reproduce the original's "
+                    "state (an env stepped outside env.step, or another pymunk build); the "
+                    "copy continues from the replayed state",
+                    RuntimeWarning,
+                    stacklevel=2,
+                )
+            if episode["trail"] is not None:
+                length = self.scenario.render.trail_length + 1
+                self._copied_trail = deque(episode["trail"], maxlen=length)
+        self._rng = None if state["rng"] is None else _generator(state["rng"])
+
+
+def _generator(state: dict[str, Any]) -> np.random.Generator:
+    """A numpy Generator in ``state`` (a ``bit_generator.state`` dict)."""
+    bit_generator = getattr(np.random, state["bit_generator"])()
+    bit_generator.state = state
+    return np.random.Generator(bit_generator)
 
 
 def parallel_env(
