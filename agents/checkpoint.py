@@ -1,18 +1,24 @@
 """Checkpoints: weights, optimiser, value normaliser, RNG states, counters and the resolved
-config, written atomically (temporary file + rename) so a kill never leaves a torn file."""
+config, written atomically (temporary file + rename) so a kill or a full disk never leaves a
+torn file; :func:`write_json` does the same for the JSON files of a run."""
 
 from __future__ import annotations
 
 import os
 import pickle
 import tempfile
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
 import torch
 
-__all__ = ["CheckpointError", "FORMAT_VERSION", "latest_checkpoint", "load_checkpoint",
-           "save_checkpoint"]
+from .files import write_json
+
+__all__ = ["CheckpointError", "FORMAT_VERSION", "checkpoint_scenario",
+           "latest_checkpoint", "load_checkpoint", "restoring",
+           "save_checkpoint", "write_json"]
 
 #: Bumped whenever the layout of a checkpoint changes incompatibly.
 FORMAT_VERSION = 1
@@ -35,6 +41,11 @@ def save_checkpoint(path: Path, payload: dict[str, Any], keep: int | None = None
             fh.flush()
             os.fsync(fh.fileno())
         os.replace(tmp, path)
+    except (OSError, RuntimeError) as exc:  # a full disk: torch reports it as RuntimeError
+        Path(tmp).unlink(missing_ok=True)
+        reason = getattr(exc, "strerror", None) or (str(exc).splitlines() or [""])[0][:120]
+        raise CheckpointError(f"{path}: could not write the checkpoint ({reason}); the "
+                              "checkpoints written before are kept") from None
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
@@ -89,5 +100,56 @@ def load_checkpoint(path: str | Path) -> dict[str, Any]:
     for key in _REQUIRED:
         if key not in payload:
             raise CheckpointError(f"{path}: missing field {key!r}")
+    _check_fields(payload, path)
     payload["path"] = str(path)
     return payload
+
+
+def _field_error(path: Path, field: str, expected: str, value: Any) -> CheckpointError:
+    got = type(value).__name__
+    return CheckpointError(f"{path}: field {field!r} is a {got}; expected {expected}")
+
+
+def _check_fields(payload: dict[str, Any], path: Path) -> None:
+    """The types every reader of a checkpoint relies on (a hand-edited or foreign file gets
+    one line naming the field, not a KeyError deep inside the trainer)."""
+    for key in ("network", "scenario", "train", "counters"):
+        if not isinstance(payload[key], dict):
+            raise _field_error(path, key, "a mapping", payload[key])
+    model = payload["model"]
+    if not isinstance(model, dict) or not all(
+            isinstance(k, str) and isinstance(v, torch.Tensor) for k, v in model.items()):
+        raise CheckpointError(f"{path}: field 'model' is not a mapping of names to tensors")
+    counters = payload["counters"]
+    for key in ("updates", "env_steps"):
+        value = counters.get(key)
+        if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+            raise CheckpointError(
+                f"{path}: field 'counters.{key}' is {str(value)[:40]!r}; expected a count >= 0")
+    history = payload.get("history", [])
+    if not isinstance(history, list) or not all(isinstance(h, dict) for h in history):
+        raise CheckpointError(f"{path}: field 'history' is not a list of evaluation records")
+
+
+@contextmanager
+def restoring(payload: dict[str, Any], field: str) -> Iterator[None]:
+    """Around the code that restores ``payload[field]`` into live objects (``load_state_dict``
+    and the like): any failure there becomes one CheckpointError line naming the field."""
+    try:
+        yield
+    except (KeyError, TypeError, ValueError, RuntimeError, IndexError, AttributeError) as exc:
+        first = (str(exc).splitlines() or [""])[0][:160] or type(exc).__name__
+        path = payload.get("path", "checkpoint")
+        raise CheckpointError(f"{path}: field {field!r} cannot be restored ({first})") from None
+
+
+def checkpoint_scenario(payload: dict[str, Any]) -> Any:
+    """The scenario recorded in a checkpoint, validated (CheckpointError when it is not a
+    valid scenario, naming the field)."""
+    from pymunk_fair.scenario import ScenarioError, scenario_from_data
+
+    path = payload.get("path", "checkpoint")
+    try:
+        return scenario_from_data(payload["scenario"], f"{path}: recorded scenario")
+    except ScenarioError as exc:
+        raise CheckpointError(str(exc)) from None

@@ -6,14 +6,77 @@ only inside the commands that need it. Bad input exits with code 2 and one line 
 
 from __future__ import annotations
 
+import errno
 import json
 import sys
 from pathlib import Path
 from typing import Annotated, Optional
 
 import typer
+from typer.core import TyperArgument, TyperCommand, TyperGroup, TyperOption
+
+from .files import write_json
+
+
+class _FlagOption(TyperOption):
+    """An option whose help shows no value placeholder when it is a flag (typer's rich help
+    prints ``--vector <bool>``, which invites ``--vector true``)."""
+
+    def display_type_rich(self, ctx):
+        return None if self.is_flag else super().display_type_rich(ctx)
+
+
+class _Argument(TyperArgument):
+    """An argument named in capitals in usage lines (``SCENARIO``, ``[EXPERIMENTS]...``)
+    rather than typer's ``{scenario}``."""
+
+    def _usage_display_name(self) -> str:
+        name = self.metavar or (self.name or "").upper()
+        name = name if self.required else f"[{name}]"
+        return f"{name}..." if self.nargs != 1 else name
+
+    def get_error_hint(self, *ctx) -> str:  # click passes ctx, typer's vendored click not
+        return f"'{self.metavar or (self.name or '').upper()}'"  # as in the usage line
+
+
+class _PlainHelp:
+    """Mixin for the app and its commands: their parameters, --help included, render through
+    :class:`_FlagOption` and :class:`_Argument` (typer offers no hook for the classes it
+    builds parameters with, so they are re-classed here; both only change help text)."""
+
+    def get_params(self, ctx):
+        params = super().get_params(ctx)
+        for param in params:
+            if type(param) is TyperOption:
+                param.__class__ = _FlagOption
+            elif type(param) is TyperArgument:
+                param.__class__ = _Argument
+        return params
+
+
+def _unwrap(text: str) -> str:
+    """A docstring with each paragraph on one line: typer's rich help keeps the line breaks of
+    all paragraphs but the first, so a docstring wrapped at 100 columns would break
+    mid-sentence in an 80-column terminal."""
+    import inspect
+
+    paragraphs = inspect.cleandoc(text).split("\n\n")
+    return "\n\n".join(" ".join(line.strip() for line in p.splitlines()) for p in paragraphs)
+
+
+class _Command(_PlainHelp, TyperCommand):
+    def __init__(self, *args, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        if self.help:
+            self.help = _unwrap(self.help)
+
+
+class _Group(_PlainHelp, TyperGroup):
+    pass
+
 
 app = typer.Typer(
+    cls=_Group,
     add_completion=False,
     no_args_is_help=True,
     help="Fair multi-agent navigation on a pymunk world: validate, bench, render, train, eval.",
@@ -79,14 +142,15 @@ SetOption = Annotated[
 ]
 
 
-@app.command()
+@app.command(cls=_Command)
 def validate(
     scenario: Annotated[str, typer.Argument(help="Scenario YAML file or bundled name.")],
     set_: SetOption = None,
-    seeds: Annotated[int, typer.Option(help="Trial placements to run (seeds 0..N-1).")] = 3,
+    seeds: Annotated[int, typer.Option(
+        help="Trial episodes (reset and 20 random steps, values checked finite), seeds 0..N-1."
+    )] = 3,
 ) -> None:
-    """Check a scenario file: prints ``ok`` or one line naming the field at fault (exit 2)."""
-    from pymunk_fair.placement import place
+    """Check a scenario file: prints "ok", or one line naming the field at fault (exit 2)."""
     from pymunk_fair.scenario import ScenarioError, load_scenario
 
     from .config import train_config
@@ -97,25 +161,61 @@ def validate(
             train_config(sc)  # the train: block, exactly as `train` reads it
         except ScenarioError as exc:  # "name: train.field: ..." -> "FILE: train.field: ..."
             raise ScenarioError(str(exc).removeprefix(f"{sc.name}: ")) from None
-        import numpy as np
-
         for seed in range(seeds):
-            place(sc, np.random.default_rng(seed))
+            _trial_episode(sc, seed)
     except ScenarioError as exc:
         _fail_scenario(scenario, exc)
     typer.echo("ok")
 
 
-@app.command()
+def _trial_episode(sc, seed: int, steps: int = 20) -> None:
+    """Reset ``sc`` with ``seed`` and take up to ``steps`` random actions; ScenarioError when a
+    body cannot be placed or an observation or reward is not finite."""
+    import numpy as np
+
+    from pymunk_fair.env import FairNavEnv
+    from pymunk_fair.scenario import ScenarioError
+
+    def check(values, step: int) -> None:
+        for value in values:
+            for arr in (value.values() if isinstance(value, dict) else [value]):
+                if not np.all(np.isfinite(np.asarray(arr, dtype=np.float64))):
+                    raise ScenarioError(f"{sc.name}: step {step} with seed {seed} gives a "
+                                        "non-finite observation or reward")
+
+    env = FairNavEnv(sc)
+    obs, _ = env.reset(seed=seed)
+    check(obs.values(), 0)
+    rng = np.random.default_rng(seed)
+    continuous = sc.agents.action == "continuous"
+    for step in range(1, min(steps, sc.episode.length) + 1):
+        if not env.agents:
+            break
+        actions = {a: rng.uniform(-1.0, 1.0, 2).astype(np.float32) if continuous
+                   else int(rng.integers(5)) for a in env.agents}
+        obs, rewards, _, _, _ = env.step(actions)
+        check([*obs.values(), *rewards.values()], step)
+    env.close()
+
+
+@app.command(cls=_Command)
 def scenarios() -> None:
     """List the bundled scenarios (loadable by name)."""
     from pymunk_fair.scenario import bundled_scenarios, load_scenario
 
-    for name in bundled_scenarios():
+    for name in sorted(bundled_scenarios(), key=_natural_key):
         typer.echo(f"{name:22s} {load_scenario(name).description}")
 
 
-@app.command()
+def _natural_key(name: str) -> list:
+    """Sort key with digit runs compared as numbers: nav2, nav3, nav10 (not nav10, nav2)."""
+    import re
+
+    return [(0, int(part), "") if part.isdigit() else (1, 0, part)
+            for part in re.split(r"(\d+)", name) if part]
+
+
+@app.command(cls=_Command)
 def bench(
     steps: Annotated[int, typer.Option(help="Env steps per measurement.")] = 2000,
     agents: Annotated[str, typer.Option(help="Agent counts, comma separated.")] = "3,10",
@@ -128,10 +228,14 @@ def bench(
     scenarios: Annotated[str, typer.Option(help="--vector: scenarios, comma separated.")] = "nav3,nav10",
     env_steps: Annotated[int, typer.Option(help="--vector: env steps per measurement.")] = 4000,
 ) -> None:
-    """Single-env steps/s with random actions (full observations, FA every step), and MPE2
-    simple_spread at the same agent counts in the same run when mpe2 is installed. With
-    --vector: agent-steps/s of many envs stepped together, and VMAS navigation (CPU, same agent
-    count) in the same run when vmas is installed."""
+    """Measure env speed against MPE2 or VMAS, timed in the same run.
+
+    Default: steps/s of one env with random actions (full observations, FA every step),
+    beside MPE2 simple_spread with the same agent counts when mpe2 is installed.
+
+    With --vector: agent-steps/s of many envs stepped together, beside the loop over single
+    envs and VMAS navigation (CPU, same agent count) when vmas is installed.
+    """
     from pymunk_fair.bench import env_speed_report, vector_speed_report
 
     _check_seed(seed)
@@ -141,6 +245,8 @@ def bench(
     if steps < 1:
         _fail(f"--steps {steps}: expected at least 1")
     if vector:
+        if env_steps < 1:
+            _fail(f"--env-steps {env_steps}: expected at least 1")
         names = [s.strip() for s in scenarios.split(",") if s.strip()]
         from pymunk_fair.scenario import ScenarioError, load_scenario
 
@@ -149,19 +255,17 @@ def bench(
                 load_scenario(name)
             except ScenarioError as exc:
                 _fail_scenario(name, exc)
-        if env_steps < 1 or repeats < 1:
-            _fail("--env-steps and --repeats must be at least 1")
         results = vector_speed_report(names, _agent_counts(envs, "--envs"), env_steps=env_steps,
                                       repeats=repeats, seed=seed, echo=typer.echo)
     else:
         results = env_speed_report(_agent_counts(agents), steps=steps, repeats=repeats,
                                    seed=seed, echo=typer.echo)
     if json_out is not None:
-        json_out.write_text(json.dumps(results, indent=2))
+        write_json(json_out, results)
         typer.echo(f"wrote {json_out}")
 
 
-@app.command()
+@app.command(cls=_Command)
 def render(
     scenario: Annotated[str, typer.Argument(help="Scenario YAML file or bundled name.")],
     out: Annotated[
@@ -242,10 +346,11 @@ def render(
     env = pymunk_fair.parallel_env(sc, render_mode="rgb_array" if out is not None else None)
     if checkpoint is not None:
         from .checkpoint import CheckpointError
-        from .policy import load_policy
+        from .policy import check_policy_fits, load_policy
 
         try:
-            act, _ = load_policy(checkpoint)
+            act, payload = load_policy(checkpoint)
+            check_policy_fits(payload, sc)
         except CheckpointError as exc:
             _fail(str(exc))
         if not training_semantics:
@@ -286,12 +391,15 @@ def render(
         typer.echo(f"wrote {trajectory} ({record.steps} steps)")
 
 
-@app.command()
+@app.command(cls=_Command)
 def train(
     scenario: Annotated[str, typer.Argument(help="Scenario YAML file or bundled name.")],
     steps: Annotated[
         Optional[int],  # noqa: UP045
-        typer.Option(help="Env steps to train (default: the scenario's train.total_steps)."),
+        typer.Option(help="Env steps to train (default: the scenario's train.total_steps), "
+                     "rounded up to whole updates of num_envs x rollout_steps env steps "
+                     "(3,200 unless the train block says otherwise): --steps 20000 runs 7 "
+                     "updates, 22,400 steps; train's first line says so."),
     ] = None,
     out: Annotated[
         Optional[Path],  # noqa: UP045
@@ -368,17 +476,12 @@ def train(
     if run_dir.exists() and not resume and any(run_dir.glob("ckpt-*.pt")):
         _fail(f"--out {run_dir}: holds checkpoints already; pass --resume or another --out")
 
-    from rich.progress import (
-        BarColumn,
-        Progress,
-        TextColumn,
-        TimeElapsedColumn,
-        TimeRemainingColumn,
-    )
+    from rich.progress import BarColumn, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
     from .train import TrainingError
     from .train import train as run_training
 
+    typer.echo(_steps_line(cfg), err=True)
     logger = None
     try:
         from torch.utils.tensorboard import SummaryWriter
@@ -392,7 +495,7 @@ def train(
         TextColumn("{task.fields[sps]:,.0f} steps/s"), TimeElapsedColumn(), TimeRemainingColumn(),
         TextColumn("S {task.fields[s]}  F {task.fields[f]}"),
     )
-    with Progress(*columns, transient=False) as bar:
+    with _progress(columns) as bar:
         task = bar.add_task(f"train {sc.name}", total=cfg.total_steps, sps=0.0, s="-", f="-")
 
         def on_update(info: dict) -> None:
@@ -420,10 +523,35 @@ def train(
     }
     typer.echo(json.dumps(summary, indent=2))
     if json_out is not None:
-        json_out.write_text(json.dumps(summary, indent=2))
+        write_json(json_out, summary)
 
 
-@app.command(name="eval")
+def _steps_line(cfg) -> str:
+    """What ``train`` will run: the train loop rounds total_steps up to whole updates
+    (agents/train.py: ``ceil(total_steps / steps_per_update)`` updates)."""
+    import math
+
+    per_update = cfg.steps_per_update
+    updates = math.ceil(cfg.total_steps / per_update)
+    runs = updates * per_update
+    plan = f"{updates:,} update{'s' if updates != 1 else ''} of {per_update:,}"
+    if cfg.target_success is not None:
+        plan += f"; fewer if an evaluation reaches S {cfg.target_success:g}"
+    if runs == cfg.total_steps:
+        return f"{runs:,} steps will run ({plan})"
+    return f"{cfg.total_steps:,} steps requested: {runs:,} will run ({plan})"
+
+
+def _progress(columns: tuple, quiet: bool = False):
+    """The progress display of train, eval and reproduce: rich, on stderr (stdout keeps the
+    results); ``quiet`` turns it off."""
+    from rich.console import Console
+    from rich.progress import Progress
+
+    return Progress(*columns, console=Console(stderr=True), disable=quiet)
+
+
+@app.command(name="eval", cls=_Command)
 def eval_(
     checkpoints: Annotated[list[Path], typer.Argument(help="Checkpoint file(s) or run folder(s).")],
     scenario: Annotated[
@@ -448,15 +576,32 @@ def eval_(
     video: Annotated[
         Optional[Path], typer.Option(help="Folder for one mp4 per checkpoint and agent count.")  # noqa: UP045
     ] = None,
+    label: Annotated[
+        Optional[str],  # noqa: UP045
+        typer.Option(help="Row labels, one per checkpoint in order, comma separated, e.g. "
+                     "--label 'FA+FR seed 0,FA+FR seed 1' (default: each checkpoint's file "
+                     "name, e.g. nav3-fafr, or its run folder's name)."),
+    ] = None,
+    quiet: Annotated[
+        bool, typer.Option("--quiet", help="Hide the progress display (shown on stderr).")
+    ] = False,
     set_: SetOption = None,
 ) -> None:
-    """Evaluate checkpoints as the paper does (no assignment, any free goal, greedy actions)."""
-    from pymunk_fair.scenario import ScenarioError, load_scenario
+    """Evaluate checkpoints as the paper does (no assignment, any free goal, greedy actions).
 
-    from .checkpoint import CheckpointError
-    from .evaluate import eval_scenario, evaluate_policy
-    from .policy import load_policy
-    from .report import results_table, violin_plot
+    One row per checkpoint and agent count, labelled with the checkpoint's file name or
+    --label; --json records each row's label, its reward variant (model) and checkpoint.
+    """
+    from rich.markup import escape
+    from rich.progress import (
+        BarColumn,
+        MofNCompleteColumn,
+        TextColumn,
+        TimeElapsedColumn,
+        TimeRemainingColumn,
+    )
+
+    from pymunk_fair.scenario import ScenarioError, load_scenario
 
     counts = _agent_counts(agents)
     if episodes < 1:
@@ -466,46 +611,123 @@ def eval_(
     _check_output(plot, "--plot")
     if video is not None and video.exists() and not video.is_dir():
         _fail(f"--video {video}: is a file; expected a folder")
-    runs = []
+    labels = _row_labels(checkpoints, label)
+
+    from .checkpoint import CheckpointError  # torch: only once the options are known good
+    from .evaluate import eval_scenario, evaluate_policy
+    from .policy import check_policy_fits, load_policy
+    from .report import violin_plot
+    # Every checkpoint and evaluation scenario is checked before the first episode runs.
+    loaded = []
     for ck in checkpoints:
         try:
             policy, payload = load_policy(ck)
-            base = load_scenario(scenario) if scenario else load_scenario(
-                _scenario_from_payload(payload))
+            trained_on = _scenario_from_payload(payload)  # validated even with --scenario
+            base = load_scenario(scenario) if scenario else trained_on
             base = base.override(**_overrides(set_)) if set_ else base
+            check_policy_fits(payload, base)
         except (CheckpointError, ScenarioError) as exc:
             _fail(str(exc))
-        label = _label(payload, ck)
         for m in counts:
             try:
-                res = evaluate_policy(policy.model, base, episodes=episodes, seed=seed,
-                                      n_agents=m, world_size=world_size,
-                                      episode_length=episode_length)
+                eval_scenario(base, m, world_size, episode_length)
             except ScenarioError as exc:
                 _fail(f"--agents {m}: {exc}")
-            res["model"] = label
-            res["checkpoint"] = payload["path"]
-            runs.append(res)
-            if video is not None:
-                import pymunk_fair
-                from pymunk_fair.video import record_video
+        loaded.append((ck, policy, payload, base))
+    runs = []
+    columns = (
+        TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
+        TextColumn("episodes"), TimeElapsedColumn(), TimeRemainingColumn(),
+    )
+    with _progress(columns, quiet) as bar:
+        task = bar.add_task("eval", total=len(loaded) * len(counts) * episodes)
+        for name, (ck, policy, payload, base) in zip(labels, loaded, strict=True):
+            for m in counts:
+                bar.update(task, description=escape(f"eval {name}, {m} agents"))
+                try:
+                    res = evaluate_policy(policy.model, base, episodes=episodes, seed=seed,
+                                          n_agents=m, world_size=world_size,
+                                          episode_length=episode_length,
+                                          progress=lambda n: bar.advance(task, n))
+                except ScenarioError as exc:
+                    _fail(f"--agents {m}: {exc}")
+                res["label"] = name
+                res["model"] = _variant(payload, ck)
+                res["checkpoint"] = payload["path"]
+                runs.append(res)
+                if video is not None:
+                    import pymunk_fair
+                    from pymunk_fair.video import record_video
 
-                video.mkdir(parents=True, exist_ok=True)
-                sc = eval_scenario(base, m, world_size, episode_length)
-                env = pymunk_fair.parallel_env(sc, render_mode="rgb_array")
-                record_video(env, policy, video / f"{label}-{m}agents.mp4".replace("+", "p"),
-                             episodes=1, seed=seed)
-                env.close()
-    typer.echo(results_table(runs))
+                    video.mkdir(parents=True, exist_ok=True)
+                    sc = eval_scenario(base, m, world_size, episode_length)
+                    env = pymunk_fair.parallel_env(sc, render_mode="rgb_array")
+                    record_video(env, policy, video / f"{_file_part(name)}-{m}agents.mp4",
+                                 episodes=1, seed=seed)
+                    env.close()
+        bar.update(task, description="eval")
+    rows = [{**r, "model": r["label"]} for r in runs]  # the table and plots show the labels
+    typer.echo(_eval_table(rows))
     if json_out is not None:
-        json_out.write_text(json.dumps(runs, indent=2))
+        write_json(json_out, runs)
         typer.echo(f"wrote {json_out}")
     if plot is not None:
-        violin_plot(runs, plot)
+        violin_plot(rows, plot)
         typer.echo(f"wrote {plot}")
 
 
-@app.command()
+def _row_labels(checkpoints: list[Path], given: str | None) -> list[str]:
+    """eval's row labels: --label split on commas (one per checkpoint), else each checkpoint's
+    file stem (a run folder's name), made unique with the parent folder where two clash."""
+    if given is not None:
+        labels = [x.strip() for x in given.split(",")]
+        if any(not x for x in labels):
+            _fail(f"--label {given}: an empty label; expected one name per checkpoint")
+        if len(labels) != len(checkpoints):
+            _fail(f"--label {given}: {len(labels)} label{'s' if len(labels) != 1 else ''} for "
+                  f"{len(checkpoints)} checkpoint{'s' if len(checkpoints) != 1 else ''}; "
+                  "expected one per checkpoint, comma separated")
+        twice = next((x for x in labels if labels.count(x) > 1), None)
+        if twice is not None:
+            _fail(f"--label {given}: {twice!r} given twice; each checkpoint needs its own row")
+        return labels
+    paths = [Path(c) for c in checkpoints]
+    stems = [(p.resolve().name if p.is_dir() else p.stem) or str(p) for p in paths]
+    labels = [f"{p.resolve().parent.name}/{stem}" if stems.count(stem) > 1 else stem
+              for p, stem in zip(paths, stems, strict=True)]
+    seen: dict[str, int] = {}
+    for i, x in enumerate(labels):  # the same checkpoint given twice
+        seen[x] = seen.get(x, 0) + 1
+        if seen[x] > 1:
+            labels[i] = f"{x} #{seen[x]}"
+    return labels
+
+
+def _eval_table(rows: list[dict]) -> str:
+    """The paper-format table of ``eval``, one per scenario, its protocol line naming it."""
+    from .report import results_table
+
+    names = list(dict.fromkeys(r["protocol"].get("scenario", "") for r in rows))
+    tables = []
+    for name in names:
+        table = results_table([r for r in rows if r["protocol"].get("scenario", "") == name])
+        if name:
+            named = f"Protocol: scenario {name}, "
+            table = table.replace("Protocol: ", named)
+            if named not in table:  # results_table worded otherwise: say it above the table
+                table = f"Scenario: {name}\n{table}"
+        tables.append(table)
+    return "\n\n".join(tables)
+
+
+def _file_part(label: str) -> str:
+    """A label as part of a file name (FA+FR -> FApFR, a/b -> a_b)."""
+    import re
+
+    return re.sub(r"[^\w.-]+", "_", label.replace("+", "p"))
+
+
+@app.command(cls=_Command)
 def reproduce(
     experiments: Annotated[
         Optional[list[str]],  # noqa: UP045
@@ -542,8 +764,11 @@ def reproduce(
     ] = None,
     set_: SetOption = None,
 ) -> None:
-    """Train and evaluate the paper's experiments; rerunning skips finished runs and resumes
-    unfinished ones. --report writes the results page (tables beside the paper's, figures)."""
+    """Train and evaluate the paper's experiments, or write the results page (--report).
+
+    Rerunning skips finished runs and resumes unfinished ones. --report writes the results
+    page (tables beside the paper's, figures).
+    """
     from pymunk_fair.scenario import ScenarioError
 
     from .experiments import EXPERIMENTS
@@ -608,8 +833,7 @@ def reproduce(
 
 def _run_sweep_with_progress(plans: list, jobs: int, run_sweep) -> list[str]:
     """One progress display for the sweep (stderr): runs done, each active run's steps, ETA."""
-    from rich.console import Console
-    from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+    from rich.progress import BarColumn, TextColumn, TimeRemainingColumn
 
     pending = [p for p in plans if not p.done()]
     typer.echo(f"{len(plans)} runs, {len(plans) - len(pending)} done already, "
@@ -619,7 +843,7 @@ def _run_sweep_with_progress(plans: list, jobs: int, run_sweep) -> list[str]:
     columns = (TextColumn("{task.description}"), BarColumn(),
                TextColumn("{task.completed:,.0f}/{task.total:,.0f}"),
                TextColumn("{task.fields[rate]}"), TimeRemainingColumn())
-    with Progress(*columns, console=Console(stderr=True)) as bar:
+    with _progress(columns) as bar:
         sweep = bar.add_task("runs done", total=len(plans), completed=len(plans) - len(pending),
                              rate="")
         tasks: dict[str, int] = {}
@@ -642,13 +866,14 @@ def _run_sweep_with_progress(plans: list, jobs: int, run_sweep) -> list[str]:
 
 
 def _scenario_from_payload(payload: dict):
-    from pymunk_fair.scenario import Scenario
+    from .checkpoint import checkpoint_scenario
 
-    return Scenario.model_validate(payload["scenario"])
+    return checkpoint_scenario(payload)
 
 
-def _label(payload: dict, path: Path) -> str:
-    """The paper variant a checkpoint was trained with, else the checkpoint's file name."""
+def _variant(payload: dict, path: Path) -> str:
+    """The paper variant a checkpoint was trained with (FEN, RA, OA, FA, FA+FR), else the
+    checkpoint's file name: the ``model`` of eval's JSON rows."""
     from pymunk_fair.scenario import REWARD_VARIANTS, RewardConfig
 
     if payload.get("algorithm") == "fen":
@@ -657,12 +882,24 @@ def _label(payload: dict, path: Path) -> str:
     return name if name in REWARD_VARIANTS else Path(path).stem
 
 
+#: Errors of the file system that a user can mend (space, permissions): one line, exit 2.
+_USER_OS_ERRORS = (errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES, errno.EFBIG,
+                   errno.ENAMETOOLONG)
+
+
 def main() -> None:
     """Console-script entry point."""
     try:
         app()
     except KeyboardInterrupt:
         sys.exit(130)
+    except OSError as exc:
+        if exc.errno not in _USER_OS_ERRORS:
+            raise
+        where = f" {exc.filename}" if exc.filename else ""
+        typer.echo(f"pymunk-fair: cannot write{where}: {exc.strerror}; files written "
+                   "before are kept", err=True)
+        sys.exit(2)
 
 
 if __name__ == "__main__":

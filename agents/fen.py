@@ -42,7 +42,7 @@ from pymunk_fair.observation import NODE_DIM, ego_size
 from pymunk_fair.scenario import Scenario
 from pymunk_fair.vector import OBS_KEYS, make_vector_env
 
-from .checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from .checkpoint import CheckpointError, load_checkpoint, restoring, save_checkpoint
 from .config import NetworkFields, RunFields
 from .evaluate import evaluate_policy
 from .networks import ActorCritic, NetworkConfig
@@ -704,15 +704,19 @@ def train_fen(
         if ckpt["scenario"] != scenario_dump or ckpt["train"] != cfg_dump:
             raise TrainingError(f"{ckpt['path']}: resume with a different scenario or FEN "
                                 "config; resume with the same arguments or start a new out folder")
-        nets.load_state_dict(ckpt["model"])
-        opt_ctrl.load_state_dict(ckpt["optimizer"]["controller"])
-        for opt, state in zip(opt_subs, ckpt["optimizer"]["subpolicies"], strict=True):
-            opt.load_state_dict(state)
-        opt_disc.load_state_dict(ckpt["optimizer"]["discriminator"])
-        ctrl_norm.load_state_dict(ckpt["value_norm"]["controller"])
-        for norm, state in zip(sub_norms, ckpt["value_norm"]["subpolicies"], strict=True):
-            norm.load_state_dict(state)
-        torch.set_rng_state(ckpt["torch_rng"])
+        with restoring(ckpt, "model"):
+            nets.load_state_dict(ckpt["model"])
+        with restoring(ckpt, "optimizer"):
+            opt_ctrl.load_state_dict(ckpt["optimizer"]["controller"])
+            for opt, state in zip(opt_subs, ckpt["optimizer"]["subpolicies"], strict=True):
+                opt.load_state_dict(state)
+            opt_disc.load_state_dict(ckpt["optimizer"]["discriminator"])
+        with restoring(ckpt, "value_norm"):
+            ctrl_norm.load_state_dict(ckpt["value_norm"]["controller"])
+            for norm, state in zip(sub_norms, ckpt["value_norm"]["subpolicies"], strict=True):
+                norm.load_state_dict(state)
+        with restoring(ckpt, "torch_rng"):
+            torch.set_rng_state(ckpt["torch_rng"])
         updates_done = ckpt["counters"]["updates"]
         env_steps = ckpt["counters"]["env_steps"]
         history = ckpt.get("history", [])

@@ -15,7 +15,8 @@ from .checkpoint import CheckpointError, load_checkpoint
 from .config import TrainConfig
 from .networks import ActorCritic, NetworkConfig
 
-__all__ = ["TrainedPolicy", "build_model", "flat_agents_to_torch", "load_policy", "obs_to_torch"]
+__all__ = ["TrainedPolicy", "build_model", "check_policy_fits", "flat_agents_to_torch",
+           "load_policy", "obs_to_torch"]
 
 
 def build_model(scenario: Scenario, cfg: TrainConfig) -> ActorCritic:
@@ -93,7 +94,38 @@ def load_policy(path: str | Path, deterministic: bool = True) -> tuple[Any, dict
     try:
         model = ActorCritic(NetworkConfig(**ckpt["network"]))
         model.load_state_dict(ckpt["model"])
-    except (TypeError, RuntimeError) as exc:
-        first = str(exc).splitlines()[0]
+    except (TypeError, RuntimeError, ValueError) as exc:
+        first = (str(exc).splitlines() or [type(exc).__name__])[0]
         raise CheckpointError(f"{ckpt['path']}: incompatible weights ({first})") from None
     return TrainedPolicy(model, deterministic=deterministic), ckpt
+
+
+def check_policy_fits(payload: dict[str, Any], scenario: Scenario) -> None:
+    """Refuse, in one line saying what differs, a checkpoint whose network cannot read
+    ``scenario``'s observations or act in its action space.
+
+    The graph policy reads dict observations with ``NODE_DIM`` features per node and an ego
+    vector sized by ``observation.ego_goals``, and picks one of 5 discrete actions; the agent
+    count and arena may differ freely (the policy is shared and the graph has any size).
+    """
+    path = payload.get("path", "checkpoint")
+    network = payload.get("network", {})
+    net = network.get("subpolicy", network) if isinstance(network, dict) else {}
+    want_ego = ego_size(scenario.observation.ego_goals)
+    if net.get("ego_dim") is not None and net["ego_dim"] != want_ego:
+        per_goal = ego_size(2) - ego_size(1)
+        goals, rest = divmod(net["ego_dim"] - ego_size(0), per_goal)
+        trained = f" (observation.ego_goals {goals})" if rest == 0 and goals > 0 else ""
+        raise CheckpointError(
+            f"{path}: trained with an ego vector of {net['ego_dim']}{trained}; scenario "
+            f"{scenario.name} has observation.ego_goals {scenario.observation.ego_goals} "
+            f"(ego vector of {want_ego}); evaluate on a scenario with the same ego_goals")
+    if net.get("node_dim") is not None and net["node_dim"] != NODE_DIM:
+        raise CheckpointError(f"{path}: trained with {net['node_dim']} features per graph node; "
+                              f"this version's observations have {NODE_DIM}")
+    if scenario.observation.mode != "dict":
+        raise CheckpointError(f"{path}: the graph policy reads dict observations; scenario "
+                              f"{scenario.name} has observation.mode {scenario.observation.mode}")
+    if scenario.agents.action != "discrete":
+        raise CheckpointError(f"{path}: the policy picks discrete actions; scenario "
+                              f"{scenario.name} has agents.action {scenario.agents.action}")

@@ -24,6 +24,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from .checkpoint import write_json
 from .config import config_conflict
 from .experiments import EXPERIMENTS, EvalSpec, Experiment, RunSpec
 
@@ -147,9 +148,7 @@ def plan_runs(
 
 
 def _write_json(path: Path, data: Any) -> None:
-    tmp = path.with_name(f".tmp-{path.name}")
-    tmp.write_text(json.dumps(data, indent=1))
-    os.replace(tmp, path)
+    write_json(path, data, indent=1)  # one space: the committed results stay diffable
 
 
 def evaluate_run(plan: RunPlan, evals: list[EvalSpec] | None = None) -> None:

@@ -12,7 +12,6 @@ with ``train.workers`` > 0, on Ray actors (:mod:`agents.ray_workers`); the updat
 
 from __future__ import annotations
 
-import json
 import math
 import time
 from collections.abc import Callable
@@ -27,7 +26,7 @@ from torch import nn
 from pymunk_fair.scenario import Scenario
 from pymunk_fair.vector import make_vector_env
 
-from .checkpoint import load_checkpoint, save_checkpoint
+from .checkpoint import load_checkpoint, restoring, save_checkpoint, write_json
 from .config import TrainConfig, config_conflict
 from .evaluate import evaluate_policy
 from .policy import build_model, obs_to_torch
@@ -64,7 +63,24 @@ class RunningMeanStd:
         return {"mean": self.mean, "var": self.var, "count": self.count}
 
     def load_state_dict(self, state: dict[str, float]) -> None:
-        self.mean, self.var, self.count = state["mean"], state["var"], state["count"]
+        values = [float(state[k]) for k in ("mean", "var", "count")]
+        if not all(math.isfinite(v) for v in values) or values[1] < 0 or values[2] < 0:
+            raise ValueError(f"mean, var and count must be finite, var and count >= 0: {values}")
+        self.mean, self.var, self.count = values
+
+
+def restore_training_state(ckpt: dict[str, Any], model: torch.nn.Module,
+                           optimizer: torch.optim.Optimizer, value_norm: RunningMeanStd) -> None:
+    """Load a MAPPO checkpoint's weights, optimiser, value normaliser and torch RNG state
+    (``train --resume``); CheckpointError names the field that does not fit."""
+    with restoring(ckpt, "model"):
+        model.load_state_dict(ckpt["model"])
+    with restoring(ckpt, "optimizer"):
+        optimizer.load_state_dict(ckpt["optimizer"])
+    with restoring(ckpt, "value_norm"):
+        value_norm.load_state_dict(ckpt["value_norm"])
+    with restoring(ckpt, "torch_rng"):
+        torch.set_rng_state(ckpt["torch_rng"])
 
 
 @dataclass
@@ -176,10 +192,7 @@ def train(
                 f"{ckpt['path']}: --resume with a different scenario or train config ({where} "
                 "differs); resume with the same arguments or start a new --out"
             )
-        model.load_state_dict(ckpt["model"])
-        optimizer.load_state_dict(ckpt["optimizer"])
-        value_norm.load_state_dict(ckpt["value_norm"])
-        torch.set_rng_state(ckpt["torch_rng"])
+        restore_training_state(ckpt, model, optimizer, value_norm)
         updates_done = ckpt["counters"]["updates"]
         env_steps = ckpt["counters"]["env_steps"]
         history = ckpt.get("history", [])
@@ -397,12 +410,12 @@ def finish_run(
         env_steps_per_s=(env_steps - start_steps) / max(wall, 1e-9),
         last_eval=history[-1] if history else None, checkpoint=checkpoint, history=history,
     )
-    (Path(out_dir) / "result.json").write_text(json.dumps({
+    write_json(Path(out_dir) / "result.json", {
         "env_steps": env_steps, "updates": updates,
         "resumed_from": None if resumed_from is None else
         {"updates": start_updates, "env_steps": start_steps},
         "wall_time_s": wall, "env_steps_per_s": result.env_steps_per_s,
         "last_eval": result.last_eval, "checkpoint": str(checkpoint), "history": history,
-    }, indent=2))
+    })
     return result
 

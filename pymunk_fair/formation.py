@@ -32,6 +32,8 @@ from typing import Annotated, Any, Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, field_validator, model_validator
 
+from .limits import MAX_AGENTS, MAX_COORDINATE, Point
+
 __all__ = [
     "ALLOWED_FUNCTIONS",
     "ArrowFormation",
@@ -55,7 +57,6 @@ __all__ = [
     "shape_time_fraction",
 ]
 
-Point = tuple[float, float]
 
 # --------------------------------------------------------------------------------------------
 # Safe expression evaluator for user-defined curves
@@ -206,6 +207,10 @@ def _constant_value(value: Any, what: str) -> float:
 # --------------------------------------------------------------------------------------------
 
 
+#: Largest magnitude of a curve parameter bound.
+MAX_T = 1.0e6
+
+
 class _FormationBase(BaseModel):
     model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
 
@@ -222,6 +227,7 @@ class _FormationBase(BaseModel):
     landmark_min_spacing: float = Field(
         default=0.105,
         ge=0.0,
+        le=MAX_COORDINATE,
         description="Minimum distance between randomly placed landmarks (world units).",
     )
     finish_requires_shape: bool = Field(
@@ -243,7 +249,9 @@ class CircleFormation(_FormationBase):
     """Ring of radius ``radius`` around landmark 0."""
 
     shape: Literal["circle"] = Field(default="circle", description="Shape tag.")
-    radius: float = Field(default=0.5, gt=0.0, description="Ring radius (world units).")
+    radius: float = Field(
+        default=0.5, gt=0.0, le=MAX_COORDINATE, description="Ring radius (world units)."
+    )
     phase: Literal["agents", "random"] | float = Field(
         default="agents",
         description=(
@@ -263,7 +271,9 @@ class LineFormation(_FormationBase):
     """Evenly spaced points on the segment from landmark 0 to landmark 1."""
 
     shape: Literal["line"] = Field(default="line", description="Shape tag.")
-    length: float = Field(default=1.6, gt=0.0, description="Segment length (world units).")
+    length: float = Field(
+        default=1.6, gt=0.0, le=MAX_COORDINATE, description="Segment length (world units)."
+    )
     start: Point | None = Field(
         default=(-0.9, 0.9),
         description="Fixed landmark 0 (line start); None lets the env place it at random.",
@@ -271,10 +281,11 @@ class LineFormation(_FormationBase):
     end_margin: float = Field(
         default=0.05,
         ge=0.0,
+        le=MAX_COORDINATE,
         description="The far end must lie this far inside the arena on every side.",
     )
     tolerance: float = Field(
-        default=0.1, gt=0.0, description="Success iff distance to the segment <= tolerance."
+        default=0.1, gt=0.0, le=MAX_COORDINATE, description="Success iff distance to the segment <= tolerance."
     )
 
     @model_validator(mode="after")
@@ -297,7 +308,8 @@ class ArrowFormation(_FormationBase):
 
     shape: Literal["arrow"] = Field(default="arrow", description="Shape tag.")
     spacing: float = Field(
-        default=0.1, gt=0.0, description="Agent k sits spacing*(k+1) from the tip (world units)."
+        default=0.1, gt=0.0, le=MAX_COORDINATE,
+        description="Agent k sits spacing*(k+1) from the tip (world units).",
     )
     half_angle: float | None = Field(
         default=None,
@@ -306,7 +318,7 @@ class ArrowFormation(_FormationBase):
         description="Angle of each arm from straight down (radians); None = U(0, pi/2) per episode.",
     )
     tolerance: float = Field(
-        default=0.1, gt=0.0, description="Success iff distance to the nearer arm <= tolerance."
+        default=0.1, gt=0.0, le=MAX_COORDINATE, description="Success iff distance to the nearer arm <= tolerance."
     )
 
 
@@ -317,6 +329,7 @@ class InfinityFormation(_FormationBase):
     half_width: float = Field(
         default=0.5,
         gt=0.0,
+        le=MAX_COORDINATE,
         description="Scale R of the curve (world units); the drawn figure spans x in +-1.5R.",
     )
     tolerance: float = Field(
@@ -333,10 +346,11 @@ class PointsFormation(_FormationBase):
     points: list[Point] = Field(
         default_factory=lambda: [(0.0, 0.0)],
         min_length=1,
+        max_length=MAX_AGENTS,
         description="Offsets from landmark 0 (world units); exactly one per agent.",
     )
     tolerance: float = Field(
-        default=0.05, gt=0.0, description="Success iff distance to the nearest point <= tolerance."
+        default=0.05, gt=0.0, le=MAX_COORDINATE, description="Success iff distance to the nearest point <= tolerance."
     )
 
 
@@ -355,10 +369,10 @@ class CurveFormation(_FormationBase):
         description="Closed: N samples in [t0, t1) (end excluded); open: end included.",
     )
     tolerance: float = Field(
-        default=0.05, gt=0.0, description="Success iff distance to the curve <= tolerance."
+        default=0.05, gt=0.0, le=MAX_COORDINATE, description="Success iff distance to the curve <= tolerance."
     )
     samples: int = Field(
-        default=512, ge=8, description="Polyline resolution used by the success test."
+        default=512, ge=8, le=100_000, description="Polyline resolution used by the success test."
     )
 
     @field_validator("x", "y")
@@ -379,6 +393,8 @@ class CurveFormation(_FormationBase):
         t0, t1 = self.t_range
         if t0 == t1:
             raise ValueError("t_range must have t0 != t1")
+        if max(abs(t0), abs(t1)) > MAX_T:
+            raise ValueError(f"t_range entries must lie within +-{MAX_T:g}")
         # Catch expressions that are valid syntax but blow up on this range (log of negative
         # numbers, overflowing powers) at load time rather than mid-episode.
         dense = _curve_points(self.x, self.y, self.t_range, self.closed, self.samples)

@@ -8,6 +8,7 @@ gives up after a bounded number of tries with a one-line error instead of loopin
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -54,6 +55,41 @@ def _region(scenario: Scenario, block, default_scale: float | None = None) -> np
     return np.array([[-h, -h], [h, h]])
 
 
+class _Neighbours:
+    """Placed points hashed on a grid of cell side ``distance``.
+
+    :meth:`clear` tells whether a point keeps ``distance`` from every placed point by looking
+    at the 3 x 3 cells around it only, so placing n bodies costs O(n) instead of O(n^2): a
+    point outside those cells is at least one cell side away.
+    """
+
+    def __init__(self, distance: float, points: np.ndarray | None = None) -> None:
+        self.distance = distance
+        self._points: list[np.ndarray] = []
+        self._cells: dict[tuple[int, int], list[int]] = {}
+        for p in (points if points is not None else ()):
+            self.add(p)
+
+    def _cell(self, p: np.ndarray) -> tuple[int, int]:
+        return (math.floor(p[0] / self.distance), math.floor(p[1] / self.distance))
+
+    def add(self, p: np.ndarray) -> None:
+        if self.distance > 0:
+            self._cells.setdefault(self._cell(p), []).append(len(self._points))
+        self._points.append(p)
+
+    def clear(self, p: np.ndarray) -> bool:
+        if self.distance <= 0 or not self._points:
+            return True
+        cx, cy = self._cell(p)
+        near = [i for dx in (-1, 0, 1) for dy in (-1, 0, 1)
+                for i in self._cells.get((cx + dx, cy + dy), ())]
+        if not near:
+            return True
+        others = np.array([self._points[i] for i in near])
+        return bool((pairwise_distances(p[None, :], others) >= self.distance).all())
+
+
 def _sample(
     rng: np.random.Generator,
     count: int,
@@ -61,28 +97,34 @@ def _sample(
     ok: callable,
     min_spacing: float,
     what: str,
+    keep_from: tuple[_Neighbours, ...] = (),
 ) -> np.ndarray:
-    """Rejection-sample ``count`` points in ``region`` that pass ``ok`` and keep ``min_spacing``."""
-    placed = np.zeros((0, 2))
-    for _ in range(count):
+    """Rejection-sample ``count`` points in ``region`` that pass ``ok`` (vectorised over a
+    block of candidates), keep ``min_spacing`` from each other and clear every ``keep_from``.
+
+    Candidates are drawn in blocks of ``_BLOCK`` and the first one that passes is kept.
+    """
+    placed = np.zeros((count, 2))
+    own = _Neighbours(min_spacing)
+    for k in range(count):
         tries = 0
         while True:
             if tries >= MAX_TRIES_PER_BODY:
                 lo, hi = region.tolist()
                 raise PlacementError(
                     f"{what}: could not place {count} bodies in region {lo}..{hi} with "
-                    f"min_spacing {min_spacing:g} ({len(placed)} placed, gave up after "
+                    f"min_spacing {min_spacing:g} ({k} placed, gave up after "
                     f"{MAX_TRIES_PER_BODY} tries for one body); enlarge the region or reduce "
                     "the count or spacing"
                 )
             cand = rng.uniform(region[0], region[1], size=(_BLOCK, 2))
             tries += _BLOCK
-            good = ok(cand)
-            if len(placed) and min_spacing > 0:
-                good &= (pairwise_distances(cand, placed) >= min_spacing).all(axis=1)
-            hit = np.flatnonzero(good)
-            if hit.size:
-                placed = np.vstack([placed, cand[hit[0]]])
+            hit = next((i for i in np.flatnonzero(ok(cand))
+                        if own.clear(cand[i]) and all(g.clear(cand[i]) for g in keep_from)),
+                       None)
+            if hit is not None:
+                placed[k] = cand[hit]
+                own.add(placed[k])
                 break
     return placed
 
@@ -149,15 +191,6 @@ def place(scenario: Scenario, rng: np.random.Generator) -> Layout:
                 return np.ones(len(cand), dtype=bool)
             _, dist = closest_points_on_segments(cand, wall_starts, wall_ends)
             return (dist >= radius + wall_thickness[None, :] / 2.0 + gap).all(axis=1)
-
-        return ok
-
-    def clear_of(points: np.ndarray, distance: float, base):
-        def ok(cand: np.ndarray) -> np.ndarray:
-            good = base(cand)
-            if len(points) and distance > 0:
-                good &= (pairwise_distances(cand, points) >= distance).all(axis=1)
-            return good
 
         return ok
 
@@ -229,8 +262,8 @@ def place(scenario: Scenario, rng: np.random.Generator) -> Layout:
     else:
         agents = _sample(
             rng, n_agents, _region(scenario, ag_cfg),
-            clear_of(obstacles, ag_cfg.obstacle_clearance, clear_of_walls(agent_r)),
-            ag_cfg.min_spacing, "agents",
+            clear_of_walls(agent_r), ag_cfg.min_spacing, "agents",
+            keep_from=(_Neighbours(ag_cfg.obstacle_clearance, obstacles),),
         )
 
     # Goals, or the formation's expected positions.
@@ -241,8 +274,8 @@ def place(scenario: Scenario, rng: np.random.Generator) -> Layout:
         else:
             targets = _sample(
                 rng, scenario.n_goals, _region(scenario, g_cfg),
-                clear_of(obstacles, g_cfg.obstacle_clearance, clear_of_walls(agent_r)),
-                g_cfg.min_spacing, "goals",
+                clear_of_walls(agent_r), g_cfg.min_spacing, "goals",
+                keep_from=(_Neighbours(g_cfg.obstacle_clearance, obstacles),),
             )
     else:
         targets = np.asarray(

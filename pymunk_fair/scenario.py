@@ -17,15 +17,27 @@ import importlib.resources
 import math
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, ClassVar, Literal
 
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from .formation import FormationConfig
+from .limits import (
+    MAX_AGENTS,
+    MAX_BODIES,
+    MAX_COORDINATE,
+    MAX_GOALS,
+    MAX_OBSTACLES,
+    MAX_WALLS,
+    MAX_WAYPOINTS,
+    Point,
+    tunnelling_problem,
+)
 
 __all__ = [
     "AgentsConfig",
+    "FieldError",
     "CollisionConfig",
     "EpisodeConfig",
     "GoalsConfig",
@@ -43,14 +55,27 @@ __all__ = [
     "bundled_scenarios",
     "load_scenario",
     "parse_set_option",
+    "scenario_from_data",
 ]
 
-Point = tuple[float, float]
 Box = tuple[Point, Point]
+#: Largest length (radius, thickness, spacing) in world units.
+_LONG = MAX_COORDINATE
+#: Largest magnitude of a reward term.
+MAX_REWARD = 1.0e6
 
 
 class ScenarioError(ValueError):
     """A scenario that cannot be loaded, validated or placed; the message is one line."""
+
+
+class FieldError(ValueError):
+    """A cross-field check that fails at ``path`` (dotted, from the block that raises it);
+    the error message then names that field instead of the enclosing block."""
+
+    def __init__(self, path: str, message: str) -> None:
+        super().__init__(message)
+        self.path = path
 
 
 class _Strict(BaseModel):
@@ -82,20 +107,27 @@ def _check_finite(values: Any, what: str) -> None:
 
 
 class WorldConfig(_Strict):
-    size: float = Field(2.0, gt=0, description="Arena side length; the arena is [-size/2, size/2]^2.")
-    dt: float = Field(0.1, gt=0, description="Duration of one env step in seconds.")
+    size: float = Field(
+        2.0, gt=0, le=1000, description="Arena side length; the arena is [-size/2, size/2]^2."
+    )
+    dt: float = Field(0.1, gt=0, le=1.0, description="Duration of one env step in seconds.")
     substeps: int = Field(4, ge=1, le=64, description="Physics substeps per env step (no tunnelling).")
     damping: float = Field(
         0.25, ge=0, lt=1, description="Fraction of velocity lost per env step (reference 0.25)."
     )
-    max_speed: float = Field(2.0, gt=0, description="Speed clamp in world units per second.")
+    max_speed: float = Field(
+        2.0, gt=0, le=1000, description="Speed clamp in world units per second."
+    )
     force: float = Field(
-        5.0, gt=0, description="Force per unit action and unit mass (reference sensitivity 5)."
+        5.0, gt=0, le=1e4,
+        description="Force per unit action and unit mass (reference sensitivity 5).",
     )
     bounds: Literal["none", "walls"] = Field(
         "none", description="'walls' closes the arena with four static walls; 'none' is unbounded."
     )
-    bound_thickness: float = Field(0.1, gt=0, description="Thickness of the boundary walls.")
+    bound_thickness: float = Field(
+        0.1, gt=0, le=100, description="Thickness of the boundary walls."
+    )
 
 
 class MotionConfig(_Strict):
@@ -106,11 +138,13 @@ class MotionConfig(_Strict):
         "circular (orbit around the placed position); waypoints (loop through points)."
     )
     velocity: Point = Field((0.0, 0.0), description="linear: velocity in world units per second.")
-    radius: float = Field(0.2, gt=0, description="circular: orbit radius.")
-    period: float = Field(5.0, gt=0, description="circular: seconds per revolution.")
+    radius: float = Field(0.2, gt=0, le=_LONG, description="circular: orbit radius.")
+    period: float = Field(5.0, gt=0, le=1e6, description="circular: seconds per revolution.")
     random_phase: bool = Field(True, description="circular: start at a random angle.")
-    points: list[Point] = Field(default_factory=list, description="waypoints: absolute points.")
-    speed: float = Field(0.5, gt=0, description="waypoints: speed along the path.")
+    points: list[Point] = Field(
+        default_factory=list, max_length=MAX_WAYPOINTS, description="waypoints: absolute points."
+    )
+    speed: float = Field(0.5, gt=0, le=_LONG, description="waypoints: speed along the path.")
 
     @model_validator(mode="after")
     def _check(self) -> MotionConfig:
@@ -119,24 +153,44 @@ class MotionConfig(_Strict):
         _check_finite([self.velocity, self.points], "motion values")
         return self
 
+    @property
+    def top_speed(self) -> float:
+        """The fastest an obstacle with this motion moves (world units per second)."""
+        if self.kind == "linear":
+            return math.hypot(*self.velocity)
+        if self.kind == "circular":
+            return 2.0 * math.pi * self.radius / self.period
+        if self.kind == "waypoints":
+            return self.speed
+        return 0.0
+
 
 class _Placed(_Strict):
+    _max_count: ClassVar[int] = MAX_AGENTS
     count: int | None = Field(None, ge=1, description="Number of bodies; defaults per block.")
     points: list[Point] | None = Field(None, description="Fixed positions instead of random ones.")
     region: Box | None = Field(
         None, description="Random placement box [[x0, y0], [x1, y1]] in world units."
     )
     region_scale: float = Field(
-        1.0, gt=0, description="Without 'region': the box is region_scale x the arena."
+        1.0, gt=0, le=10, description="Without 'region': the box is region_scale x the arena."
     )
-    radius: float = Field(0.05, gt=0, description="Body radius in world units.")
-    min_spacing: float = Field(0.0, ge=0, description="Minimum centre distance between two of them.")
+    radius: float = Field(0.05, gt=0, le=100, description="Body radius in world units.")
+    min_spacing: float = Field(
+        0.0, ge=0, le=_LONG, description="Minimum centre distance between two of them."
+    )
 
     @model_validator(mode="after")
     def _check(self) -> _Placed:
         _check_box(self.region, "region")
         _check_finite([self.points, self.region], "points and region")
+        limit = self._max_count
+        if self.count is not None and self.count > limit:
+            raise FieldError("count", f"{self.count} is more than the limit of {limit}")
         if self.points is not None:
+            if len(self.points) > limit:
+                raise FieldError("points", f"{len(self.points)} points, more than the limit "
+                                           f"of {limit}")
             if len(self.points) == 0:
                 raise ValueError("points must not be empty")
             if self.count is not None and self.count != len(self.points):
@@ -152,11 +206,15 @@ class _Placed(_Strict):
 
 
 class AgentsConfig(_Placed):
-    count: int | None = Field(3, ge=1, description="Number of agents.")
-    mass: float = Field(1.0, gt=0, description="Agent mass.")
-    min_spacing: float = Field(0.105, ge=0, description="Minimum spawn distance between agents.")
+    _max_count: ClassVar[int] = MAX_AGENTS
+    count: int | None = Field(3, ge=1, description=f"Number of agents (at most {MAX_AGENTS}).")
+    mass: float = Field(1.0, ge=1e-3, le=1e3, description="Agent mass.")
+    min_spacing: float = Field(
+        0.105, ge=0, le=_LONG, description="Minimum spawn distance between agents."
+    )
     obstacle_clearance: float = Field(
-        0.2, ge=0, description="Minimum spawn distance from an obstacle centre (reference 0.2)."
+        0.2, ge=0, le=_LONG,
+        description="Minimum spawn distance from an obstacle centre (reference 0.2).",
     )
     action: Literal["discrete", "continuous"] = Field(
         "discrete", description="discrete: 5 actions (no-op, +x, -x, +y, -y); continuous: Box(-1,1,(2,))."
@@ -164,27 +222,40 @@ class AgentsConfig(_Placed):
 
 
 class GoalsConfig(_Placed):
+    _max_count: ClassVar[int] = MAX_GOALS
     count: int | None = Field(
-        None, ge=1, description="Number of goals; defaults to the number of agents."
+        None, ge=1,
+        description=f"Number of goals; defaults to the number of agents (at most {MAX_GOALS}).",
     )
-    region_scale: float = Field(0.8, gt=0, description="Goals lie in 0.8 x arena (reference).")
-    min_spacing: float = Field(0.12, ge=0, description="Minimum distance between goals (reference 1.2*2r).")
-    obstacle_clearance: float = Field(0.2, ge=0, description="Minimum distance from an obstacle centre.")
+    region_scale: float = Field(
+        0.8, gt=0, le=10, description="Goals lie in 0.8 x arena (reference)."
+    )
+    min_spacing: float = Field(
+        0.12, ge=0, le=_LONG, description="Minimum distance between goals (reference 1.2*2r)."
+    )
+    obstacle_clearance: float = Field(
+        0.2, ge=0, le=_LONG, description="Minimum distance from an obstacle centre."
+    )
     threshold: float = Field(
-        0.05, gt=0, description="An agent within this distance of a goal has reached it."
+        0.05, gt=0, le=100, description="An agent within this distance of a goal has reached it."
     )
 
 
 class ObstaclesConfig(_Placed):
-    count: int | None = Field(3, ge=0, description="Number of obstacles (0 for none).")
-    region_scale: float = Field(0.8, gt=0, description="Obstacles lie in 0.8 x arena (reference).")
+    _max_count: ClassVar[int] = MAX_OBSTACLES
+    count: int | None = Field(
+        3, ge=0, description=f"Number of obstacles (0 for none, at most {MAX_OBSTACLES})."
+    )
+    region_scale: float = Field(
+        0.8, gt=0, le=10, description="Obstacles lie in 0.8 x arena (reference)."
+    )
     motion: MotionConfig = Field(default_factory=MotionConfig, description="static or moving.")
 
 
 class WallSegment(_Strict):
     start: Point = Field(description="Segment start in world units.")
     end: Point = Field(description="Segment end in world units.")
-    thickness: float = Field(0.1, gt=0, description="Wall thickness.")
+    thickness: float = Field(0.1, gt=0, le=100, description="Wall thickness.")
 
     @model_validator(mode="after")
     def _check(self) -> WallSegment:
@@ -196,7 +267,8 @@ class WallSegment(_Strict):
 
 class WallsConfig(_Strict):
     random_count: int = Field(
-        0, ge=0, description="Random walls as in the paper's congestion setting (reference: 2)."
+        0, ge=0, le=MAX_WALLS,
+        description="Random walls as in the paper's congestion setting (reference: 2).",
     )
     position: tuple[float, float] = Field(
         (0.2, 0.9), description="Random walls sit at +-U(a, b) x half-size across the arena."
@@ -204,23 +276,27 @@ class WallsConfig(_Strict):
     half_length: tuple[float, float] = Field(
         (0.1, 0.4), description="Random wall half-length U(a, b) x half-size."
     )
-    thickness: float = Field(0.1, gt=0, description="Random wall thickness.")
-    segments: list[WallSegment] = Field(default_factory=list, description="Listed static walls.")
+    thickness: float = Field(0.1, gt=0, le=100, description="Random wall thickness.")
+    segments: list[WallSegment] = Field(
+        default_factory=list, max_length=MAX_WALLS, description="Listed static walls."
+    )
     clearance: float = Field(
-        0.01, ge=0, description="Gap kept between a spawned body's surface and any wall."
+        0.01, ge=0, le=100, description="Gap kept between a spawned body's surface and any wall."
     )
 
     @model_validator(mode="after")
     def _check(self) -> WallsConfig:
         for name in ("position", "half_length"):
             lo, hi = getattr(self, name)
-            if not (0 <= lo <= hi):
-                raise ValueError(f"{name} must be [low, high] with 0 <= low <= high")
+            if not (0 <= lo <= hi <= 10):
+                raise ValueError(f"{name} must be [low, high] with 0 <= low <= high <= 10")
         return self
 
 
 class ObservationConfig(_Strict):
-    sensing_radius: float = Field(1.0, gt=0, description="Entities closer than this are graph nodes.")
+    sensing_radius: float = Field(
+        1.0, gt=0, le=_LONG, description="Entities closer than this are graph nodes."
+    )
     ego_goals: int = Field(2, ge=1, le=8, description="Nearest goals in the ego vector.")
     first_goal: Literal["nearest", "nearest_free"] = Field(
         "nearest_free",
@@ -248,15 +324,28 @@ class RewardConfig(_Strict):
         "fair", description="RA, OA, FA; 'none': distance to the nearest free goal (ablation)."
     )
     fairness_reward: bool = Field(True, description="Add R_fair = lambda*tanh(F - tau0) (FA+FR).")
-    fairness_lambda: float = Field(1.0, description="lambda, scale of the fairness reward.")
-    fairness_shift: float = Field(5.0, description="tau0, shift of the fairness reward.")
-    fairness_epsilon: float = Field(1e-4, gt=0, description="epsilon in F = mean/(std + epsilon).")
-    goal_reward: float = Field(30.0, description="R_goal, paid once when an agent finishes.")
-    collision_penalty: float = Field(30.0, description="C, penalty when an agent collides.")
+    fairness_lambda: float = Field(
+        1.0, ge=-MAX_REWARD, le=MAX_REWARD, description="lambda, scale of the fairness reward."
+    )
+    fairness_shift: float = Field(
+        5.0, ge=-MAX_REWARD, le=MAX_REWARD, description="tau0, shift of the fairness reward."
+    )
+    fairness_epsilon: float = Field(
+        1e-4, gt=0, le=1, description="epsilon in F = mean/(std + epsilon)."
+    )
+    goal_reward: float = Field(
+        30.0, ge=-MAX_REWARD, le=MAX_REWARD, description="R_goal, paid once when an agent finishes."
+    )
+    collision_penalty: float = Field(
+        30.0, ge=-MAX_REWARD, le=MAX_REWARD, description="C, penalty when an agent collides."
+    )
     collision_mode: Literal["any", "count"] = Field(
         "any", description="any: kappa in {0,1} (paper); count: one C per collision (reference)."
     )
-    distance_scale: float = Field(1.0, description="Scale of the -distance-to-assigned-goal term.")
+    distance_scale: float = Field(
+        1.0, ge=-MAX_REWARD, le=MAX_REWARD,
+        description="Scale of the -distance-to-assigned-goal term.",
+    )
     clip: tuple[float, float] | None = Field(
         None, description="Optional [low, high] clip of the total reward (reference [-60, 31])."
     )
@@ -297,18 +386,19 @@ class RewardConfig(_Strict):
 
 class CollisionConfig(_Strict):
     agent_factor: float = Field(
-        1.05, gt=0, description="Agents collide when closer than factor x (r_i + r_j)."
+        1.05, gt=0, le=100, description="Agents collide when closer than factor x (r_i + r_j)."
     )
     obstacle_factor: float = Field(
-        2.0, gt=0, description="Agent-obstacle collision when closer than factor x (r_a + r_o)."
+        2.0, gt=0, le=100,
+        description="Agent-obstacle collision when closer than factor x (r_a + r_o).",
     )
     wall_margin: float = Field(
-        0.001, ge=0, description="Agent-wall contact when the surface gap is below this."
+        0.001, ge=0, le=100, description="Agent-wall contact when the surface gap is below this."
     )
 
 
 class EpisodeConfig(_Strict):
-    length: int = Field(25, ge=1, description="Steps per episode (truncation).")
+    length: int = Field(25, ge=1, le=100_000, description="Steps per episode (truncation).")
     finish_on: Literal["assigned", "any_free_goal"] = Field(
         "assigned",
         description="assigned: training semantics; any_free_goal: evaluation semantics (paper 3.3).",
@@ -364,10 +454,32 @@ class Scenario(_Strict):
     @model_validator(mode="after")
     def _check(self) -> Scenario:
         n_agents = self.n_agents
+        bodies = n_agents + self.n_goals + self.n_obstacles
+        if bodies > MAX_BODIES:
+            raise FieldError("agents.count", f"{n_agents} agents, {self.n_goals} goals and "
+                             f"{self.n_obstacles} obstacles make {bodies} bodies, more than the "
+                             f"limit of {MAX_BODIES}")
+        if self.n_walls > MAX_WALLS:
+            raise FieldError("walls", f"{self.n_walls} walls, more than the limit of {MAX_WALLS}")
+        quarter = self.world.size / 4.0
+        for block in ("agents", "goals", "obstacles"):
+            radius = getattr(self, block).radius
+            if radius > quarter:
+                raise FieldError(f"{block}.radius", f"{radius:g} is more than a quarter of "
+                                 f"world.size {self.world.size:g} ({quarter:g})")
+        accel = self.world.force * (math.sqrt(2.0) if self.agents.action == "continuous" else 1.0)
+        problem = tunnelling_problem(
+            self.world.dt, self.world.substeps, self.world.max_speed, accel, self.world.damping,
+            self.obstacles.motion.top_speed, self.agents.radius,
+            self.thinnest_wall, self.obstacles.radius if self.n_obstacles else None,
+        )
+        if problem is not None:
+            raise FieldError("world.substeps", problem)
         if self.formation is None:
             if self.n_goals < n_agents:
-                raise ValueError(
-                    f"goals.count {self.n_goals} is smaller than agents.count {n_agents}"
+                raise FieldError(
+                    "goals.count",
+                    f"{self.n_goals} is smaller than agents.count {n_agents}"
                     " (each agent needs its own goal)"
                 )
         else:
@@ -403,6 +515,16 @@ class Scenario(_Strict):
     def n_walls(self) -> int:
         bounds = 4 if self.world.bounds == "walls" else 0
         return self.walls.random_count + len(self.walls.segments) + bounds
+
+    @property
+    def thinnest_wall(self) -> float | None:
+        """Thickness of the thinnest wall in the scenario, None without walls."""
+        thicknesses = [seg.thickness for seg in self.walls.segments]
+        if self.walls.random_count:
+            thicknesses.append(self.walls.thickness)
+        if self.world.bounds == "walls":
+            thicknesses.append(self.world.bound_thickness)
+        return min(thicknesses) if thicknesses else None
 
     @property
     def half_size(self) -> float:
@@ -548,7 +670,11 @@ def _format_error(exc: ValidationError, label: str) -> str:
     errors = exc.errors(include_url=False)
     first = errors[0]
     # Drop pydantic's union-branch tags (e.g. 'circle') only when they are not real keys.
-    loc = ".".join(str(p) for p in first["loc"]) or "top level"
+    parts = [str(p) for p in first["loc"]]
+    cause = (first.get("ctx") or {}).get("error")
+    if isinstance(cause, FieldError):
+        parts.append(cause.path)
+    loc = ".".join(parts) or "top level"
     msg = first["msg"]
     kind = first["type"]
     if kind == "extra_forbidden":
@@ -557,13 +683,22 @@ def _format_error(exc: ValidationError, label: str) -> str:
     elif kind == "missing":
         msg = "required field is missing"
     elif "input" in first and kind not in ("value_error", "assertion_error"):
-        shown = repr(first["input"])
-        if len(shown) > 40:
-            shown = shown[:37] + "..."
-        msg = f"{msg} (got {shown})"
+        msg = f"{msg} (got {_short_repr(first['input'])})"
     msg = msg.replace("Value error, ", "")
     more = f" (+{len(errors) - 1} more)" if len(errors) > 1 else ""
     return f"{label}: {loc}: {msg}{more}"
+
+
+def _short_repr(value: Any, limit: int = 40) -> str:
+    """repr of ``value`` cut to ``limit`` characters, built without rendering all of a large
+    input (reprlib stops after a few items of each container)."""
+    import reprlib
+
+    short = reprlib.Repr()  # attributes, not keywords: Python 3.11's Repr takes none
+    short.maxlevel, short.maxlist, short.maxtuple, short.maxdict = 2, 4, 4, 4
+    short.maxstring = short.maxother = limit
+    shown = short.repr(value)
+    return shown if len(shown) <= limit else shown[: limit - 3] + "..."
 
 
 def _known_fields(loc: tuple) -> list[str]:
@@ -612,6 +747,14 @@ def _validate(data: dict[str, Any], label: str) -> Scenario:
         return Scenario.model_validate(data)
     except ValidationError as exc:
         raise ScenarioError(_format_error(exc, label)) from None
+
+
+def scenario_from_data(data: Mapping[str, Any], label: str = "<data>") -> Scenario:
+    """Validate a plain mapping (e.g. ``Scenario.model_dump()`` read back from a file) as a
+    scenario; raises ScenarioError ``LABEL: field.path: what is wrong``."""
+    if not isinstance(data, Mapping):
+        raise ScenarioError(f"{label}: expected a mapping of blocks, got {type(data).__name__}")
+    return _validate(dict(data), label)
 
 
 def _apply_overrides(data: dict[str, Any], overrides: Mapping[str, Any]) -> None:

@@ -20,6 +20,7 @@ import numpy as np
 import pymunk
 import pymunk.batch as pb
 
+from .limits import force_gain
 from .placement import Layout
 from .scenario import Scenario
 
@@ -126,11 +127,8 @@ class World:
         self.obstacle_radius = scenario.obstacles.radius
         retained = 1.0 - w.damping
         self._space_damping = retained ** (1.0 / w.dt)
-        per_substep = retained ** (1.0 / w.substeps)
         # Force gain that makes n substeps equal one reference integrator step (see module doc).
-        self.force_gain = (
-            1.0 if retained == 1.0 else w.substeps * (1.0 - per_substep) / (1.0 - retained)
-        )
+        self.force_gain = force_gain(w.damping, w.substeps)
         self.moving_obstacles = scenario.obstacles.motion.kind != "static"
         self.space: pymunk.Space | None = None
         self.time = 0.0

@@ -83,7 +83,7 @@ def test_parse_set_option():
         ("agents: {count: three}\n", "agents.count: Input should be a valid integer"),
         ("agents: {radius: 0}\n", "agents.radius: Input should be greater than 0"),
         ("obstacles: {radius: -0.1}\n", "obstacles.radius"),
-        ("goals: {count: 2}\n", "goals.count 2 is smaller than agents.count 3"),
+        ("goals: {count: 2}\n", "goals.count: 2 is smaller than agents.count 3"),
         ("reward: {assignment: greedy}\n", "reward.assignment"),
         ("reward: {variant: OA, assignment: fair}\n", "variant OA means assignment='optimal'"),
         ("world: {dt: 0}\n", "world.dt"),
