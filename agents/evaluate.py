@@ -5,6 +5,7 @@ recorded with every result."""
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -71,6 +72,7 @@ def evaluate_policy(
     episode_length: int | None = None,
     device: torch.device | str = "cpu",
     batch_envs: int = 50,
+    progress: Callable[[int], None] | None = None,
 ) -> dict[str, Any]:
     """Run ``episodes`` greedy episodes; returns per-episode metrics, summary and protocol.
 
@@ -78,6 +80,8 @@ def evaluate_policy(
     ``batch_envs``. ``model`` is anything with ``logits(obs) -> (S, 5)``; a stateful policy
     (one that picks sub-policies over time, such as FEN's) may also define
     ``begin_episodes(num_envs, n_agents)``, called before each batch of episodes starts.
+    ``progress(n)`` is called whenever ``n`` more episodes have ended. The protocol names the
+    scenario (``protocol["scenario"]``).
     """
     sc = eval_scenario(scenario, n_agents, world_size, episode_length)
     was_training = getattr(model, "training", False)
@@ -96,16 +100,20 @@ def evaluate_policy(
             logits = model.logits(flat_agents_to_torch(obs, device))
             actions = logits.argmax(-1).view(count, sc.n_agents).cpu().numpy()
             res = envs.step(actions)
+            ended = 0
             for j, k in enumerate(np.flatnonzero(res.ended)):
                 if pending[k]:
                     got[int(k)] = res.episode_metrics[j]
                     pending[k] = False
+                    ended += 1
+            if ended and progress is not None:
+                progress(ended)
             obs = res.obs
         results.extend(got[k] for k in range(count))
         done += count
     if was_training:
         model.train()
-    protocol = {"agents": sc.n_agents, "world_size": sc.world.size,
+    protocol = {"scenario": sc.name, "agents": sc.n_agents, "world_size": sc.world.size,
                 "episode_length": sc.episode.length, "episodes": episodes, "seed": seed,
                 "finish_on": "any_free_goal", "assignment": "none", "actions": "greedy"}
     return {"episodes": results, "summary": summarise(results), "protocol": protocol}

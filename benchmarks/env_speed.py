@@ -2,7 +2,7 @@
 
 Random actions, one env, resets included (see :func:`pymunk_fair.bench.env_speed_report`).
 Both envs are timed in the same process, so the ratio is meaningful on any machine; the
-absolute numbers are not. MPE2 is optional (``pip install 'pymunk-fair[bench]'``).
+absolute numbers are not. MPE2 is optional (``pip install -e '.[bench]'``).
 
 Usage::
 

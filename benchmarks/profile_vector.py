@@ -4,8 +4,8 @@ Usage::
 
     python benchmarks/profile_vector.py --scenario nav3 --envs 32 --env-steps 8000
 
-Random actions, resets included; prints pyinstrument's call tree (``pip install
-'pymunk-fair[bench]'``). Divide a node's seconds by the env steps for µs per env step.
+Random actions, resets included; prints pyinstrument's call tree (``pip install -e
+'.[bench]'``). Divide a node's seconds by the env steps for µs per env step.
 """
 
 from __future__ import annotations

@@ -2,7 +2,7 @@
 VMAS ``navigation`` on CPU (same agent count), all in one run.
 
 Random actions, resets included (see :func:`pymunk_fair.bench.vector_speed_report`). VMAS is
-optional (``pip install 'pymunk-fair[bench]'``).
+optional (``pip install -e '.[bench]'``).
 
 Usage::
 

@@ -12,9 +12,13 @@ in tests.
 
 from __future__ import annotations
 
+import importlib
+import importlib.metadata
+import importlib.util
 import platform
 import time
 from collections.abc import Callable
+from types import ModuleType
 from typing import Any
 
 import numpy as np
@@ -22,9 +26,14 @@ import numpy as np
 from .scenario import bundled_scenarios
 
 __all__ = [
-    "env_speed", "env_speed_report", "mpe2_speed", "parse_counts", "vector_speed",
-    "vector_speed_report", "vmas_speed",
+    "env_speed", "env_speed_report", "mpe2_anchor", "mpe2_speed", "parse_counts", "vector_speed",
+    "vector_speed_report", "vmas_anchor", "vmas_speed",
 ]
+
+#: How the README installs the anchors (an editable install of this checkout).
+INSTALL_HINT = "pip install -e '.[bench]'"
+#: MPE2's simple_spread module, newest first: mpe2 1.2 ships v4, earlier releases v3.
+MPE2_SPREAD_MODULES = ("simple_spread_v4", "simple_spread_v3")
 
 
 def parse_counts(text: str, option: str) -> list[int]:
@@ -67,15 +76,64 @@ def env_speed(scenario: str, steps: int = 2000, seed: int = 0, **overrides: Any)
     return _time_loop(lambda: parallel_env(scenario, **overrides), steps, seed)
 
 
-def mpe2_speed(n_agents: int, steps: int = 2000, seed: int = 0) -> float | None:
-    """Steps/s of MPE2 ``simple_spread`` with ``n_agents`` (None when mpe2 is not installed)."""
+def _installed_version(package: str, module: ModuleType | None = None) -> str:
+    version = getattr(module, "__version__", None)
+    if version is None:
+        try:
+            version = importlib.metadata.version(package)
+        except importlib.metadata.PackageNotFoundError:
+            version = "(unknown version)"
+    return str(version)
+
+
+def _not_importable(package: str, exc: ImportError) -> str:
+    """Why an anchor is unavailable, never calling an installed package missing."""
+    if importlib.util.find_spec(package) is None:
+        return f"{package} is not installed: {INSTALL_HINT} to measure the anchor"
+    first = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+    return f"{package} {_installed_version(package)} is installed but cannot be imported: {first}"
+
+
+def mpe2_anchor() -> tuple[ModuleType | None, str]:
+    """MPE2's ``simple_spread`` module and a description (``mpe2 1.2.0 simple_spread_v4``), or
+    None and one line saying why it is unavailable (not installed, installed without a
+    ``simple_spread_v3``/``v4``, or not importable)."""
     try:
-        from mpe2 import simple_spread_v3
-    except ImportError:
+        import mpe2
+    except ImportError as exc:
+        return None, _not_importable("mpe2", exc)
+    version = _installed_version("mpe2", mpe2)
+    for name in MPE2_SPREAD_MODULES:
+        try:
+            module = importlib.import_module(f"mpe2.{name}")
+        except ModuleNotFoundError as exc:
+            if exc.name == f"mpe2.{name}":  # this release has no such module: try the next
+                continue
+            return None, f"mpe2 {version} is installed but mpe2.{name} cannot be imported: {exc}"
+        except ImportError as exc:
+            return None, f"mpe2 {version} is installed but mpe2.{name} cannot be imported: {exc}"
+        return module, f"mpe2 {version} {name}"
+    versions = "/".join(n.rsplit("_", 1)[1] for n in reversed(MPE2_SPREAD_MODULES))
+    return None, f"mpe2 {version} is installed but has no simple_spread_{versions}"
+
+
+def vmas_anchor() -> tuple[ModuleType | None, str]:
+    """The ``vmas`` module and a description (``vmas 1.5.0``), or None and why not."""
+    try:
+        import torch  # noqa: F401 - vmas needs it; a missing torch is reported as such
+        import vmas
+    except ImportError as exc:
+        return None, _not_importable("vmas", exc)
+    return vmas, f"vmas {_installed_version('vmas', vmas)}"
+
+
+def mpe2_speed(n_agents: int, steps: int = 2000, seed: int = 0) -> float | None:
+    """Steps/s of MPE2 ``simple_spread`` with ``n_agents`` (None when mpe2 or its
+    simple_spread is unavailable; :func:`mpe2_anchor` says why)."""
+    spread, _ = mpe2_anchor()
+    if spread is None:
         return None
-    return _time_loop(
-        lambda: simple_spread_v3.parallel_env(N=n_agents, max_cycles=25), steps, seed
-    )
+    return _time_loop(lambda: spread.parallel_env(N=n_agents, max_cycles=25), steps, seed)
 
 
 def env_speed_report(
@@ -86,6 +144,7 @@ def env_speed_report(
     echo: Callable[[str], None] = print,
 ) -> dict[str, Any]:
     """Measure nav<N> (FA every step) and MPE2 simple_spread<N>; best of ``repeats``."""
+    _, anchor_about = mpe2_anchor()
     rows = []
     for n in agent_counts:
         name = f"nav{n}"
@@ -114,8 +173,11 @@ def env_speed_report(
             f"{anchor_text:>14} {ratio_text:>7}"
         )
     if rows and rows[0]["mpe2_simple_spread_steps_per_s"] is None:
-        echo("mpe2 is not installed: pip install 'pymunk-fair[bench]' to measure the anchor")
-    return {"steps": steps, "repeats": repeats, "seed": seed, "rows": rows}
+        echo(anchor_about)
+    else:
+        echo(f"anchor: {anchor_about}")
+    return {"steps": steps, "repeats": repeats, "seed": seed, "anchor": anchor_about,
+            "rows": rows}
 
 
 # ----------------------------------------------------------------------------- vector envs
@@ -148,17 +210,18 @@ def vector_speed(
 def vmas_speed(
     n_agents: int, num_envs: int, env_steps: int = 4000, seed: int = 0, max_steps: int = 25
 ) -> float | None:
-    """Agent-steps/s of VMAS ``navigation`` on CPU (None when vmas is not installed).
+    """Agent-steps/s of VMAS ``navigation`` on CPU (None when vmas is unavailable;
+    :func:`vmas_anchor` says why).
 
     Discrete actions, uniform random, episodes of ``max_steps`` with done envs reset inside the
     timing (one batched ``reset()`` when all are done, the cheapest way VMAS offers); torch
     runs on one thread, like numpy here.
     """
-    try:
-        import torch
-        import vmas
-    except ImportError:
+    vmas, _ = vmas_anchor()
+    if vmas is None:
         return None
+    import torch
+
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
     try:
@@ -202,6 +265,7 @@ def vector_speed_report(
     env count; agent-steps/s, best of ``repeats``."""
     from .scenario import load_scenario
 
+    _, anchor_about = vmas_anchor()
     rows = []
     for name in scenarios:
         n_agents = load_scenario(name).n_agents
@@ -232,5 +296,8 @@ def vector_speed_report(
             f"{r['batched_over_loop']:>5.2f}x {vs_vmas:>6}"
         )
     if rows and rows[0]["vmas_navigation_agent_steps_per_s"] is None:
-        echo("vmas is not installed: pip install 'pymunk-fair[bench]' to measure the anchor")
-    return {"env_steps": env_steps, "repeats": repeats, "seed": seed, "rows": rows}
+        echo(anchor_about)
+    else:
+        echo(f"anchor: {anchor_about} navigation")
+    return {"env_steps": env_steps, "repeats": repeats, "seed": seed, "anchor": anchor_about,
+            "rows": rows}

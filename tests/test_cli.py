@@ -131,6 +131,7 @@ def test_bench_vector_runs_and_writes_json(tmp_path):
         (["render", "nav3", "--fps", "0", "--out", "x.gif"], "--fps 0.0: expected a positive"),
         (["bench", "--repeats", "0"], "--repeats 0: expected at least 1"),
         (["bench", "--steps", "0"], "--steps 0: expected at least 1"),
+        (["bench", "--vector", "--env-steps", "0"], "--env-steps 0: expected at least 1"),
         (["eval", "models/nav3-fafr.pt", "--json", "no/such/dir/x.json"],
          "--json no/such/dir/x.json: the folder no/such/dir does not exist"),
         (["eval", "models/nav3-fafr.pt", "--seed", "-3"], "--seed -3: expected 0 or more"),
