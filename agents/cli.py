@@ -478,9 +478,22 @@ def train(
 
     from rich.progress import BarColumn, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
-    from .train import TrainingError
+    from .train import TrainingError, resume_checkpoint
     from .train import train as run_training
 
+    if resume:  # a checkpoint that cannot be resumed: one line, before anything is printed
+        import torch
+
+        from .policy import build_model
+        from .train import RunningMeanStd, restore_training_state
+
+        try:
+            ckpt = resume_checkpoint(run_dir, sc, cfg)
+            scratch = build_model(sc, cfg)  # restored into throwaway objects: a dry run
+            restore_training_state(ckpt, scratch, torch.optim.Adam(scratch.parameters()),
+                                   RunningMeanStd())
+        except (CheckpointError, TrainingError) as exc:
+            _fail(str(exc))
     typer.echo(_steps_line(cfg), err=True)
     logger = None
     try:
@@ -511,6 +524,8 @@ def train(
             result = run_training(sc, cfg, run_dir, resume=resume, progress=on_update,
                                   logger=logger)
         except (CheckpointError, TrainingError) as exc:
+            bar.live.transient = True  # the error line replaces the progress display
+            bar.stop()
             _fail(str(exc))
         finally:
             if logger is not None:

@@ -48,7 +48,15 @@ from .evaluate import evaluate_policy
 from .networks import ActorCritic, NetworkConfig
 from .policy import flat_agents_to_torch, obs_to_torch
 from .rollout import RolloutBuffer
-from .train import RunningMeanStd, TrainingError, TrainResult, _huber, compute_gae, finish_run
+from .train import (
+    RunningMeanStd,
+    TrainingError,
+    TrainResult,
+    UpdateBook,
+    _huber,
+    compute_gae,
+    finish_run,
+)
 
 __all__ = [
     "Discriminator", "FenBudget", "FenConfig", "FenNetworks", "FenPolicy", "controller_advantages",
@@ -471,18 +479,12 @@ class _Collector:
         a period or the time limit cut it), the sub-policy index ``z (T, B, N)``, the ego vector
         each action led to ``(T, B, N, D)`` and the controller decisions completed."""
         b, n, period = self.b, self.n, self.cfg.period
-        buf_obs = {k: np.zeros((t_len, *v.shape), dtype=v.dtype) for k, v in self.obs.items()}
-        act = np.zeros((t_len, b, n), dtype=np.int64)
-        logp = np.zeros((t_len, b, n), dtype=np.float32)
-        val = np.zeros((t_len, b, n), dtype=np.float32)
-        rew = np.zeros((t_len, b, n), dtype=np.float32)
+        buffer = RolloutBuffer.zeros(self.obs, t_len)
+        buf_obs, act, logp, val, rew = buffer.obs, buffer.act, buffer.logp, buffer.val, buffer.rew
+        active, fin, end, boot, metrics = (buffer.active, buffer.fin, buffer.end, buffer.boot,
+                                           buffer.metrics)
         z_buf = np.zeros((t_len, b, n), dtype=np.int64)
-        active = np.zeros((t_len, b, n), dtype=bool)
-        fin = np.zeros((t_len, b, n), dtype=bool)
-        end = np.zeros((t_len, b), dtype=bool)
-        boot = np.zeros((t_len, b, n), dtype=np.float32)
         next_ego = np.zeros((t_len, *self.obs["ego"].shape), dtype=np.float32)
-        metrics: list[dict[str, float]] = []
         rec: list[dict[str, Any]] = []
         successor: list[int] = []
         self.pend_prev[:] = -1  # decisions of earlier rollouts are trained already
@@ -527,10 +529,7 @@ class _Collector:
             if period_end.any():
                 self._end_periods(period_end, res, ctrl_boot, rec, successor)
 
-        last_value = self._sub_values(self.obs, self.z).astype(np.float32)
-        buffer = RolloutBuffer(obs=buf_obs, act=act, logp=logp, val=val, rew=rew, active=active,
-                               fin=fin, end=end, boot=boot, last_value=last_value,
-                               metrics=metrics)
+        buffer.last_value = self._sub_values(self.obs, self.z).astype(np.float32)
         return buffer, z_buf, next_ego, _join_decisions(rec, successor, self.obs)
 
 
@@ -728,8 +727,6 @@ def train_fen(
     policy = FenPolicy(nets, cfg.period)
     start = time.perf_counter()
     steps_at_start, updates_at_start = env_steps, updates_done
-    checkpoint_path: Path | None = None
-    last_eval: dict[str, float] | None = history[-1] if history else None
 
     def save(tag: int) -> Path:
         payload = {
@@ -750,6 +747,11 @@ def train_fen(
         }
         return save_checkpoint(out_dir / f"ckpt-{tag:07d}.pt", payload,
                                keep=budget.keep_checkpoints)
+
+    book = UpdateBook(
+        budget, total_updates, history=history, save=save, logger=logger, progress=progress,
+        evaluate=lambda: evaluate_policy(policy, scenario, episodes=budget.eval_episodes,
+                                         seed=10_000 + budget.seed))
 
     try:
         collector = _Collector(nets, envs, cfg, offset, ctrl_norm, sub_norms)
@@ -788,7 +790,7 @@ def train_fen(
                     buf.act.reshape(-1)[idx], buf.logp.reshape(-1)[idx], adv_f[idx],
                     val_f[idx], cfg, ppo.entropy_coef, gen,
                     f"sub-policy {j} at update {updates_done + 1}; last good checkpoint: "
-                    f"{checkpoint_path}"))
+                    f"{book.checkpoint_path}"))
             stats: dict[str, float] = {}
             for key in sub_stats[0] if sub_stats else ():
                 stats[key] = float(np.mean([s[key] for s in sub_stats]))
@@ -801,7 +803,7 @@ def train_fen(
                     {k: v for k, v in dec.obs.items() if k != "action_mask"}, dec.z, dec.logp,
                     c_adv, dec.value, cfg, ppo.controller_entropy_coef, gen,
                     f"controller at update {updates_done + 1}; last good checkpoint: "
-                    f"{checkpoint_path}")
+                    f"{book.checkpoint_path}")
                 stats.update({f"controller/{k}": v for k, v in c_stats.items()})
                 stats["controller/fair_reward"] = float(dec.reward.mean())
             stats["controller/decisions"] = float(len(dec.z))
@@ -821,37 +823,13 @@ def train_fen(
                     stats[f"episode/{key}"] = float(np.mean([m[key] for m in buf.metrics]))
 
             # ---------------------------------------------------------------- eval, log, save
-            done_now = updates_done == total_updates
-            if budget.eval_every and (updates_done % budget.eval_every == 0 or done_now):
-                ev = evaluate_policy(policy, scenario, episodes=budget.eval_episodes,
-                                     seed=10_000 + budget.seed)
-                last_eval = {"updates": updates_done, "env_steps": env_steps,
-                             "wall_time_s": elapsed, **ev["summary"]}
-                history.append(last_eval)
-                for key, value in ev["summary"].items():
-                    stats[f"eval/{key}"] = value
-            if logger is not None:
-                for key, value in stats.items():
-                    logger.add_scalar(key if "/" in key else f"train/{key}", value, env_steps)
-            reached = (
-                budget.target_success is not None and last_eval is not None
-                and last_eval.get("updates") == updates_done
-                and last_eval["success_mean"] >= budget.target_success
-            )
-            if updates_done % budget.checkpoint_every == 0 or done_now or reached:
-                checkpoint_path = save(updates_done)
-            if progress is not None:
-                progress({"updates": updates_done, "total_updates": total_updates,
-                          "env_steps": env_steps,
-                          "total_steps": total_updates * budget.steps_per_update,
-                          **stats, "last_eval": last_eval})
-            if reached:
+            if book.after_update(updates_done, env_steps, elapsed, stats):
                 break
         wall = time.perf_counter() - start
     finally:
         envs.close()
 
-    return finish_run(out_dir, env_steps, updates_done, wall, checkpoint_path, history,
+    return finish_run(out_dir, env_steps, updates_done, wall, book.checkpoint_path, history,
                       (updates_at_start, steps_at_start) if resume else None)
 
 

@@ -49,6 +49,22 @@ class RolloutBuffer:
         """``(T, B, N)``."""
         return self.act.shape
 
+    @classmethod
+    def zeros(cls, obs: dict[str, np.ndarray], t_len: int) -> RolloutBuffer:
+        """A zeroed buffer for ``t_len`` steps of the ``(B, N, ...)`` observations ``obs``."""
+        b, n = next(iter(obs.values())).shape[:2]
+
+        def steps(dtype: type) -> np.ndarray:
+            return np.zeros((t_len, b, n), dtype=dtype)
+
+        return cls(
+            obs={k: np.zeros((t_len, *v.shape), dtype=v.dtype) for k, v in obs.items()},
+            act=steps(np.int64), logp=steps(np.float32), val=steps(np.float32),
+            rew=steps(np.float32), active=steps(bool), fin=steps(bool),
+            end=np.zeros((t_len, b), dtype=bool), boot=steps(np.float32),
+            last_value=np.zeros((b, n), dtype=np.float32),
+        )
+
 
 def collect_rollout(
     model: Any,
@@ -66,18 +82,11 @@ def collect_rollout(
     critic's output to value units (the trainer's value normaliser). Returns the buffer and
     the observations after the last step (where the next rollout continues).
     """
-    first = next(iter(obs.values()))
-    b, n = first.shape[:2]
-    buf_obs = {k: np.zeros((t_len, *v.shape), dtype=v.dtype) for k, v in obs.items()}
-    buf_act = np.zeros((t_len, b, n), dtype=np.int64)
-    buf_logp = np.zeros((t_len, b, n), dtype=np.float32)
-    buf_val = np.zeros((t_len, b, n), dtype=np.float32)
-    buf_rew = np.zeros((t_len, b, n), dtype=np.float32)
-    buf_active = np.zeros((t_len, b, n), dtype=bool)
-    buf_fin = np.zeros((t_len, b, n), dtype=bool)
-    buf_end = np.zeros((t_len, b), dtype=bool)
-    buf_boot = np.zeros((t_len, b, n), dtype=np.float32)
-    metrics: list[dict[str, float]] = []
+    buffer = RolloutBuffer.zeros(obs, t_len)
+    b, n = buffer.end.shape[1], buffer.act.shape[2]
+    buf_obs, buf_act, buf_logp, buf_val = buffer.obs, buffer.act, buffer.logp, buffer.val
+    buf_rew, buf_active, buf_fin = buffer.rew, buffer.active, buffer.fin
+    buf_end, buf_boot, metrics = buffer.end, buffer.boot, buffer.metrics
 
     def values_of(o: dict[str, np.ndarray]) -> np.ndarray:
         return denormalise(model.value(flat_agents_to_torch(o, device), team=n).cpu().numpy())
@@ -107,11 +116,7 @@ def collect_rollout(
                 buf_boot[t, ended_idx[trunc_rows]] = boot.reshape(len(ended_idx), n)[trunc_rows]
             metrics.extend(res.episode_metrics)
             obs = res.obs
-        last_value = values_of(obs).reshape(b, n)
-    buffer = RolloutBuffer(
-        obs=buf_obs, act=buf_act, logp=buf_logp, val=buf_val, rew=buf_rew, active=buf_active,
-        fin=buf_fin, end=buf_end, boot=buf_boot, last_value=last_value, metrics=metrics,
-    )
+        buffer.last_value = values_of(obs).reshape(b, n)
     return buffer, obs
 
 

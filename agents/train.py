@@ -69,6 +69,22 @@ class RunningMeanStd:
         self.mean, self.var, self.count = values
 
 
+def resume_checkpoint(out_dir: Path, scenario: Scenario, cfg: TrainConfig) -> dict[str, Any]:
+    """The newest checkpoint in ``out_dir``, checked to have trained ``scenario`` with ``cfg``
+    (fields that only say where rollouts run may differ); TrainingError names the first field
+    that differs, CheckpointError a missing or broken checkpoint."""
+    ckpt = load_checkpoint(out_dir)
+    where = (config_conflict(ckpt["scenario"], scenario.model_dump(mode="json"), "scenario")
+             or config_conflict(_learning(ckpt["train"]), _learning(cfg.model_dump(mode="json")),
+                                "train"))
+    if where is not None:
+        raise TrainingError(
+            f"{ckpt['path']}: --resume with a different scenario or train config ({where} "
+            "differs); resume with the same arguments or start a new --out"
+        )
+    return ckpt
+
+
 def restore_training_state(ckpt: dict[str, Any], model: torch.nn.Module,
                            optimizer: torch.optim.Optimizer, value_norm: RunningMeanStd) -> None:
     """Load a MAPPO checkpoint's weights, optimiser, value normaliser and torch RNG state
@@ -150,6 +166,57 @@ def _huber(x: torch.Tensor, delta: float) -> torch.Tensor:
     return torch.where(a <= delta, 0.5 * x**2, delta * (a - 0.5 * delta))
 
 
+@dataclass
+class UpdateBook:
+    """What a trainer does after every update (MAPPO here, FEN in agents/fen.py): evaluate every
+    ``eval_every`` updates and after the last, log to ``logger``, checkpoint every
+    ``checkpoint_every`` updates, after the last and when ``target_success`` is reached, and
+    report progress. ``history`` holds the evaluations (its last one is the latest)."""
+
+    budget: Any  #: a config with the RunFields (eval_every, checkpoint_every, ...)
+    total_updates: int
+    evaluate: Callable[[], dict[str, Any]]  #: one greedy evaluation (evaluate_policy's result)
+    save: Callable[[int], Path]  #: writes the checkpoint of an update count
+    history: list[dict[str, float]]
+    logger: Any = None
+    progress: Callable[[dict[str, Any]], None] | None = None
+    checkpoint_path: Path | None = None
+
+    @property
+    def last_eval(self) -> dict[str, float] | None:
+        return self.history[-1] if self.history else None
+
+    def after_update(self, updates_done: int, env_steps: int, elapsed: float,
+                     stats: dict[str, float]) -> bool:
+        """Evaluate, log, save and report after update ``updates_done``; True when the target
+        success is reached (training stops)."""
+        budget = self.budget
+        done_now = updates_done == self.total_updates
+        if budget.eval_every and (updates_done % budget.eval_every == 0 or done_now):
+            ev = self.evaluate()
+            self.history.append({"updates": updates_done, "env_steps": env_steps,
+                                 "wall_time_s": elapsed, **ev["summary"]})
+            for key, value in ev["summary"].items():
+                stats[f"eval/{key}"] = value
+        if self.logger is not None:
+            for key, value in stats.items():
+                self.logger.add_scalar(key if "/" in key else f"train/{key}", value, env_steps)
+        last = self.last_eval
+        reached = (
+            budget.target_success is not None and last is not None
+            and last.get("updates") == updates_done
+            and last["success_mean"] >= budget.target_success
+        )
+        if updates_done % budget.checkpoint_every == 0 or done_now or reached:
+            self.checkpoint_path = self.save(updates_done)
+        if self.progress is not None:
+            self.progress({"updates": updates_done, "total_updates": self.total_updates,
+                           "env_steps": env_steps,
+                           "total_steps": self.total_updates * budget.steps_per_update,
+                           **stats, "last_eval": last})
+        return reached
+
+
 def train(
     scenario: Scenario,
     cfg: TrainConfig,
@@ -184,14 +251,7 @@ def train(
     train_dump = cfg.model_dump(mode="json")
 
     if resume:
-        ckpt = load_checkpoint(out_dir)
-        where = (config_conflict(ckpt["scenario"], scenario_dump, "scenario")
-                 or config_conflict(_learning(ckpt["train"]), _learning(train_dump), "train"))
-        if where is not None:
-            raise TrainingError(
-                f"{ckpt['path']}: --resume with a different scenario or train config ({where} "
-                "differs); resume with the same arguments or start a new --out"
-            )
+        ckpt = resume_checkpoint(out_dir, scenario, cfg)
         restore_training_state(ckpt, model, optimizer, value_norm)
         updates_done = ckpt["counters"]["updates"]
         env_steps = ckpt["counters"]["env_steps"]
@@ -220,8 +280,6 @@ def train(
     total_updates = math.ceil(cfg.total_steps / cfg.steps_per_update)
     start = time.perf_counter()
     steps_at_start, updates_at_start = env_steps, updates_done
-    checkpoint_path: Path | None = None
-    last_eval: dict[str, float] | None = history[-1] if history else None
     recent: list[dict[str, float]] = []
 
     def save(tag: int) -> Path:
@@ -237,6 +295,11 @@ def train(
             "history": history,
         }
         return save_checkpoint(out_dir / f"ckpt-{tag:07d}.pt", payload, keep=cfg.keep_checkpoints)
+
+    book = UpdateBook(
+        cfg, total_updates, history=history, save=save, logger=logger, progress=progress,
+        evaluate=lambda: evaluate_policy(model, scenario, episodes=cfg.eval_episodes,
+                                         seed=10_000 + cfg.seed, device=device))
 
     def denormalise(v: np.ndarray) -> np.ndarray:
         return (v * value_norm.std + value_norm.mean) if cfg.value_norm else v
@@ -326,7 +389,7 @@ def train(
                     if not torch.isfinite(loss):
                         raise TrainingError(
                             f"non-finite loss at update {updates_done + 1} (policy {pg.item()}, "
-                            f"value {v_loss.item()}); last good checkpoint: {checkpoint_path}"
+                            f"value {v_loss.item()}); last good checkpoint: {book.checkpoint_path}"
                         )
                     optimizer.zero_grad(set_to_none=True)
                     loss.backward()
@@ -356,30 +419,7 @@ def train(
                 recent = []
 
             # ---------------------------------------------------------------- eval, log, save
-            if cfg.eval_every and (updates_done % cfg.eval_every == 0 or updates_done == total_updates):
-                ev = evaluate_policy(model, scenario, episodes=cfg.eval_episodes, seed=10_000 + cfg.seed,
-                                     device=device)
-                last_eval = {"updates": updates_done, "env_steps": env_steps,
-                             "wall_time_s": elapsed, **ev["summary"]}
-                history.append(last_eval)
-                for key, value in ev["summary"].items():
-                    stats[f"eval/{key}"] = value
-            if logger is not None:
-                for key, value in stats.items():
-                    logger.add_scalar(key if "/" in key else f"train/{key}", value, env_steps)
-            done_now = updates_done == total_updates
-            reached = (
-                cfg.target_success is not None and last_eval is not None
-                and last_eval.get("updates") == updates_done
-                and last_eval["success_mean"] >= cfg.target_success
-            )
-            if updates_done % cfg.checkpoint_every == 0 or done_now or reached:
-                checkpoint_path = save(updates_done)
-            if progress is not None:
-                progress({"updates": updates_done, "total_updates": total_updates,
-                          "env_steps": env_steps, "total_steps": total_updates * cfg.steps_per_update,
-                          **stats, "last_eval": last_eval})
-            if reached:
+            if book.after_update(updates_done, env_steps, elapsed, stats):
                 break
 
         wall = time.perf_counter() - start
@@ -388,7 +428,7 @@ def train(
             collector.close()
         else:
             envs.close()
-    return finish_run(out_dir, env_steps, updates_done, wall, checkpoint_path, history,
+    return finish_run(out_dir, env_steps, updates_done, wall, book.checkpoint_path, history,
                       (updates_at_start, steps_at_start) if resume else None)
 
 

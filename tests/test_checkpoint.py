@@ -182,3 +182,12 @@ def test_the_cli_reports_a_full_disk_in_one_line(monkeypatch, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert err == ["pymunk-fair: cannot write runs/x/result.json: No space left on device; "
                    "files written before are kept"]
+
+
+def test_train_resume_with_a_broken_field_is_one_line(tmp_path, good):
+    _write(tmp_path, _broken(good, "optimizer", {"state": {}}))
+    res = CliRunner().invoke(app, ["train", "nav3", "--resume", "--out", str(tmp_path),
+                                   "--set", "reward.variant=FA+FR"])
+    assert res.exit_code == 2, res.output
+    assert res.output.strip().splitlines() == [
+        f"{tmp_path / 'ckpt-0000001.pt'}: field 'optimizer' cannot be restored ('param_groups')"]

@@ -244,10 +244,12 @@ def test_cli_train_logs_and_side_by_side_eval(tmp_path):
     ev = cli("eval", str(model), str(out), "--scenario", "nav3", "--agents", "3",
              "--episodes", "4", "--json", str(tmp_path / "e.json"))
     assert ev.returncode == 0, ev.stderr[-2000:]
-    assert "| 3 | FA+FR |" in ev.stdout and "| 3 | OA |" in ev.stdout
-    assert "Protocol: 2 x 2 arena, 25-step episodes" in ev.stdout
+    # Rows are labelled by checkpoint file / run folder; the JSON keeps the variant as model.
+    assert "| 3 | nav3-fafr |" in ev.stdout and f"| 3 | {out.name} |" in ev.stdout
+    assert "Protocol: scenario nav3, 2 x 2 arena, 25-step episodes" in ev.stdout
     runs = json.loads((tmp_path / "e.json").read_text())
     assert [r["model"] for r in runs] == ["FA+FR", "OA"]
+    assert [r["label"] for r in runs] == ["nav3-fafr", out.name]
 
 
 def test_team_critic_trains(tmp_path):
