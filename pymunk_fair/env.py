@@ -185,7 +185,10 @@ class FairNavEnv(ParallelEnv):
         b = self._obs_builder
         self._hit_threshold = np.full(b.w0, -np.inf)
         self._hit_threshold[: b.g0] = sc.collision.agent_factor * 2 * r
-        self._hit_threshold[b.o0 : b.w0] = sc.collision.obstacle_factor * (r + sc.obstacles.radius)
+        # Each obstacle with its own radius (obstacle groups may differ).
+        self._hit_threshold[b.o0 : b.w0] = sc.collision.obstacle_factor * (
+            r + self.world.obstacle_radius
+        )
         self._live: set[str] = set()
 
     # ------------------------------------------------------------------------------ spaces

@@ -93,7 +93,9 @@ def tunnelling_problem(
     ``v_agent`` is ``world.max_speed``, ``accel`` the largest acceleration of an action
     (``world.force``, times sqrt 2 for continuous actions), ``v_obstacle`` the fastest speed of
     the obstacle motion, ``thinnest_wall`` None without walls and ``obstacle_radius`` None
-    without obstacles.
+    without obstacles. With obstacle groups the scenario passes the fastest motion of any
+    group and the smallest radius of any group (the worst pair, whether or not one group has
+    both).
     """
     checks = []
     if thinnest_wall is not None:

@@ -34,8 +34,8 @@ class Layout:
 
     agents (N, 2); targets (G, 2): goals, or a formation's expected positions;
     landmarks (L, 2): a formation's landmarks (L = 0 in navigation); obstacles (O, 2):
-    obstacle centres (for moving obstacles, the motion's anchor); wall_starts, wall_ends (W, 2)
-    and wall_thickness (W,).
+    obstacle centres (for moving obstacles, the motion's anchor), group after group;
+    wall_starts, wall_ends (W, 2) and wall_thickness (W,).
     """
 
     agents: np.ndarray
@@ -194,18 +194,24 @@ def place(scenario: Scenario, rng: np.random.Generator) -> Layout:
 
         return ok
 
-    # Obstacles.
-    obs_cfg = scenario.obstacles
-    n_obs = scenario.n_obstacles
-    if obs_cfg.points is not None:
-        obstacles = _fixed(obs_cfg.points, "obstacles")
-    elif n_obs == 0:
-        obstacles = np.zeros((0, 2))
-    else:
-        obstacles = _sample(
-            rng, n_obs, _region(scenario, obs_cfg), clear_of_walls(obs_cfg.radius),
-            obs_cfg.min_spacing, "obstacles",
-        )
+    # Obstacles, group after group: each group in its own region, clear of walls by its own
+    # radius, keeping its min_spacing among its obstacles and from the earlier groups'.
+    groups = scenario.obstacle_groups
+    placed: list[np.ndarray] = []
+    for k, (obs_cfg, n_obs) in enumerate(zip(groups, scenario.obstacle_counts, strict=True)):
+        what = "obstacles" if len(groups) == 1 else f"obstacles.{k}"
+        if obs_cfg.points is not None:
+            group = _fixed(obs_cfg.points, what)
+        elif n_obs == 0:
+            group = np.zeros((0, 2))
+        else:
+            earlier = (_Neighbours(obs_cfg.min_spacing, np.vstack(placed)),) if placed else ()
+            group = _sample(
+                rng, n_obs, _region(scenario, obs_cfg), clear_of_walls(obs_cfg.radius),
+                obs_cfg.min_spacing, what, keep_from=earlier,
+            )
+        placed.append(group)
+    obstacles = placed[0] if len(placed) == 1 else np.vstack(placed)
 
     # Formation landmarks.
     form = scenario.formation
@@ -282,6 +288,11 @@ def place(scenario: Scenario, rng: np.random.Generator) -> Layout:
             formation_mod.expected_positions(form, landmarks, n_agents, rng, agents),
             dtype=np.float64,
         )
+        # Two agents cannot share a slot (fixed shapes are refused by the schema already;
+        # this catches the ones drawn per episode: random landmarks or angle).
+        problem = formation_mod.slot_problem(targets, agent_r)
+        if problem is not None:
+            raise PlacementError(f"formation.{form.shape}: {problem}")
     return Layout(
         agents=agents,
         targets=targets,

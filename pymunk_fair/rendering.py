@@ -281,7 +281,8 @@ class Renderer:
         self._static = pg.Surface(self.size, 0, 24, _RGB_MASKS)
         s = self.camera.scale
         self._r_agent = max(2.0, sc.agents.radius * s)
-        self._r_obstacle = max(2.0, sc.obstacles.radius * s)
+        # One pixel radius per obstacle (obstacle groups may differ in size).
+        self._r_obstacle = [max(2.0, r * s) for r in env.world.obstacle_radius.tolist()]
         # A goal ring a few pixels wider than an agent: an agent sitting on its goal shows as
         # a disc inside a ring, and neighbouring formation slots (2 radii apart) stay apart.
         self._r_goal = self._r_agent + max(3.0, self._r_agent * 0.25)
@@ -290,7 +291,7 @@ class Renderer:
         self._font_label = pg.font.Font(None, label_px)
         self._font_text = pg.font.Font(None, max(13, round(min(self.size) * 0.033)))
         self._labels: dict[int, Any] = {}
-        self._moving_obstacles = sc.obstacles.motion.kind != "static"
+        self._moving_obstacles = env.world.moving_obstacles  # any group moves: draw per frame
         self._trail: deque[np.ndarray] = deque(maxlen=self.config.trail_length + 1)
         self._static_ready = False
         self.reset(env)
@@ -397,8 +398,8 @@ class Renderer:
         self._pg.draw.aalines(surf, _WALL, True, pts)  # anti-aliased outline over the fill
 
     def _draw_obstacles(self, surf: Any, pos: np.ndarray) -> None:
-        for c in self._px(pos):
-            self._disc(surf, _OBSTACLE, c, self._r_obstacle)
+        for c, r in zip(self._px(pos), self._r_obstacle, strict=True):
+            self._disc(surf, _OBSTACLE, c, r)
 
     def _draw_dynamic(self, env: FairNavEnv, surf: Any) -> None:
         cfg = self.config

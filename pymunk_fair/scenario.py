@@ -17,12 +17,20 @@ import importlib.resources
 import math
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Any, ClassVar, Literal
+from typing import Annotated, Any, ClassVar, Literal
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Discriminator,
+    Field,
+    Tag,
+    ValidationError,
+    model_validator,
+)
 
-from .formation import FormationConfig
+from .formation import FormationConfig, slot_clash
 from .limits import (
     MAX_AGENTS,
     MAX_BODIES,
@@ -252,6 +260,22 @@ class ObstaclesConfig(_Placed):
     motion: MotionConfig = Field(default_factory=MotionConfig, description="static or moving.")
 
 
+def _obstacles_tag(value: Any) -> str:
+    """Union tag of ``obstacles:``: a list is a list of groups, anything else one block."""
+    return "groups" if isinstance(value, (list, tuple)) else "block"
+
+
+#: pydantic's tags of the two forms of ``obstacles:``; error paths leave them out.
+_OBSTACLE_TAGS = ("block", "groups")
+
+#: ``obstacles:`` is one block (every obstacle alike) or a list of groups, each a block.
+Obstacles = Annotated[
+    Annotated[ObstaclesConfig, Tag("block")]
+    | Annotated[list[ObstaclesConfig], Field(max_length=MAX_OBSTACLES), Tag("groups")],
+    Discriminator(_obstacles_tag),
+]
+
+
 class WallSegment(_Strict):
     start: Point = Field(description="Segment start in world units.")
     end: Point = Field(description="Segment end in world units.")
@@ -437,7 +461,11 @@ class Scenario(_Strict):
     world: WorldConfig = Field(default_factory=WorldConfig)
     agents: AgentsConfig = Field(default_factory=AgentsConfig)
     goals: GoalsConfig = Field(default_factory=GoalsConfig)
-    obstacles: ObstaclesConfig = Field(default_factory=ObstaclesConfig)
+    obstacles: Obstacles = Field(
+        default_factory=ObstaclesConfig,
+        description="One block, or a list of groups (each with its own count, radius, "
+        "placement and motion).",
+    )
     walls: WallsConfig = Field(default_factory=WallsConfig)
     formation: FormationConfig | None = Field(
         None, description="Formation shape; when set, expected positions replace goals."
@@ -453,6 +481,13 @@ class Scenario(_Strict):
 
     @model_validator(mode="after")
     def _check(self) -> Scenario:
+        groups = self.obstacle_groups
+        if not groups:
+            raise FieldError("obstacles", "an empty list of groups; give at least one group "
+                             "(count: 0 for no obstacles)")
+        if len(groups) > 1 and self.n_obstacles > MAX_OBSTACLES:
+            raise FieldError("obstacles", f"{self.n_obstacles} obstacles in {len(groups)} "
+                             f"groups, more than the limit of {MAX_OBSTACLES}")
         n_agents = self.n_agents
         bodies = n_agents + self.n_goals + self.n_obstacles
         if bodies > MAX_BODIES:
@@ -462,16 +497,20 @@ class Scenario(_Strict):
         if self.n_walls > MAX_WALLS:
             raise FieldError("walls", f"{self.n_walls} walls, more than the limit of {MAX_WALLS}")
         quarter = self.world.size / 4.0
-        for block in ("agents", "goals", "obstacles"):
-            radius = getattr(self, block).radius
+        sized = [("agents", self.agents), ("goals", self.goals)]
+        sized += [(path, group) for path, group in zip(self._group_paths(), groups, strict=True)]
+        for path, block in sized:
+            radius = block.radius
             if radius > quarter:
-                raise FieldError(f"{block}.radius", f"{radius:g} is more than a quarter of "
+                raise FieldError(f"{path}.radius", f"{radius:g} is more than a quarter of "
                                  f"world.size {self.world.size:g} ({quarter:g})")
         accel = self.world.force * (math.sqrt(2.0) if self.agents.action == "continuous" else 1.0)
+        # Several groups: the fastest motion against the smallest obstacle (the worst case).
+        placed = [g for g in groups if g.resolved_count(3)]
         problem = tunnelling_problem(
             self.world.dt, self.world.substeps, self.world.max_speed, accel, self.world.damping,
-            self.obstacles.motion.top_speed, self.agents.radius,
-            self.thinnest_wall, self.obstacles.radius if self.n_obstacles else None,
+            max(g.motion.top_speed for g in groups), self.agents.radius,
+            self.thinnest_wall, min(g.radius for g in placed) if placed else None,
         )
         if problem is not None:
             raise FieldError("world.substeps", problem)
@@ -490,9 +529,12 @@ class Scenario(_Strict):
                 )
             points = getattr(self.formation, "points", None)
             if self.formation.shape == "points" and points is not None and len(points) != n_agents:
-                raise ValueError(
-                    f"formation.points has {len(points)} points but agents.count is {n_agents}"
+                raise FieldError(
+                    "formation.points", f"has {len(points)} points but agents.count is {n_agents}"
                 )
+            clash = slot_clash(self.formation, n_agents, self.agents.radius)
+            if clash is not None:
+                raise FieldError(f"formation.{self.formation.shape}", clash)
         return self
 
     # Derived sizes used by the env to build fixed-shape spaces.
@@ -508,8 +550,25 @@ class Scenario(_Strict):
         return self.goals.resolved_count(self.n_agents)
 
     @property
+    def obstacle_groups(self) -> list[ObstaclesConfig]:
+        """The obstacle groups in order: ``[obstacles]`` for one block, else the list."""
+        obstacles = self.obstacles
+        return [obstacles] if isinstance(obstacles, ObstaclesConfig) else list(obstacles)
+
+    @property
+    def obstacle_counts(self) -> list[int]:
+        """Number of obstacles of each group (obstacles are numbered group after group)."""
+        return [g.resolved_count(3) for g in self.obstacle_groups]
+
+    def _group_paths(self) -> list[str]:
+        """Field path of each group for messages: ``obstacles`` or ``obstacles.K``."""
+        if isinstance(self.obstacles, ObstaclesConfig):
+            return ["obstacles"]
+        return [f"obstacles.{k}" for k in range(len(self.obstacles))]
+
+    @property
     def n_obstacles(self) -> int:
-        return self.obstacles.resolved_count(3)
+        return sum(self.obstacle_counts)
 
     @property
     def n_walls(self) -> int:
@@ -670,7 +729,10 @@ def _format_error(exc: ValidationError, label: str) -> str:
     errors = exc.errors(include_url=False)
     first = errors[0]
     # Drop pydantic's union-branch tags (e.g. 'circle') only when they are not real keys.
-    parts = [str(p) for p in first["loc"]]
+    loc_path = tuple(first["loc"])
+    if len(loc_path) > 1 and loc_path[0] == "obstacles" and loc_path[1] in _OBSTACLE_TAGS:
+        loc_path = loc_path[:1] + loc_path[2:]  # the union tag of obstacles: is not a key
+    parts = [str(p) for p in loc_path]
     cause = (first.get("ctx") or {}).get("error")
     if isinstance(cause, FieldError):
         parts.append(cause.path)
@@ -678,7 +740,7 @@ def _format_error(exc: ValidationError, label: str) -> str:
     msg = first["msg"]
     kind = first["type"]
     if kind == "extra_forbidden":
-        known = _known_fields(first["loc"][:-1])
+        known = _known_fields(loc_path[:-1])
         msg = f"unknown key (expected one of: {', '.join(known)})" if known else "unknown key"
     elif kind == "missing":
         msg = "required field is missing"
@@ -731,6 +793,9 @@ def _known_fields(loc: tuple) -> list[str]:
         if part == "formation" and model is Scenario:
             model = "formation"
             continue
+        if part == "obstacles" and model is Scenario:  # one block or a list of them
+            model = ObstaclesConfig
+            continue
         if part not in model.model_fields:
             return []
         annotation = model.model_fields[part].annotation
@@ -762,21 +827,41 @@ def _apply_overrides(data: dict[str, Any], overrides: Mapping[str, Any]) -> None
         path = key.replace("__", ".").split(".")
         node: Any = data
         for part in path[:-1]:
+            if isinstance(node, list):  # a list of blocks (obstacle groups): an index
+                node = _list_item(node, part, key)
+                continue
             child = node.get(part) if isinstance(node, dict) else None
             if child is None:
                 child = {}
                 node[part] = child
-            if not isinstance(child, dict):
+            if not isinstance(child, (dict, list)):
+                raise ScenarioError(f"override {key}: {part} is not a block")
+            if isinstance(child, list) and not (child and isinstance(child[0], dict)):
                 raise ScenarioError(f"override {key}: {part} is not a block")
             node = child
-        if isinstance(value, Mapping) and isinstance(node.get(path[-1]), dict):
-            merged = copy.deepcopy(node[path[-1]])
-            _apply_overrides(merged, value)
-            node[path[-1]] = merged
+        last = path[-1]
+        if isinstance(node, list):
+            _list_item(node, last, key)  # checks the index
+            last = int(last)
+            current = node[last]
         else:
-            node[path[-1]] = copy.deepcopy(value)
+            current = node.get(last)
+        if isinstance(value, Mapping) and isinstance(current, dict):
+            merged = copy.deepcopy(current)
+            _apply_overrides(merged, value)
+            node[last] = merged
+        else:
+            node[last] = copy.deepcopy(value)
         if len(path) >= 2 and path[-2] == "reward":
             _reconcile_variant(node, path[-1])
+
+
+def _list_item(items: list[Any], part: str, key: str) -> Any:
+    """``items[int(part)]`` for an override path, or a ScenarioError naming ``key``."""
+    if not (part.isdigit() and int(part) < len(items)):
+        raise ScenarioError(f"override {key}: {part!r} is not an index of a list of "
+                            f"{len(items)} (0..{len(items) - 1})")
+    return items[int(part)]
 
 
 def _reconcile_variant(reward: dict[str, Any], changed: str) -> None:

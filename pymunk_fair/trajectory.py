@@ -39,14 +39,15 @@ class EpisodeRecord:
     (W,); ``view`` (x0, y0, x1, y1): the world box the video camera shows; ``metrics``:
     ``env.episode_metrics()`` at the last step; ``path_length`` (N,): the env's own count of
     the distance travelled (physics substeps included, so a little more than the polyline
-    through the recorded positions).
+    through the recorded positions). ``obstacle_radius``: the radius of every obstacle, or a
+    list of one radius per obstacle when obstacle groups differ in size.
     """
 
     scenario: str
     variant: str
     half_size: float
     agent_radius: float
-    obstacle_radius: float
+    obstacle_radius: float | list[float]
     goal_threshold: float
     is_formation: bool
     targets: np.ndarray
@@ -92,7 +93,8 @@ class TrajectoryRecorder:
             variant=sc.reward.variant_name,
             half_size=sc.half_size,
             agent_radius=sc.agents.radius,
-            obstacle_radius=sc.obstacles.radius,
+            obstacle_radius=(sc.obstacle_groups[0].radius if len(sc.obstacle_groups) == 1
+                             else w.obstacle_radius.tolist()),
             goal_threshold=sc.goals.threshold,
             is_formation=bool(b.is_formation),
             targets=np.array(b.targets, dtype=np.float64).reshape(-1, 2),
@@ -197,12 +199,14 @@ def plot_trajectory(
                              ec="none", zorder=1))
     if record.obstacles.shape[1]:
         moved = np.abs(record.obstacles[-1] - record.obstacles[0]).max() > 1e-9
+        radii = np.broadcast_to(np.asarray(record.obstacle_radius, dtype=np.float64),
+                                record.obstacles.shape[1:2])
         for k in range(record.obstacles.shape[1]):
             if moved:
                 ax.plot(record.obstacles[:, k, 0], record.obstacles[:, k, 1], color="#4a4f57",
                         lw=0.6, alpha=0.35, zorder=1)
             x, y = record.obstacles[-1, k]
-            ax.add_patch(Circle((x, y), record.obstacle_radius, fc="#4a4f57", ec="none", zorder=2))
+            ax.add_patch(Circle((x, y), float(radii[k]), fc="#4a4f57", ec="none", zorder=2))
 
     # Goals a little wider than an agent, as in the video: an agent on its goal sits inside.
     g_r = 1.3 * r

@@ -110,7 +110,10 @@ class World:
 
     Public arrays (float64, world units, seconds):
     ``agent_pos``/``agent_vel`` (N, 2), ``obstacle_pos``/``obstacle_vel`` (O, 2),
-    ``frozen`` (N,) bool, ``time`` (seconds since build).
+    ``frozen`` (N,) bool, ``time`` (seconds since build). Per obstacle, fixed by the scenario
+    (obstacles are numbered group after group): ``obstacle_radius`` (O,), ``obstacle_group``
+    (O,) int (the index in ``scenario.obstacle_groups``) and ``obstacle_moving`` (O,) bool (a
+    kinematic body following its group's motion; otherwise a static circle).
     """
 
     def __init__(self, scenario: Scenario) -> None:
@@ -124,12 +127,25 @@ class World:
         self.max_speed = w.max_speed
         self.agent_radius = scenario.agents.radius
         self.agent_mass = scenario.agents.mass
-        self.obstacle_radius = scenario.obstacles.radius
+        groups = scenario.obstacle_groups
+        counts = scenario.obstacle_counts
+        self._groups = groups
+        self.obstacle_group = np.repeat(np.arange(len(groups), dtype=np.int64), counts)
+        self.obstacle_radius = np.array([g.radius for g in groups], dtype=np.float64)[
+            self.obstacle_group]
+        self.obstacle_moving = np.array(
+            [g.motion.kind != "static" for g in groups], dtype=bool)[self.obstacle_group]
+        # Slices of each group's obstacles, and the obstacle index of each kinematic body.
+        ends = np.cumsum(counts).tolist()
+        self._group_slices = [slice(e - c, e) for e, c in zip(ends, counts, strict=True)]
+        self._moving_index = np.flatnonzero(self.obstacle_moving)
+        self._all_moving = bool(self.obstacle_moving.all())
+        self._smallest_obstacle = min(g.radius for g in groups)
         retained = 1.0 - w.damping
         self._space_damping = retained ** (1.0 / w.dt)
         # Force gain that makes n substeps equal one reference integrator step (see module doc).
         self.force_gain = force_gain(w.damping, w.substeps)
-        self.moving_obstacles = scenario.obstacles.motion.kind != "static"
+        self.moving_obstacles = any(g.motion.kind != "static" for g in groups)
         self.space: pymunk.Space | None = None
         self.time = 0.0
 
@@ -140,7 +156,7 @@ class World:
         space.iterations = 10
         # pymunk's default slop (0.1 world units) is two agent radii at our scale; allow a
         # small fraction of a radius only, so contacts look and count like contacts.
-        space.collision_slop = 0.02 * min(self.agent_radius, self.obstacle_radius)
+        space.collision_slop = 0.02 * min(self.agent_radius, self._smallest_obstacle)
         space.damping = self._space_damping
         space.gravity = (0.0, 0.0)
         self.space = space
@@ -160,25 +176,29 @@ class World:
 
         self.obstacle_anchor = np.asarray(layout.obstacles, dtype=np.float64).reshape(-1, 2)
         self.obstacle_bodies: list[pymunk.Body] = []
-        motion = self.scenario.obstacles.motion
         n_obs = len(self.obstacle_anchor)
-        # Per-obstacle motion parameters drawn once per episode (deterministic from rng).
-        if motion.kind == "circular":
-            self._phase = (
-                rng.uniform(0.0, 2 * math.pi, n_obs) if motion.random_phase else np.zeros(n_obs)
-            )
-        else:
-            self._phase = np.zeros(n_obs)
+        # Per-obstacle motion parameters drawn once per episode (deterministic from rng),
+        # group after group.
+        phases = []
+        for group, sl in zip(self._groups, self._group_slices, strict=True):
+            motion, count = group.motion, sl.stop - sl.start
+            if motion.kind == "circular" and motion.random_phase:
+                phases.append(rng.uniform(0.0, 2 * math.pi, count))
+            else:
+                phases.append(np.zeros(count))
+        self._phase = phases[0] if len(phases) == 1 else np.concatenate(phases)
         start_pos = self._motion_positions(0.0) if n_obs else self.obstacle_anchor
-        for x, y in start_pos:
-            if self.moving_obstacles:
+        radii = self.obstacle_radius.tolist()
+        moving = self.obstacle_moving.tolist()
+        for k, (x, y) in enumerate(start_pos):
+            if moving[k]:
                 body = pymunk.Body(body_type=pymunk.Body.KINEMATIC)
                 body.position = (float(x), float(y))
-                shape = pymunk.Circle(body, self.obstacle_radius)
+                shape = pymunk.Circle(body, radii[k])
                 space.add(body, shape)
                 self.obstacle_bodies.append(body)
             else:
-                shape = pymunk.Circle(space.static_body, self.obstacle_radius, (float(x), float(y)))
+                shape = pymunk.Circle(space.static_body, radii[k], (float(x), float(y)))
                 space.add(shape)
             shape.elasticity = 0.0
             shape.friction = 0.0
@@ -241,21 +261,35 @@ class World:
 
     # -----------------------------------------------------------------------------------------
     def _motion_positions(self, t: float) -> np.ndarray:
-        """Positions of moving obstacles at time ``t`` (seconds), shape (O, 2)."""
-        motion = self.scenario.obstacles.motion
-        anchor = self.obstacle_anchor
+        """Positions of every obstacle at time ``t`` (seconds), shape (O, 2): each group's
+        motion law (static obstacles stay at their anchors)."""
+        groups = self._groups
+        if len(groups) == 1:
+            return self._group_positions(groups[0], self.obstacle_anchor, self._phase, t)
+        out = self.obstacle_anchor.copy()
+        for group, sl in zip(groups, self._group_slices, strict=True):
+            if group.motion.kind != "static" and sl.stop > sl.start:
+                out[sl] = self._group_positions(
+                    group, self.obstacle_anchor[sl], self._phase[sl], t)
+        return out
+
+    def _group_positions(
+        self, group, anchor: np.ndarray, phase: np.ndarray, t: float
+    ) -> np.ndarray:
+        """Positions at time ``t`` of the obstacles of one group anchored at ``anchor``."""
+        motion = group.motion
         if motion.kind == "static" or len(anchor) == 0:
             return anchor
         if motion.kind == "linear":
             # Constant velocity folded into the arena (a triangle wave bounces off its edges).
-            lo = -self.scenario.half_size + self.obstacle_radius
-            span = 2.0 * (self.scenario.half_size - self.obstacle_radius)
+            lo = -self.scenario.half_size + group.radius
+            span = 2.0 * (self.scenario.half_size - group.radius)
             raw = anchor + np.asarray(motion.velocity) * t - lo
             period = 2.0 * span
             folded = np.mod(raw, period)
             return lo + np.where(folded > span, period - folded, folded)
         if motion.kind == "circular":
-            ang = self._phase + 2.0 * math.pi * t / motion.period
+            ang = phase + 2.0 * math.pi * t / motion.period
             return anchor + motion.radius * np.stack([np.cos(ang), np.sin(ang)], axis=1)
         # waypoints: a closed polyline of absolute points, every obstacle offset from the
         # first point by its anchor so that several obstacles follow the same shape.
@@ -304,9 +338,13 @@ class World:
         for k in range(1, substeps + 1):
             if self.moving_obstacles:
                 target = self._motion_positions(self.time + self.h)
-                # Kinematic velocity that lands exactly on the motion law at the substep's end.
+                # Kinematic velocity that lands exactly on the motion law at the substep's end
+                # (0 for a static obstacle: its target is where it is).
                 self.obstacle_vel = (target - self.obstacle_pos) / self.h
-                rec[self._obst_rec, 0:2] = self.obstacle_vel
+                if self._all_moving:
+                    rec[self._obst_rec, 0:2] = self.obstacle_vel
+                else:
+                    rec[self._obst_rec, 0:2] = self.obstacle_vel[self._moving_index]
                 push_velocity = True
             if push_velocity:
                 rec[sel, 0:2] = vel
@@ -338,7 +376,12 @@ class World:
                 vel[self.frozen] = 0.0
                 push_velocity = True
             if self.moving_obstacles:
-                self.obstacle_pos = data[self._obst_rec, 0:2].copy()
+                if self._all_moving:
+                    self.obstacle_pos = data[self._obst_rec, 0:2].copy()
+                else:
+                    pos = self.obstacle_pos.copy()
+                    pos[self._moving_index] = data[self._obst_rec, 0:2]
+                    self.obstacle_pos = pos
         # Path length: |displacement| of every substep, summed in substep order (cumsum is a
         # running sum: the same additions as accumulating substep by substep).
         step = hist[1:, :, 0:2] - hist[:-1, :, 0:2]

@@ -9,7 +9,13 @@ import yaml
 
 from pymunk_fair.formation import _FormationBase
 from pymunk_fair.placement import place
-from pymunk_fair.scenario import MotionConfig, Scenario, WallSegment, load_scenario
+from pymunk_fair.scenario import (
+    MotionConfig,
+    ObstaclesConfig,
+    Scenario,
+    WallSegment,
+    load_scenario,
+)
 
 DOC = (Path(__file__).resolve().parents[1] / "docs" / "scenarios.md").read_text()
 
@@ -38,6 +44,8 @@ def _fmt(v):
 
 BLOCKS = [(n, f.annotation) for n, f in Scenario.model_fields.items()
           if isinstance(f.annotation, type) and issubclass(f.annotation, pydantic.BaseModel)]
+# obstacles: one block or a list of groups, each group an obstacles block.
+BLOCKS += [("obstacles", ObstaclesConfig)]
 BLOCKS += [("obstacles.motion", MotionConfig), ("walls.segments[]", WallSegment)]
 BLOCKS += [("formation", _FormationBase)]  # the fields every shape has (formations.md: the rest)
 
