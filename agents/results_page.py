@@ -239,9 +239,111 @@ def _compute_line(by_variant: dict[str, list[dict]]) -> str:
 
     per = {total_steps(e["config"]) for e in entries}
     runs = f"{len(entries)} training run" + ("" if len(entries) == 1 else "s")
+    threads = {_flatten(e["config"].get("train") or {}).get(key)
+               for e in entries for key in ("torch_threads", "budget.torch_threads")} - {None}
+    n_threads = next(iter(threads)) if len(threads) == 1 else None
+    thread_text = ("" if n_threads is None else " (torch's default thread count)" if n_threads == 0
+                   else " (one torch thread per run)" if n_threads == 1
+                   else f" ({n_threads} torch threads per run)")
     return (f"Compute: {runs}, {steps:,} env steps in all "
             f"({', '.join(f'{p:,}' for p in sorted(per))} per run), {wall / 60:.0f} min of "
-            "training wall time (one torch thread per run).")
+            f"training wall time{thread_text}.")
+
+
+def _flatten(data: Any, prefix: str = "") -> dict[str, Any]:
+    if not isinstance(data, dict):
+        return {prefix.rstrip("."): data}
+    out: dict[str, Any] = {}
+    for key, value in data.items():
+        out.update(_flatten(value, f"{prefix}{key}."))
+    return out
+
+
+def _default_train(algorithm: str) -> dict[str, Any] | None:
+    try:
+        if algorithm == "fen":
+            from .fen import FenConfig
+
+            return _flatten(FenConfig().model_dump(mode="json"))
+        from .config import TrainConfig
+
+        return _flatten(TrainConfig().model_dump(mode="json"))
+    except Exception:  # noqa: BLE001 - the page states what it cannot compare
+        return None
+
+
+def _default_scenario(spec: dict[str, Any]) -> dict[str, Any] | None:
+    try:
+        from pymunk_fair.scenario import load_scenario
+
+        sc = load_scenario(spec["scenario"], reward__variant=spec["variant"])
+        data = sc.model_dump(mode="json")
+    except Exception:  # noqa: BLE001 - FEN's variant, a scenario no longer bundled
+        return None
+    data.pop("train", None)
+    return _flatten(data)
+
+
+def _show(value: Any) -> str:
+    return json.dumps(value) if not isinstance(value, str) else value
+
+
+def _settings_line(exp: Experiment, by_variant: dict[str, list[dict]]) -> str:
+    """What the runs trained with, read from their ``run.json``: the defaults and the bundled
+    scenario, or the fields that differ (the seed and the step count are stated elsewhere)."""
+    entries = [e for es in by_variant.values() for e in es]
+    if not entries:
+        return ""
+    seeds = sorted({e["config"]["spec"]["seed"] for e in entries})
+    per_run = {"seed", "budget.seed", "total_steps", "budget.total_steps"}
+    differ: dict[tuple[str, str], int] = defaultdict(int)
+    missing: dict[str, Any] = {}
+    unchecked = False
+    defaults = _default_train(exp.algorithm)
+    for e in entries:
+        record = _flatten(e["config"].get("train") or {})
+        if defaults is None:
+            unchecked = True
+        else:
+            for key, value in record.items():
+                if key not in per_run and (key not in defaults or defaults[key] != value):
+                    differ[(f"train.{key}", _show(value))] += 1
+            for key, value in defaults.items():
+                if key not in record and key not in per_run:
+                    missing[f"train.{key}"] = value
+        scenario = e["config"].get("scenario")
+        bundled = _default_scenario(e["config"]["spec"]) if scenario else None
+        if bundled is None:
+            unchecked = unchecked or exp.algorithm != "fen"
+            continue
+        record = _flatten(scenario)
+        record.pop("train", None)
+        for key in sorted(set(record) | set(bundled)):
+            if key.startswith("train.") or record.get(key) == bundled.get(key):
+                continue
+            if key in record:
+                differ[(key, _show(record[key]))] += 1
+            else:
+                missing[key] = bundled[key]
+    n = len(entries)
+    seed_text = ", ".join(map(str, seeds))
+    if differ:
+        parts = [f"`{k}` = {v}" + ("" if c == n else f" ({c} of {n} runs)")
+                 for (k, v), c in sorted(differ.items())]
+        text = ("Settings, from each run's `run.json`: the scenario of each model and the "
+                "trainer's defaults ([training.md](training.md)) except " + ", ".join(parts)
+                + f"; training seed{'s' if len(seeds) > 1 else ''} {seed_text}.")
+    else:
+        text = ("Settings, from each run's `run.json`: the bundled scenario with each model's "
+                "`reward.variant` and the trainer's defaults ([training.md](training.md)); "
+                f"training seed{'s' if len(seeds) > 1 else ''} {seed_text}.")
+    if missing:
+        text += (" Not in these records: " + ", ".join(
+            f"`{k}`" + (f" (today's default: {_show(v)})" if v is not None else "")
+            for k, v in sorted(missing.items())) + ".")
+    if unchecked:
+        text += " Some records could not be compared with the defaults."
+    return text
 
 
 def _nav_goals(means: dict[tuple, float], counts: tuple[int, ...]) -> list[str]:
@@ -326,6 +428,19 @@ def model_file(exp: Experiment, variant: str) -> str:
     return f"models/{exp.scenario}-{variant_slug(variant)}.pt"
 
 
+def _seed0_model(exp: Experiment, by_variant: dict[str, list[dict]], variant: str,
+                 out: Path) -> str:
+    """Where a variant's seed-0 model is: the shipped file under ``models/`` when there is one,
+    else the run folder's ``final.pt``."""
+    shipped = model_file(exp, variant)
+    if Path(shipped).is_file():
+        return shipped
+    from .experiments import variant_slug
+
+    group = next(iter(by_variant[variant]))["config"]["spec"]["group"]
+    return (Path(out) / group / f"{variant_slug(variant)}-s0" / "final.pt").as_posix()
+
+
 README_START = "<!-- nav-table: generated by pymunk-fair reproduce --report -->"
 README_END = "<!-- nav-table: end -->"
 
@@ -358,7 +473,7 @@ def write_results_page(out: Path, page: Path, media: Path) -> Path:
         "# Results",
         "",
         "This page is generated by `pymunk-fair reproduce --report` from the JSON files of the "
-        "runs (run folders under `results/reproduce/`); do not edit it by hand.",
+        f"runs (run folders under `{Path(out).as_posix()}/`); do not edit it by hand.",
         "",
         "**How to read it.** Each training seed's model is evaluated on 100 episodes (episode "
         "k seeded `100000 + 1000 k`; no training choice was ever made on these episodes). For "
@@ -387,13 +502,20 @@ def write_results_page(out: Path, page: Path, media: Path) -> Path:
             missing.append(name)
             continue
         parts += [f"## `{name}`: {exp.description}", ""]
+        if name == "example":
+            parts += ["No training of its own: the seed-0 models of `nav` above.", ""]
+            parts += _example_section(exp, by_variant, out, media, rel_media)
+            continue
         compute = _compute_line(by_variant)
         if compute:
             parts += [compute, ""]
+        settings = _settings_line(exp, by_variant)
+        if settings:
+            parts += [settings, ""]
+        absent = [v for v in exp.variants if not by_variant.get(v)]
+        if absent:
+            parts += ["No finished runs yet for: " + ", ".join(absent) + ".", ""]
         paper = PAPER_TABLES.get(exp.paper_table) if exp.paper_table else None
-        if name == "example":
-            parts += _example_section(exp, by_variant, out, media, rel_media)
-            continue
         nav_means = None
         for ev in exp.evals:
             counts = ev.agents
@@ -446,9 +568,10 @@ def write_results_page(out: Path, page: Path, media: Path) -> Path:
             shipped = _shipped(by_variant, exp, "paper",
                                tuple(m for m in exp.evals[0].agents if m <= 10))
             if shipped:
-                files = ", ".join(f"`{model_file(exp, v)}`" for v in exp.variants)
+                files = ", ".join(f"`{_seed0_model(exp, by_variant, v, out)}`"
+                                  for v in exp.variants if by_variant.get(v))
                 parts += [
-                    "### The shipped models (seed 0)", "",
+                    "### The seed-0 models", "",
                     f"{files}. Each row is reproduced exactly by `pymunk-fair eval MODEL "
                     "--agents 3,5,7,10 --episodes 100 --seed 100000 --world-size 3 "
                     "--episode-length 50`.", "", *shipped, ""]
