@@ -748,8 +748,14 @@ def reproduce(
         Optional[list[str]],  # noqa: UP045
         typer.Argument(help="nav, walls, formation, fen, example, or all.", show_default=False),
     ] = None,
-    seeds: Annotated[int, typer.Option(help="Training seeds per model (0 .. N-1).")] = 3,
-    jobs: Annotated[int, typer.Option(help="Runs trained at once, one process each.")] = 2,
+    seeds: Annotated[
+        Optional[int],  # noqa: UP045
+        typer.Option(help="Training seeds per model (0 .. N-1); default 3."),
+    ] = None,
+    jobs: Annotated[
+        Optional[int],  # noqa: UP045
+        typer.Option(help="Runs trained at once, one process each; default 2."),
+    ] = None,
     out: Annotated[Path, typer.Option(help="Sweep folder: one sub-folder per run.")] = Path(
         "runs/reproduce"),
     steps: Annotated[
@@ -795,6 +801,16 @@ def reproduce(
     if not names and not report:
         _fail("reproduce: name an experiment (nav, walls, formation, fen, example, all) "
               "or pass --report")
+    if not names:  # --report alone reads --out: options that train or evaluate do nothing
+        given = [flag for flag, value in (("--seeds", seeds), ("--jobs", jobs),
+                                          ("--steps", steps), ("--agents", agents),
+                                          ("--episodes", episodes), ("--variants", variants),
+                                          ("--set", set_)) if value is not None]
+        if given:
+            _fail(f"{given[0]}: has no effect with --report alone (it only reads --out); "
+                  "name the experiments to train or evaluate them first")
+    seeds = 3 if seeds is None else seeds
+    jobs = 2 if jobs is None else jobs
     if seeds < 1:
         _fail(f"--seeds {seeds}: expected at least 1")
     if jobs < 1:

@@ -111,6 +111,12 @@ def test_sweep_runs_end_to_end_skips_done_runs_and_resumes(tmp_path: Path) -> No
     text = page.read_text()
     assert "| 3 | FA+FR | 1 |" in text and (tmp_path / "docs" / "media" / "curves-nav.png").is_file()
     assert (tmp_path / "docs" / "media" / "example-fafr.png").is_file()
+    # --report alone only reads the sweep: an option that trains is refused, not ignored.
+    ignored = _cli("reproduce", "--report", "--out", str(out), "--seeds", "2", cwd=tmp_path)
+    assert ignored.returncode == 2
+    assert ignored.stderr.strip() == ("--seeds: has no effect with --report alone (it only "
+                                      "reads --out); name the experiments to train or "
+                                      "evaluate them first")
 
 
 def test_bad_cli_input_is_one_line(tmp_path: Path) -> None:
