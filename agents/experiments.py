@@ -168,6 +168,9 @@ EXPERIMENTS: dict[str, Experiment] = {
                 EvalSpec("training", NAV_COUNTS),
                 *(EvalSpec(f"{shape}-paper", (5,), scenario=f"formation-{shape}", **PAPER)
                   for shape in ("circle", "line", "arrow", "infinity")),
+                # The training arena with 50-step episodes: at m = 3 its T and D match the
+                # paper's circle table (T 0.28, D about 2), which the 3 x 3 arena does not.
+                EvalSpec("paper-2x2", NAV_COUNTS, world_size=2.0, episode_length=50),
             ),
             paper_table="formation",
         ),

@@ -522,10 +522,16 @@ def write_results_page(out: Path, page: Path, media: Path) -> Path:
             if ev.scenario is not None:
                 continue  # the shapes table below gathers these
             rows = [(m, m) for m in counts]
-            use_paper = paper if ev.name == "paper" else None
+            use_paper = paper if ev.name.startswith("paper") else None
             stats = STATS + (SHAPE_STATS if exp.scenario.startswith("formation") else ())
             table, means = _table(exp, by_variant, ev.name, use_paper, rows, stats)
-            parts += [f"### {ev.name.capitalize()} protocol: {ev.caption}", "", table, ""]
+            parts += [f"### {ev.name.capitalize()} protocol: {ev.caption}", ""]
+            if ev.name == "paper-2x2":
+                parts += ["The paper does not state the arena or the episode length of its "
+                          "formation tables, so they are shown beside this protocol (the "
+                          "training arena, 50-step episodes) as well as beside the 3 x 3 one.",
+                          ""]
+            parts += [table, ""]
             if use_paper is not None:
                 line = _vs_paper(means, use_paper)
                 if line:
