@@ -224,7 +224,7 @@ def bench(
     json_out: Annotated[Optional[Path], typer.Option("--json", help="Write results as JSON.")] = None,  # noqa: UP045
     vector: Annotated[bool, typer.Option(
         "--vector", help="Many envs at once: the batched env vs the loop vs VMAS navigation.")] = False,
-    envs: Annotated[str, typer.Option(help="--vector: env counts, comma separated.")] = "1,8,32,128",
+    envs: Annotated[str, typer.Option(help="--vector: env counts, comma separated.")] = "1,8,32,128,512,1024",
     scenarios: Annotated[str, typer.Option(help="--vector: scenarios, comma separated.")] = "nav3,nav10",
     env_steps: Annotated[int, typer.Option(help="--vector: env steps per measurement.")] = 4000,
 ) -> None:

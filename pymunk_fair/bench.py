@@ -76,6 +76,29 @@ def env_speed(scenario: str, steps: int = 2000, seed: int = 0, **overrides: Any)
     return _time_loop(lambda: parallel_env(scenario, **overrides), steps, seed)
 
 
+def pymunk_step_speed(scenario: str, steps: int = 2000, seed: int = 0, **overrides: Any) -> float:
+    """Env steps/s of the bare pymunk space of one env: the bodies placed by a reset (agents
+    with a random initial velocity, obstacles, walls), stepped ``substeps`` times per env step
+    and nothing else; the anchor of "an env step within 5x of the bare pymunk step"."""
+    from .env import FairNavEnv
+    from .scenario import load_scenario
+
+    env = FairNavEnv(load_scenario(scenario, **overrides))
+    env.reset(seed=seed)
+    world = env.world
+    rng = np.random.default_rng(seed)
+    for body in world.agent_bodies:
+        body.velocity = tuple(rng.uniform(-1.0, 1.0, 2) * world.max_speed)
+    space, h, substeps = world.space, world.h, world.substeps
+    start = time.perf_counter()
+    for _ in range(steps):
+        for _ in range(substeps):
+            space.step(h)
+    elapsed = time.perf_counter() - start
+    env.close()
+    return steps / elapsed
+
+
 def _installed_version(package: str, module: ModuleType | None = None) -> str:
     version = getattr(module, "__version__", None)
     if version is None:
@@ -154,24 +177,31 @@ def env_speed_report(
         ours = max(env_speed(name, steps, seed, **extra) for _ in range(repeats))
         anchors = [mpe2_speed(n, steps, seed) for _ in range(repeats)]
         anchor = None if anchors[0] is None else max(anchors)
+        bare = max(pymunk_step_speed(name, steps, seed, **extra) for _ in range(repeats))
         rows.append(
             {
                 "agents": n,
                 "pymunk_fair_steps_per_s": ours,
                 "mpe2_simple_spread_steps_per_s": anchor,
                 "ratio": None if anchor is None else ours / anchor,
+                "bare_pymunk_steps_per_s": bare,
+                "env_step_vs_bare_pymunk": bare / ours,
             }
         )
     echo(f"single env, random actions, {steps} steps, best of {repeats} ({platform.processor() or platform.machine()})")
-    echo(f"{'agents':>6} {'pymunk-fair/s':>14} {'mpe2 spread/s':>14} {'ratio':>7}")
+    echo(f"{'agents':>6} {'pymunk-fair/s':>14} {'mpe2 spread/s':>14} {'ratio':>7} "
+         f"{'pymunk/s':>9} {'env/pymunk':>10}")
     for r in rows:
         anchor = r["mpe2_simple_spread_steps_per_s"]
         anchor_text = "n/a" if anchor is None else f"{anchor:.0f}"
         ratio_text = "n/a" if r["ratio"] is None else f"{r['ratio']:.2f}x"
         echo(
             f"{r['agents']:>6} {r['pymunk_fair_steps_per_s']:>14.0f} "
-            f"{anchor_text:>14} {ratio_text:>7}"
+            f"{anchor_text:>14} {ratio_text:>7} {r['bare_pymunk_steps_per_s']:>9.0f} "
+            f"{r['env_step_vs_bare_pymunk']:>9.1f}x"
         )
+    echo("pymunk/s: the same bodies' bare pymunk space, substeps per env step; env/pymunk: "
+         "how many times longer an env step takes")
     if rows and rows[0]["mpe2_simple_spread_steps_per_s"] is None:
         echo(anchor_about)
     else:

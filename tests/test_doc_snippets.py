@@ -78,7 +78,7 @@ BUDGETS: list[tuple[str, str, str, str]] = [
     ("pymunk-fair reproduce", "--episodes", "1", "100 episodes per evaluation"),
     ("pymunk-fair bench", "--steps", "100", "2,000 steps per measurement"),
     ("pymunk-fair bench --vector", "--env-steps", "100", "4,000 env steps per measurement"),
-    ("pymunk-fair bench --vector", "--envs", "1,8", "up to 128 envs per measurement"),
+    ("pymunk-fair bench --vector", "--envs", "1,8", "up to 1,024 envs per measurement"),
     ("pymunk-fair bench", "--repeats", "1", "best of 3"),
     ("python benchmarks/assignment_speed.py", "--repeats", "5", "500 timed calls per size"),
     ("python benchmarks/render_speed.py", "--frames", "5", "200 frames per measurement"),
