@@ -9,7 +9,7 @@ minibatch: forward, the PPO loss, backward, ``clip_grad_norm_`` and an Adam step
 implementation has its own model and optimiser, starting from the same weights.
 
 The candidate (``candidate_encode``) is an experiment, not the default: on the 2-core machine
-it measured about as fast as PyG (see docs/performance.md / issue 12's notes). It computes the
+it measured about as fast as PyG (see docs/performance.md). It computes the
 same function: messages over the real edges only, node projections over the real nodes only,
 one fused q/k/v/skip matmul, the edge attribute folded out of the keys and values
 (``q.(k + e w) = q.k + e (q.w)``), the first LayerNorm's affine folded into the next Linear,

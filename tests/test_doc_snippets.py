@@ -83,6 +83,10 @@ BUDGETS: list[tuple[str, str, str, str]] = [
     ("python benchmarks/assignment_speed.py", "--repeats", "5", "500 timed calls per size"),
     ("python benchmarks/render_speed.py", "--frames", "5", "200 frames per measurement"),
     ("python benchmarks/render_speed.py", "--repeats", "1", "best of 3"),
+    ("python benchmarks/learner_speed.py", "--repeats", "1", "9 interleaved timings"),
+    ("python benchmarks/learner_speed.py", "--envs", "2", "32 envs x 25 steps of rollouts"),
+    ("python benchmarks/learner_speed.py", "--scenarios", "nav3", "nav10 minibatches take seconds"),
+    ("python benchmarks/learner_speed.py", "--configs", "trainer", "the 3-layer network is slower"),
     ("tensorboard", "--inspect", "", "serving TensorBoard never ends; --inspect reads the "
      "same logs, prints what they hold and exits"),
 ]
