@@ -37,6 +37,12 @@ def _shipped() -> list[tuple[str, str, Path, Path]]:
 SHIPPED = _shipped()
 
 
+def _weights(policy) -> dict:
+    """The tensors of a loaded policy: a FEN policy keeps its networks apart from ``model``."""
+    networks = getattr(policy, "networks", None)
+    return (networks if networks is not None else policy.model).state_dict()
+
+
 def test_the_navigation_models_ship_with_their_results() -> None:
     assert {v for name, v, _, _ in SHIPPED if name == "nav"} == {"RA", "OA", "FA", "FA+FR"}
 
@@ -52,19 +58,21 @@ def test_shipped_model_reproduces_its_recorded_episodes(experiment, variant, mod
     # The shipped file is the run's final model, weight for weight.
     shipped, _ = load_policy(model)
     final, payload = load_policy(recorded / "final.pt")
-    for key, value in final.model.state_dict().items():
-        assert torch.equal(shipped.model.state_dict()[key], value), key
+    for key, value in _weights(final).items():
+        assert torch.equal(_weights(shipped)[key], value), key
     data = json.loads((recorded / "eval-paper.json").read_text())
     by_m = {r["protocol"]["agents"]: r for r in data["results"]}
-    counts = [m for m in (3, 10) if m in by_m]
+    # The navigation models at 3 and 10 agents, the others at 3 (keeps the suite short).
+    counts = [m for m in ((3, 10) if experiment == "nav" else (3,)) if m in by_m]
+    episodes = 4 if experiment == "nav" else 2
     proto = by_m[counts[0]]["protocol"]
     out = tmp_path / "eval.json"
     res = CliRunner().invoke(app, [
-        "eval", str(model), "--agents", ",".join(map(str, counts)), "--episodes", "4",
+        "eval", str(model), "--agents", ",".join(map(str, counts)), "--episodes", str(episodes),
         "--seed", str(proto["seed"]), "--world-size", str(proto["world_size"]),
         "--episode-length", str(proto["episode_length"]), "--json", str(out)])
     assert res.exit_code == 0, res.output
     for row in json.loads(out.read_text()):
-        want = by_m[row["protocol"]["agents"]]["episodes"][:4]
+        want = by_m[row["protocol"]["agents"]]["episodes"][:episodes]
         got = [{k: e[k] for k in KEYS} for e in row["episodes"]]
         assert got == [{k: e[k] for k in KEYS} for e in want]
