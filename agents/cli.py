@@ -494,7 +494,6 @@ def train(
                                    RunningMeanStd())
         except (CheckpointError, TrainingError) as exc:
             _fail(str(exc))
-    typer.echo(_steps_line(cfg), err=True)
     logger = None
     try:
         from torch.utils.tensorboard import SummaryWriter
@@ -521,8 +520,10 @@ def train(
                        f="-" if f is None else f"{f:.2f}")
 
         try:
-            result = run_training(sc, cfg, run_dir, resume=resume, progress=on_update,
-                                  logger=logger)
+            result = run_training(  # the steps line comes once set-up errors are ruled out
+                sc, cfg, run_dir, resume=resume, progress=on_update, logger=logger,
+                on_start=lambda: bar.console.print(_steps_line(cfg), highlight=False,
+                                                   markup=False))
         except (CheckpointError, TrainingError) as exc:
             bar.live.transient = True  # the error line replaces the progress display
             bar.stop()

@@ -224,11 +224,14 @@ def train(
     resume: bool = False,
     progress: Callable[[dict[str, Any]], None] | None = None,
     logger: Any = None,
+    on_start: Callable[[], None] | None = None,
 ) -> TrainResult:
     """Train ``scenario`` with ``cfg``, writing checkpoints to ``out_dir``.
 
     ``progress`` is called after each update with a dict of counters and metrics; ``logger``
-    is an object with ``add_scalar(tag, value, step)`` (a TensorBoard SummaryWriter).
+    is an object with ``add_scalar(tag, value, step)`` (a TensorBoard SummaryWriter);
+    ``on_start`` is called once everything is set up (checkpoint restored, envs or Ray workers
+    running), just before the first update, so that set-up errors come before any output.
     """
     out_dir = Path(out_dir)
     device = torch.device(cfg.device)
@@ -276,6 +279,8 @@ def train(
     else:
         envs = make_vector_env(scenario, cfg.num_envs, seed=env_seed, workers=cfg.env_workers)
         obs = envs.reset()
+    if on_start is not None:
+        on_start()
 
     total_updates = math.ceil(cfg.total_steps / cfg.steps_per_update)
     start = time.perf_counter()
