@@ -25,29 +25,17 @@ from gymnasium import spaces
 from pettingzoo import ParallelEnv
 from pettingzoo.utils.conversions import parallel_to_aec
 
-from . import formation as formation_mod
-from .assignment import fair_assignment, optimal_assignment, random_assignment
-from .fairness import fairness_index, fairness_reward, gini, jain_index
-from .observation import (
-    NODE_DIM,
-    GraphSizes,
-    ObservationBatch,
-    ObservationBuilder,
-    ego_size,
-)
-from .placement import place
+from .core import DIRECTIONS, MASKS, N_ACTIONS, Core, claim_free_goals
+from .observation import NODE_DIM, ObservationBatch, ego_size
 from .scenario import Scenario, load_scenario
-from .world import World
 
-_sum = np.add.reduce  # ndarray.sum without its Python-level wrapper (same reduction)
+__all__ = [
+    "FairNavEnv", "env", "parallel_env", "FORMATION_INFO_KEYS", "INFO_KEYS", "N_ACTIONS",
+    "claim_free_goals",
+]
 
-__all__ = ["FairNavEnv", "env", "parallel_env", "FORMATION_INFO_KEYS", "INFO_KEYS", "N_ACTIONS"]
-
-#: Discrete actions: 0 no-op, 1 +x, 2 -x, 3 +y, 4 -y.
-N_ACTIONS = 5
-_DIRECTIONS = np.array([[0, 0], [1, 0], [-1, 0], [0, 1], [0, -1]], dtype=np.float64)
-#: Action masks by finished flag: a finished agent may only no-op.
-_MASKS = np.array([[1, 1, 1, 1, 1], [1, 0, 0, 0, 0]], dtype=np.int8)
+_DIRECTIONS = DIRECTIONS
+_MASKS = MASKS
 
 #: Keys every agent's info dict carries at reset and at every step (numeric values only).
 INFO_KEYS = (
@@ -72,35 +60,6 @@ INFO_KEYS = (
 #: Keys formation scenarios add to every info dict (and to the episode metrics), at reset and
 #: at every step; navigation scenarios do not have them. See docs/formations.md.
 FORMATION_INFO_KEYS = ("shape_success", "shape_time_fraction")
-
-
-def claim_free_goals(
-    target_dist: np.ndarray,
-    active: np.ndarray,
-    free: np.ndarray,
-    threshold: float,
-    newly: np.ndarray,
-    held: np.ndarray,
-) -> None:
-    """``finish_on: any_free_goal``: active agents within ``threshold`` of a free target take
-    it, closest agent-target pairs first (ties by agent, then target), one agent per target.
-
-    ``target_dist`` (N, G); ``active``, ``free``: agent and target indices. Writes the
-    finishers into ``newly`` (N,) bool and their targets into ``held`` (N,).
-    """
-    if active.size == 0 or free.size == 0:
-        return
-    d = target_dist[np.ix_(active, free)]
-    cand_a, cand_g = np.nonzero(d < threshold)
-    order = np.lexsort((cand_g, cand_a, d[cand_a, cand_g]))
-    taken: set[int] = set()
-    for k in order:
-        i, j = active[cand_a[k]], free[cand_g[k]]
-        if newly[i] or j in taken:
-            continue
-        newly[i] = True
-        held[i] = j
-        taken.add(int(j))
 
 
 class FairNavEnv(ParallelEnv):
@@ -146,19 +105,18 @@ class FairNavEnv(ParallelEnv):
             )
         self.render_mode = render_mode
         sc = self.scenario
+        # The state and the step: a core of one world (the vector env's core has B of them).
+        self._core = core = Core(sc, 1)
         self.n_agents = sc.n_agents
         self.n_targets = sc.n_goals
-        self.is_formation = sc.formation is not None
+        self.is_formation = core.is_formation
         self.possible_agents = [f"agent_{i}" for i in range(self.n_agents)]
         self.agent_name_mapping = {a: i for i, a in enumerate(self.possible_agents)}
         self.agents: list[str] = []
-        n_goal_nodes = (
-            formation_mod.landmark_count(sc.formation) if self.is_formation else self.n_targets
-        )
-        self.sizes = GraphSizes(self.n_agents, n_goal_nodes, sc.n_obstacles, sc.n_walls)
-        self.world = World(sc)
+        self.sizes = core.sizes
+        self.world = core.worlds[0]
         self.continuous = sc.agents.action == "continuous"
-        self._force = sc.world.force * sc.agents.mass
+        self._force = core.force
         # Drawn from fresh entropy at the first unseeded reset, not here: copies of a new env
         # (SuperSuit's concat_vec_envs pickles one env N times) would otherwise share one stream.
         self._rng: np.random.Generator | None = None
@@ -172,24 +130,78 @@ class FairNavEnv(ParallelEnv):
         self._episode_rng: dict[str, Any] | None = None
         self._episode_forces: list[np.ndarray] = []
         self._copied_trail: deque[np.ndarray] | None = None
-        # Per-env constants of the step (the hot path avoids recomputing them).
-        self._force_table = _DIRECTIONS * self._force  # row a: the force of discrete action a
-        self._obs_builder = ObservationBuilder(
-            self.sizes, sc.observation.sensing_radius, sc.observation.ego_goals,
-            sc.observation.first_goal,
-        )
-        self._all_agents = np.arange(self.n_agents)
-        self._diag = (self._all_agents, self._all_agents)
-        self._all_targets = np.arange(self.n_targets)
-        r = sc.agents.radius
-        b = self._obs_builder
-        self._hit_threshold = np.full(b.w0, -np.inf)
-        self._hit_threshold[: b.g0] = sc.collision.agent_factor * 2 * r
-        # Each obstacle with its own radius (obstacle groups may differ).
-        self._hit_threshold[b.o0 : b.w0] = sc.collision.obstacle_factor * (
-            r + self.world.obstacle_radius
-        )
+        self._force_table = core.force_table  # row a: the force of discrete action a
+        self._obs_builder = core.builder
+        self._hit_threshold = core.hit_threshold
         self._live: set[str] = set()
+
+    # ------------------------------------------------------------------------------ state
+    # The episode's state lives in the core's arrays (row 0); these are views or values.
+    @property
+    def path_length(self) -> np.ndarray:
+        return self._core.path_length[0]
+
+    @property
+    def finished(self) -> np.ndarray:
+        return self._core.finished[0]
+
+    @property
+    def held(self) -> np.ndarray:
+        return self._core.held[0]
+
+    @property
+    def arrival_step(self) -> np.ndarray:
+        return self._core.arrival_step[0]
+
+    @property
+    def assigned(self) -> np.ndarray:
+        return self._core.assigned[0]
+
+    @property
+    def last_collisions(self) -> np.ndarray:
+        return self._core.last_collisions[0]
+
+    @property
+    def step_count(self) -> int:
+        return int(self._core.step_count[0])
+
+    @property
+    def collisions_total(self) -> int:
+        return int(self._core.collisions_total[0])
+
+    @property
+    def _n_finished(self) -> int:
+        return int(self._core.n_finished[0])
+
+    @property
+    def layout(self):
+        return self._core.layouts[0]
+
+    @property
+    def targets(self) -> np.ndarray:
+        return self._core.layouts[0].targets
+
+    @property
+    def landmarks(self) -> np.ndarray:
+        return self._core.layouts[0].landmarks
+
+    @property
+    def fixed_assignment(self) -> np.ndarray | None:
+        if self.scenario.reward.assignment != "random":
+            return None
+        return self._core.fixed_assignment[0]
+
+    @property
+    def shape_test(self):
+        return self._core.shape_tests[0]
+
+    @property
+    def shape_ok(self) -> np.ndarray:
+        return self._core.shape_ok[0]
+
+    @property
+    def shape_since(self) -> int:
+        return int(self._core.shape_since[0])
 
     # ------------------------------------------------------------------------------ spaces
     def _make_obs_space(self) -> gymnasium.Space:
@@ -242,54 +254,15 @@ class FairNavEnv(ParallelEnv):
             self._rng = np.random.default_rng(seed)
         elif self._rng is None:
             self._rng = np.random.default_rng()
-        sc = self.scenario
         rng = self._rng
         self._episode_rng = rng.bit_generator.state
         self._episode_forces = []
         self._copied_trail = None
-        self.layout = place(sc, rng)
-        self.world.build(self.layout, rng)
-        self.targets = self.layout.targets
-        self.landmarks = self.layout.landmarks
-        n = self.n_agents
-        self.step_count = 0
-        self.path_length = np.zeros(n)
-        self.finished = np.zeros(n, dtype=bool)
-        self._n_finished = 0  # number of finished agents (Python int, read every step)
-        self.held = np.full(n, -1, dtype=np.int64)
-        self.arrival_step = np.full(n, -1, dtype=np.int64)
-        self.collisions_total = 0
-        self.last_collisions = np.zeros(n, dtype=np.int64)
-        self.fixed_assignment = (
-            random_assignment(n, self.n_targets, rng) if sc.reward.assignment == "random" else None
-        )
-        w = self.world
-        if self.is_formation:
-            # The shape's success test for this episode (fixed landmarks and expected positions).
-            self.shape_test = formation_mod.shape_test(
-                sc.formation, self.landmarks, expected=self.targets, n_agents=n
-            )
-            self._finish_needs_shape = sc.formation.finish_requires_shape
-        self._scene = self._obs_builder.reset(
-            targets=self.targets,
-            goal_nodes=self.landmarks if self.is_formation else self.targets,
-            goal_nodes_are_targets=not self.is_formation,
-            obstacle_pos=w.obstacle_pos,
-            obstacle_vel=w.obstacle_vel,
-            wall_starts=w.wall_starts,
-            wall_ends=w.wall_ends,
-            static_obstacles=not w.moving_obstacles,
-        )
-        self._wall_half = w.wall_thickness[None, :] / 2.0
-        self._update_distances()
-        if self.is_formation:
-            self.shape_ok = self.shape_test.passes(w.agent_pos)
-            # First step of the current run of steps at which every agent passes (-1: none).
-            self.shape_since = 0 if self.shape_ok.all() else -1
-        self.assigned = self._assign()
+        self._core.reset_env(0, rng)
         self.agents = list(self.possible_agents)
         self._live = set(self.agents)
         self._ready = True
+        self._step_fairness: float | None = None
         self._observe()
         if self._renderer is not None:
             self._renderer.reset(self)
@@ -382,119 +355,6 @@ class FairNavEnv(ParallelEnv):
         return a
 
     # ------------------------------------------------------------------------------ step
-    def _free_targets(self) -> np.ndarray:
-        free = np.ones(self.n_targets, dtype=bool)
-        free[self.held[self.held >= 0]] = False
-        return free
-
-    def _update_distances(self) -> None:
-        """Agent-entity distances of the current state, computed once and shared by the
-        collisions, the assignment, finishing, rewards and observations of a step (positions
-        do not change between them; freezing only zeroes velocities)."""
-        w = self.world
-        if w.moving_obstacles and len(w.obstacle_pos):
-            self._scene.set_points(self._obs_builder.o0, w.obstacle_pos)
-        self._scene.update(w.agent_pos)
-        self._target_dist = self._scene.dist[:, self._obs_builder.target_cols]
-
-    def _update_shape(self) -> None:
-        """The shape test of the agents' current positions, and the all-pass run's start."""
-        self.shape_ok = ok = self.shape_test.passes(self.world.agent_pos)
-        if False in ok.tolist():
-            self.shape_since = -1
-        elif self.shape_since < 0:
-            self.shape_since = self.step_count
-
-    def _active_and_free(self) -> tuple[np.ndarray, np.ndarray | None]:
-        """Active agents and free targets; free is None when every target is free (no agent
-        has finished: a finished agent always holds a target)."""
-        if not self._n_finished:
-            return self._all_agents, None
-        return np.flatnonzero(~self.finished), np.flatnonzero(self._free_targets())
-
-    def _assign(self) -> np.ndarray:
-        """Target of every active agent under the scenario's assignment (-1 for finished ones)."""
-        out = self.held.copy()
-        active, free = self._active_and_free()
-        if active.size == 0:
-            return out
-        kind = self.scenario.reward.assignment
-        if kind == "random":
-            out[active] = self.fixed_assignment[active]
-            return out
-        # The same distances as pairwise_distances(agent_pos[active], targets[free]), bit for bit.
-        if free is None:
-            cost = self._target_dist.copy()  # a fresh array: the solver may keep or alter it
-        else:
-            cost = self._target_dist[np.ix_(active, free)]
-        if kind == "optimal":
-            goals = optimal_assignment(cost)
-        elif kind == "fair":
-            goals = fair_assignment(cost)
-        else:  # none: the nearest free target, no assignment
-            goals = cost.argmin(axis=1)
-        if free is None:  # every agent active, every target free: column j is target j
-            return np.array(goals, dtype=np.int64)
-        out[active] = free[goals]
-        return out
-
-    def _collisions(self) -> np.ndarray:
-        """Collisions of every agent at this step (count of agents, obstacles, walls touched)."""
-        sc = self.scenario
-        n = self.n_agents
-        b = self._obs_builder
-        dist = self._scene.dist
-        # Agents and obstacles in one comparison: a threshold per distance column (the
-        # goal-node columns in between get -inf, they never hit).
-        hits = dist[:, : b.w0] < self._hit_threshold
-        hits[self._diag] = False  # an agent does not hit itself
-        counts = _sum(hits, axis=1, dtype=np.int64)
-        # Agent pairs are counted twice (the distances are symmetric), other contacts once.
-        agent_total = int(_sum(hits[:, :n], axis=None, dtype=np.int64))
-        if b.n_walls:
-            gap = dist[:, b.w0 : b.w0 + b.n_walls] - self._wall_half - sc.agents.radius
-            counts += _sum(gap < sc.collision.wall_margin, axis=1, dtype=np.int64)
-        self.collisions_total += agent_total // 2 + sum(counts.tolist()) - agent_total
-        return counts
-
-    def _finish(self, assigned: np.ndarray, goal_dist: np.ndarray | None = None) -> np.ndarray:
-        """Agents that finish at this step (bool (N,)); they take their target.
-
-        ``goal_dist``: every agent's distance to its assigned target, when the caller has it.
-        """
-        sc = self.scenario
-        thr = sc.goals.threshold
-        newly = np.zeros(self.n_agents, dtype=bool)
-        active, _ = self._active_and_free()
-        if active.size == 0:
-            return newly
-        # formation.finish_requires_shape: only agents that pass the shape test may finish.
-        shape_ok = self.shape_ok if self.is_formation and self._finish_needs_shape else None
-        if sc.episode.finish_on == "assigned":
-            # = norm(pos[active] - targets[assigned[active]]), bit for bit.
-            if goal_dist is None:
-                d = self._target_dist[active, assigned[active]]
-            else:
-                d = goal_dist if active is self._all_agents else goal_dist[active]
-            close = d < thr
-            if shape_ok is not None:
-                close &= shape_ok[active]
-            if True not in close.tolist():  # the usual step: nobody arrives
-                return newly
-            hit = active[close]
-            newly[hit] = True
-            self.held[hit] = assigned[hit]
-            return newly
-        # any_free_goal: closest agent-target pairs first, one agent per target.
-        _, free = self._active_and_free()
-        free = self._all_targets if free is None else free
-        if free.size == 0:
-            return newly
-        if shape_ok is not None:
-            active = active[shape_ok[active]]
-        claim_free_goals(self._target_dist, active, free, thr, newly, self.held)
-        return newly
-
     def step(self, actions: Mapping[str, Any]):
         """Advance one step. Returns (observations, rewards, terminations, truncations, infos)."""
         if not self._ready or not self.agents:
@@ -511,72 +371,19 @@ class FairNavEnv(ParallelEnv):
     def _advance(self, forces: np.ndarray):
         """The step with validated ``forces`` (N, 2), without rendering; recorded for copies."""
         self._episode_forces.append(forces)
-        sc = self.scenario
-        rw = sc.reward
+        core = self._core
         acting = list(self.agents)
-        # Several masks below are all-true / all-false until an agent finishes; skipping
-        # np.where(mask, x, y) when it would return x unchanged saves calls, not bits.
-        any_finished = self._n_finished > 0
-        was_active = ~self.finished
-        travelled = self.world.step(forces)
-        if any_finished:
-            self.path_length += np.where(was_active, travelled, 0.0)
-        else:
-            self.path_length += travelled
-        self.step_count += 1
-        self._update_distances()
-        if self.is_formation:
-            self._update_shape()
-        collisions = self._collisions()
-        self.last_collisions = collisions
-        assigned = self._assign()
-        if sc.episode.finish_on == "assigned":
-            # Every agent's assigned target (a finished one's is the target it holds) is the
-            # goal of its distance term, and finishing tests the same distance.
-            goal_dist = self._target_dist[self._all_agents, assigned]
-            newly = self._finish(assigned, goal_dist)
-        else:
-            newly = self._finish(assigned)
-            goal_of = np.where(newly, self.held, assigned)
-            safe = np.where(goal_of >= 0, goal_of, 0)
-            goal_dist = self._target_dist[self._all_agents, safe]
-        newly_list = newly.tolist()
-        n_new = newly_list.count(True)
-
-        # Rewards of agents active at the start of the step (paper eq. 4). goal_dist is
-        # norm(pos - targets[goal], axis=1), bit for bit, from the shared distances.
-        dist_term = -rw.distance_scale * goal_dist
-        r_fair = 0.0
-        # F of this step's path lengths: computed once, reused by the infos' metrics.
-        self._step_fairness = fairness_index(self.path_length, rw.fairness_epsilon)
-        if rw.fairness_reward:
-            r_fair = fairness_reward(self._step_fairness, rw.fairness_lambda, rw.fairness_shift)
-        kappa = collisions if rw.collision_mode == "count" else (collisions > 0).astype(np.float64)
-        reward = dist_term + r_fair + newly * rw.goal_reward - kappa * rw.collision_penalty
-        if rw.clip is not None:
-            reward = np.clip(reward, rw.clip[0], rw.clip[1])
-        if any_finished:
-            reward = np.where(was_active, reward, 0.0)
-
-        if n_new:
-            for i in newly.nonzero()[0].tolist():
-                self.world.freeze(i)
-            self.finished |= newly
-            self.arrival_step[newly] = self.step_count
-            self._n_finished += n_new
-        if self._n_finished:
-            self.assigned = np.where(self.finished, self.held, assigned)
-        else:
-            self.assigned = assigned
-
-        all_done = self._n_finished == self.n_agents
-        time_up = self.step_count >= sc.episode.length
+        out = core.step(forces[None])
+        self._step_fairness = float(core.fairness[0])
+        newly_list = out.newly[0].tolist()
+        all_done = bool(out.all_done[0])
+        time_up = bool(out.time_up[0])
         self._observe()
         obs = self._obs_dict(acting)
         infos = self._info_dict(acting, fairness=self._step_fairness)
         mapping = self.agent_name_mapping
-        reward_list = reward.tolist()
-        remove = sc.episode.remove_finished
+        reward_list = out.reward[0].tolist()
+        remove = self.scenario.episode.remove_finished
         rewards = {}
         terminations = {}
         truncations = {}
@@ -593,12 +400,9 @@ class FairNavEnv(ParallelEnv):
 
     # ------------------------------------------------------------------------------ outputs
     def _observe(self) -> None:
-        """Observations of the current state (the distances must be up to date: they are
+        """Observations of the current state (the core's distances are up to date: they are
         refreshed after every physics step and at reset)."""
-        w = self.world
-        self.obs_batch: ObservationBatch = self._obs_builder.build(
-            self._scene, w.agent_pos, w.agent_vel, self.held, w.obstacle_pos, w.obstacle_vel
-        )
+        self.obs_batch: ObservationBatch = self._core.observe().row(0)
         self.action_masks = _MASKS[self.finished.view(np.uint8)]
 
     def _obs_dict(self, names: list[str]) -> dict[str, Any]:
@@ -648,35 +452,7 @@ class FairNavEnv(ParallelEnv):
     def _metrics(self, fairness: float | None = None) -> dict[str, float]:
         """:meth:`episode_metrics`; ``fairness``: F of the current path lengths when the
         caller has it already (the step computes it for the reward)."""
-        d = self.path_length
-        length = self.scenario.episode.length
-        n = self.n_agents
-        n_arrived = self._n_finished
-        t = 1.0 if n_arrived < n else float(self.arrival_step.max()) / length
-        if fairness is None:
-            fairness = fairness_index(d, self.scenario.reward.fairness_epsilon)
-        lengths = d.tolist()
-        metrics = {
-            "episode_step": float(self.step_count),
-            "fairness": fairness,
-            # count / n is exactly the float64 mean of the boolean flags.
-            "success_rate": n_arrived / n if n else 0.0,
-            "time_fraction": t,
-            "total_distance": float(_sum(d)),
-            "collisions_total": float(self.collisions_total),
-            "jain_index": jain_index(d),
-            "gini": gini(d),
-            "path_length_max": max(lengths) if lengths else 0.0,
-            "path_length_min": min(lengths) if lengths else 0.0,
-        }
-        if self.is_formation:
-            # By shape test: the fraction of agents whose current position passes the shape's
-            # success test, and the first step from which every agent passes at every step up
-            # to now, over the episode length (1 when some agent fails now).
-            metrics["shape_success"] = self.shape_ok.tolist().count(True) / n
-            since = self.shape_since
-            metrics["shape_time_fraction"] = 1.0 if since < 0 else since / length
-        return metrics
+        return self._core.metrics(0, fairness)
 
     def _info_dict(
         self, names: list[str], fairness: float | None = None

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .geometry import SceneDistances, pairwise_distances
+from .geometry import _segment_constants, pairwise_distances
 
 __all__ = [
     "EGO_FIELDS",
@@ -113,6 +113,14 @@ class ObservationBatch:
     goal_slots: np.ndarray
     eta: np.ndarray
 
+    def row(self, k: int) -> ObservationBatch:
+        """Env ``k`` of a batch with a leading env axis (views)."""
+        return ObservationBatch(
+            self.ego[k], self.nodes[k], self.node_mask[k], self.edge_index[k],
+            self.edge_attr[k], self.edge_mask[k], self.node_entity[k], self.goal_slots[k],
+            self.eta[k],
+        )
+
 
 def goal_occupancy(
     agent_pos: np.ndarray, targets: np.ndarray, held: np.ndarray
@@ -133,88 +141,47 @@ def goal_occupancy(
     return eta, dist
 
 
-def _goal_slots(
-    dist: np.ndarray,
-    occupied: np.ndarray,
-    held: np.ndarray,
-    sensing_radius: float,
-    k: int,
-    any_held: bool | None = None,
-    nearest_free: bool = False,
-) -> np.ndarray:
-    """Target index in each of the K ego goal slots of every agent, (N, K), -1 when missing.
-
-    Slots hold the nearest targets. When no unoccupied target is within the sensing radius, the
-    first slot holds the nearest unoccupied target anywhere (the paper's request); with
-    ``nearest_free`` it always does (the authors' code: a held nearest goal is skipped). A
-    finished agent's first slot is the target it holds. ``any_held`` (whether some agent holds
-    a target) lets the caller skip a reduction it already knows the answer to.
-    """
-    n, g = dist.shape
-    if g == 0 or n == 0:
-        return np.full((n, k), -1, dtype=np.int64)
-    if any_held is None:
-        any_held = bool((held >= 0).any())
-    # With nothing occupied every distance is finite and the sort key only changes for
-    # requests; the shortcuts below skip numpy calls that would not change the result.
-    free_dist = np.where(occupied[None, :], np.inf, dist) if any_held else dist
-    nearest_free_d = _min(free_dist, axis=1)
-    request = np.ones(n, dtype=bool) if nearest_free else nearest_free_d >= sensing_radius
-    if any_held:
-        request &= np.isfinite(nearest_free_d)
-    if any_held or True in request.tolist():
-        rows = request.nonzero()[0]
-        key = dist.copy()
-        key[rows, free_dist[rows].argmin(axis=1)] = -1.0  # the request goes first
-        if any_held:
-            done = (held >= 0).nonzero()[0]
-            key[done, held[done]] = -2.0  # ... unless the agent holds a target
-    else:
-        key = dist
-    order = key.argsort(axis=1, kind="stable")  # ties by target index
-    if k <= g:
-        return order[:, :k]
-    slots = np.full((n, k), -1, dtype=np.int64)
-    slots[:, :g] = order
-    return slots
-
-
-def _local_grids(n: int, mu: int) -> tuple[np.ndarray, np.ndarray]:
-    """Sender and receiver local node index of every (ego, a, b) pair, each (n, mu, mu)."""
-    local = np.arange(mu, dtype=np.int64)
-    shape = (n, mu, mu)
-    return (
-        np.broadcast_to(local[None, :, None], shape).copy(),
-        np.broadcast_to(local[None, None, :], shape).copy(),
-    )
-
-
 # ufunc reductions called directly: ndarray.min/sum/any are Python-level wrappers around
 # them (same result, more overhead), which matters at a few microseconds per step.
 _min = np.minimum.reduce
 _sum = np.add.reduce
 
+Rows = slice
+_ALL = slice(None)
+
 
 class ObservationBuilder:
-    """Builds every agent's observation at once; per-episode constants are set up at reset.
+    """Distances and observations of B envs of one scenario at once (leading env axis).
 
-    The env keeps one builder: :meth:`reset` (once per episode) lays out the entity table and
-    returns the :class:`~pymunk_fair.geometry.SceneDistances` whose distances the env also uses
-    for collisions, the assignment and rewards; :meth:`build` (once per step) turns those
-    distances into an :class:`ObservationBatch`. :func:`build_observations` runs the same two
-    calls, so the env and the standalone function cannot disagree.
+    The single place where the step's distances and observations are computed: the
+    PettingZoo env is B = 1, the batched vector env B > 1, and :func:`build_observations`
+    a one-shot B = 1. :meth:`reset_env` (once per episode of env k) lays out that env's
+    entity table and fixed distance points; :meth:`update` (once per step) computes every
+    agent's distance to every entity, which the step also uses for collisions, the
+    assignment, finishing and rewards; :meth:`build` turns them into an
+    :class:`ObservationBatch` whose arrays have a leading env axis.
+
+    Distance columns (:attr:`dist` (B, N, C)): agents (N) | goal nodes (G') | obstacles (O) |
+    walls (W, the distance to the closest point of each) [| targets of a formation (G)].
+    Every entry is the same float64 operations as :func:`~pymunk_fair.geometry.pairwise_distances`
+    and :func:`~pymunk_fair.geometry.closest_points_on_segments` for that pair.
 
     Entity table: one row of absolute node features per entity (position, velocity, goal,
     eta, one-hot type); a wall's position depends on the viewer, so each wall has one row per
     agent, after all other entities. A node is its entity's row minus the ego's
     (position, velocity, position, 0, ...) and nothing else, which is the documented layout.
     Every feature is the same float64 operation as the plain per-agent definition, rounded
-    once to float32, so the result does not depend on this layout.
+    once to float32, so the result does not depend on this layout (nor on B: every batched
+    operation is elementwise or per row).
+
+    Methods taking ``rows`` (a slice of env indices, default all) work on those envs only
+    (an auto-reset computes the new episode's first observation of one env).
     """
 
     def __init__(
         self, sizes: GraphSizes, sensing_radius: float, ego_goals: int,
-        first_goal: str = "nearest_free",
+        first_goal: str = "nearest_free", *, n_targets: int,
+        goal_nodes_are_targets: bool = True, num_envs: int = 1,
     ) -> None:
         if first_goal not in FIRST_GOAL_RULES:
             raise ValueError(f"first_goal {first_goal!r}: expected one of {FIRST_GOAL_RULES}")
@@ -222,6 +189,7 @@ class ObservationBuilder:
         self.radius = float(sensing_radius)
         self.nearest_free = first_goal == "nearest_free"
         self.k = int(ego_goals)
+        self.num_envs = b = int(num_envs)
         n, m, e = sizes.n_agents, sizes.max_nodes, sizes.n_entities
         # Plain attributes: GraphSizes' properties cost a Python call each time.
         self.n_agents, self.n_entities, self.max_nodes = n, e, m
@@ -230,218 +198,270 @@ class ObservationBuilder:
         self.g0 = n
         self.o0 = n + sizes.n_goal_nodes
         self.w0 = self.o0 + sizes.n_obstacles
-        self.n_walls = sizes.n_walls
+        self.n_walls = w = sizes.n_walls
+        self.n_targets = g = int(n_targets)
+        self.goal_nodes_are_targets = goal_nodes_are_targets
+        self.seg_begin, self.seg_end = self.w0, self.w0 + w
+        self.n_columns = self.seg_end + (0 if goal_nodes_are_targets else g)
+        # Where the agent-target block sits among the distance columns.
+        self.target_cols = (
+            slice(self.g0, self.o0) if goal_nodes_are_targets else slice(e, e + g)
+        )
         # Index helpers that depend on sizes only (built once, sliced every step).
-        self._diag = (np.arange(n), np.arange(n))
+        self._agent_index = np.arange(n)
         self._local = np.arange(m)
         self._edge_slots = np.arange(self.max_edges)
-        self._wall_offset = np.arange(n, dtype=np.int64)[:, None] * self.n_walls
-        # Ego row of every agent: (px, py, vx, vy, px, py, 0, 0, 0, 0, 0). A node is its
-        # entity's table row minus this; columns 4:7 minus a target's (x, y, eta) row give
-        # the ego's (relative goal, eta).
-        self._sub = np.zeros((n, NODE_DIM))
+        self._wall_offset = np.arange(n, dtype=np.int64)[:, None] * w
         # Agent-to-entity distances bordered by +inf: row n for receivers that are no agent,
         # column E for padding senders, and +inf on the diagonal (no edge from a node to
         # itself), so that one comparison with R selects the edges.
-        self._edge_dist = np.full((n + 1, e + 1), np.inf)
+        self._edge_dist = np.full((b, n + 1, e + 1), np.inf)
         self._off_diag = ~np.eye(n, e, dtype=bool)
         # Entity index -> its row in _edge_dist as a receiver: agents themselves, anything
         # else (and the padding index E) the +inf row n.
         self._receiver_row = np.full(e + 1, n, dtype=np.int64)
         self._receiver_row[:n] = np.arange(n)
-        self._local_grids: dict[int, tuple[np.ndarray, np.ndarray]] = {}
-        table = np.zeros((self.w0 + n * self.n_walls, NODE_DIM))
-        table[: self.g0, 7] = 1.0
-        table[self.g0 : self.o0, 8] = 1.0
-        table[self.o0 : self.w0, 9] = 1.0
-        table[self.w0 :, 10] = 1.0
+        self._grids: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}
+        table = np.zeros((b, self.w0 + n * w, NODE_DIM))
+        table[:, : self.g0, 7] = 1.0
+        table[:, self.g0 : self.o0, 8] = 1.0
+        table[:, self.o0 : self.w0, 9] = 1.0
+        table[:, self.w0 :, 10] = 1.0
         self._table = table
-        self._wall_rows = table[self.w0 :].reshape(n, self.n_walls, NODE_DIM)
+        # Per-env episode constants (written by reset_env).
+        self.points = np.zeros((b, self.n_columns, 2))
+        self.starts = np.zeros((b, w, 2))
+        self.seg = np.zeros((b, w, 2))
+        self.length_sq = np.ones((b, w))
+        self.targets = np.zeros((b, g, 2))
+        self._targets_eta = np.zeros((b, g, 3))  # (x, y, eta); eta refreshed every build
+        self.dist = np.zeros((b, n, self.n_columns))
+        self.segment_points = np.zeros((b, n, w, 2))
 
-    def reset(
+    def reset_env(
         self,
+        k: int,
         *,
         targets: np.ndarray,
         goal_nodes: np.ndarray,
-        goal_nodes_are_targets: bool,
         obstacle_pos: np.ndarray,
         obstacle_vel: np.ndarray,
         wall_starts: np.ndarray,
         wall_ends: np.ndarray,
-        static_obstacles: bool = False,
-    ) -> SceneDistances:
-        """Set this episode's fixed entities; returns the distance table to update per step.
-
-        ``static_obstacles``: obstacle positions and velocities never change this episode, so
-        their table rows are written here only.
-        """
-        self.targets = np.asarray(targets, dtype=np.float64).reshape(-1, 2)
+    ) -> None:
+        """Set env ``k``'s fixed entities for its new episode."""
+        targets = np.asarray(targets, dtype=np.float64).reshape(-1, 2)
         goal_nodes = np.asarray(goal_nodes, dtype=np.float64).reshape(-1, 2)
-        self.goal_nodes_are_targets = goal_nodes_are_targets
-        self.static_obstacles = static_obstacles
-        self.n_targets = len(self.targets)
-        # (x, y, eta) of every target; eta is refreshed every step.
-        self._targets_eta = np.zeros((self.n_targets, 3))
-        self._targets_eta[:, 0:2] = self.targets
-        t = self._table
+        self.targets[k] = targets
+        self._targets_eta[k, :, 0:2] = targets
+        t = self._table[k]
         t[self.g0 : self.o0, 0:2] = goal_nodes
         t[self.g0 : self.o0, 2:4] = 0.0
         t[self.g0 : self.o0, 4:6] = goal_nodes
         t[self.g0 : self.o0, 6] = 0.0  # landmarks: eta 0 (goals get theirs every step)
-        self._write_obstacles(obstacle_pos, obstacle_vel)
-        # Distance columns: agents | goal nodes | obstacles | walls [| targets of a formation].
-        scene = SceneDistances(
-            self.n_agents,
-            np.concatenate([goal_nodes, np.asarray(obstacle_pos, dtype=np.float64).reshape(-1, 2)]),
-            wall_starts,
-            wall_ends,
-            np.zeros((0, 2)) if goal_nodes_are_targets else self.targets,
-        )
-        # Where the agent-target block sits among the distance columns.
-        e = self.n_entities
-        self.target_cols = (
-            slice(self.g0, self.o0) if goal_nodes_are_targets else slice(e, e + self.n_targets)
-        )
-        return scene
+        pts = self.points[k]
+        pts[self.g0 : self.o0] = goal_nodes
+        if not self.goal_nodes_are_targets:
+            pts[self.seg_end :] = targets
+        self.set_obstacles(slice(k, k + 1), np.asarray(obstacle_pos, dtype=np.float64)[None],
+                           np.asarray(obstacle_vel, dtype=np.float64)[None])
+        if self.n_walls:
+            starts = np.asarray(wall_starts, dtype=np.float64).reshape(-1, 2)
+            seg, length_sq = _segment_constants(
+                starts, np.asarray(wall_ends, dtype=np.float64).reshape(-1, 2)
+            )
+            self.starts[k] = starts
+            self.seg[k] = seg
+            self.length_sq[k] = length_sq
 
-    def _write_obstacles(self, obstacle_pos: np.ndarray, obstacle_vel: np.ndarray) -> None:
+    def set_obstacles(self, rows: Rows, obstacle_pos: np.ndarray, obstacle_vel: np.ndarray) -> None:
+        """Obstacle positions and velocities (B', O, 2) of envs ``rows`` (moving obstacles)."""
         if self.w0 > self.o0:
-            t = self._table
-            t[self.o0 : self.w0, 0:2] = obstacle_pos
-            t[self.o0 : self.w0, 2:4] = obstacle_vel
-            t[self.o0 : self.w0, 4:6] = obstacle_pos
+            o0, w0 = self.o0, self.w0
+            self.points[rows, o0:w0] = obstacle_pos
+            t = self._table[rows]
+            t[:, o0:w0, 0:2] = obstacle_pos
+            t[:, o0:w0, 2:4] = obstacle_vel
+            t[:, o0:w0, 4:6] = obstacle_pos
+
+    def update(self, pos: np.ndarray, rows: Rows = _ALL) -> np.ndarray:
+        """Distances (B', N, C) of agents at ``pos`` (B', N, 2) in envs ``rows``; kept in
+        :attr:`dist` (and the walls' closest points in :attr:`segment_points`)."""
+        pts = self.points[rows]
+        pts[:, : self.n_agents] = pos
+        diff = pos[:, :, None, :] - pts[:, None, :, :]
+        diff *= diff
+        # (dx*dx) + (dy*dy), then sqrt: the same operations as pairwise_distances.
+        dist = np.sqrt(diff[..., 0] + diff[..., 1])
+        if self.n_walls:
+            starts = self.starts[rows][:, None]
+            seg = self.seg[rows][:, None]
+            rel = pos[:, :, None, :] - starts
+            prod = rel * seg
+            t = prod[..., 0] + prod[..., 1]
+            t /= self.length_sq[rows][:, None, :]
+            np.maximum(t, 0.0, out=t)
+            np.minimum(t, 1.0, out=t)
+            closest = t[..., None] * seg
+            closest += starts
+            gap = pos[:, :, None, :] - closest
+            gap *= gap
+            dist[:, :, self.seg_begin : self.seg_end] = np.sqrt(gap[..., 0] + gap[..., 1])
+            if rows == _ALL:
+                self.segment_points = closest
+            else:
+                self.segment_points[rows] = closest
+        if rows == _ALL:
+            self.dist = dist
+        else:
+            self.dist[rows] = dist
+        return dist
 
     def build(
-        self,
-        scene: SceneDistances,
-        agent_pos: np.ndarray,
-        agent_vel: np.ndarray,
-        held: np.ndarray,
-        obstacle_pos: np.ndarray,
-        obstacle_vel: np.ndarray,
+        self, pos: np.ndarray, vel: np.ndarray, held: np.ndarray, rows: Rows = _ALL
     ) -> ObservationBatch:
-        """All observations for the state whose distances ``scene`` holds (see the module doc)."""
+        """Observations of envs ``rows`` for agents at ``pos``/``vel`` (B', N, 2) holding
+        ``held`` (B', N) (-1: none), from the distances of the last :meth:`update`."""
         n, k, radius = self.n_agents, self.k, self.radius
         m, e, g = self.max_nodes, self.n_entities, self.n_targets
-        dist = scene.dist
-        dist_at = dist[:, self.target_cols]
+        dist = self.dist[rows]
+        b = dist.shape[0]
+        envs = np.arange(b)
+        dist_at = dist[:, :, self.target_cols]
+        holding = held >= 0
+        any_held = bool(holding.any())
 
         # Occupancy eta (as goal_occupancy): 1 - d_min can never exceed 1, so clipping it to
-        # [0, 1] is the maximum with 0.
-        any_held = max(held.tolist()) >= 0
+        # [0, 1] is the maximum with 0; a held target has eta 1.
+        eta = 1.0 - _min(dist_at, axis=1)  # (B, G)
+        np.maximum(eta, 0.0, out=eta)
+        occupied = np.zeros((b, g), dtype=bool)
+        if any_held:
+            hb, hi = np.nonzero(holding)
+            occupied[hb, held[hb, hi]] = True
+            eta[occupied] = 1.0
+        # Goal slots (_goal_slots over the batch): the nearest targets; when no unoccupied
+        # target is within the sensing radius (with nearest_free: always), the nearest
+        # unoccupied one goes first; a finished agent's first slot is the target it holds.
         if g:
-            eta = 1.0 - _min(dist_at, axis=0)
-            np.maximum(eta, 0.0, out=eta)
-        else:
-            eta = np.zeros(0)
-        if any_held or not g or k > g:
-            occupied = np.zeros(g, dtype=bool)
+            free_dist = np.where(occupied[:, None, :], np.inf, dist_at) if any_held else dist_at
+            nearest_free_d = _min(free_dist, axis=2)
+            request = np.isfinite(nearest_free_d)
+            if not self.nearest_free:
+                request &= nearest_free_d >= radius
+            key = dist_at.copy()
+            if request.any():
+                rb, ri = np.nonzero(request)
+                key[rb, ri, free_dist[rb, ri].argmin(axis=1)] = -1.0  # the request goes first
             if any_held:
-                holders = held[held >= 0]
-                eta[holders] = 1.0
-                occupied[holders] = True
-            slots = _goal_slots(dist_at, occupied, held, radius, k, any_held, self.nearest_free)
+                key[hb, hi, held[hb, hi]] = -2.0  # ... unless the agent holds a target
+            order_g = key.argsort(axis=2, kind="stable")  # ties by target index
         else:
-            # _goal_slots' common case inline (nothing occupied, every slot filled): the
-            # nearest targets, unless a request must come first.
-            request = _min(dist_at, axis=1) >= radius
-            if True in request.tolist():
-                slots = _goal_slots(dist_at, np.zeros(g, dtype=bool), held, radius, k, False)
-            else:
-                slots = dist_at.argsort(axis=1, kind="stable")[:, :k]
-        targets_eta = self._targets_eta
-        targets_eta[:, 2] = eta
+            order_g = np.zeros((b, n, 0), dtype=np.int64)
+        if k <= g:
+            slots = order_g[:, :, :k]
+        else:
+            slots = np.full((b, n, k), -1, dtype=np.int64)
+            slots[:, :, :g] = order_g
+        targets_eta = self._targets_eta[rows]
+        targets_eta[:, :, 2] = eta
 
-        sub = self._sub
-        sub[:, 0:2] = agent_pos
-        sub[:, 2:4] = agent_vel
-        sub[:, 4:6] = agent_pos
-        t = self._table
-        t[:n, 0:4] = sub[:, 0:4]
-
+        sub = np.zeros((b, n, NODE_DIM))
+        sub[..., 0:2] = pos
+        sub[..., 2:4] = vel
+        sub[..., 4:6] = pos
+        t = self._table[rows]
+        t[:, :n, 0:4] = sub[..., 0:4]
         # Ego vector: own position and velocity (global), then K x (relative goal, eta).
-        ego = np.empty((n, self.ego_width), dtype=np.float32)
-        ego[:, 0:4] = sub[:, 0:4]
-        ego_slots = ego[:, 4:].reshape(n, k, 3)  # a view: splits the contiguous last axis
+        ego = np.empty((b, n, self.ego_width), dtype=np.float32)
+        ego[..., 0:4] = sub[..., 0:4]
+        ego_slots = ego[..., 4:].reshape(b, n, k, 3)  # a view: splits the contiguous last axis
         if g >= k:  # every slot holds a target
-            slot_rows = targets_eta[slots]  # (N, K, 3): x, y, eta
-            np.subtract(slot_rows, sub[:, None, 4:7], out=ego_slots)
+            slot_rows = targets_eta[envs[:, None, None], slots]  # (B, N, K, 3): x, y, eta
+            np.subtract(slot_rows, sub[:, :, None, 4:7], out=ego_slots)
             # Each agent's goal as shown to others: its first slot.
-            t[:n, 4:7] = slot_rows[:, 0]
+            t[:, :n, 4:7] = slot_rows[:, :, 0]
         else:
             valid = slots >= 0
             safe = np.where(valid, slots, 0)
             if g:
-                rel = self.targets[safe] - agent_pos[:, None, :]
-                slot_eta = eta[safe]
+                rel = self.targets[rows][envs[:, None, None], safe] - pos[:, :, None, :]
+                slot_eta = eta[envs[:, None, None], safe]
+                first = np.where(valid[..., :1], self.targets[rows][envs[:, None], safe[..., 0]],
+                                 pos)
             else:
-                rel = np.zeros((n, k, 2))
-                slot_eta = np.zeros((n, k))
+                rel = np.zeros((b, n, k, 2))
+                slot_eta = np.zeros((b, n, k))
+                first = pos
             rel[~valid] = 0.0
             slot_eta = np.where(valid, slot_eta, 1.0)  # a missing slot looks occupied
-            ego_slots[:, :, 0:2] = rel
-            ego_slots[:, :, 2] = slot_eta
+            ego_slots[..., 0:2] = rel
+            ego_slots[..., 2] = slot_eta
             # Each agent's goal as shown to others: its first slot (itself when none).
-            t[:n, 4:6] = (
-                np.where(valid[:, :1], self.targets[safe[:, 0]], agent_pos) if g else agent_pos
-            )
-            t[:n, 6] = slot_eta[:, 0]
-
+            t[:, :n, 4:6] = first
+            t[:, :n, 6] = slot_eta[..., 0]
         # Entity table rows that change every step.
         if self.goal_nodes_are_targets and self.o0 > self.g0:
-            t[self.g0 : self.o0, 6] = eta
-        if not self.static_obstacles:
-            self._write_obstacles(obstacle_pos, obstacle_vel)
+            t[:, self.g0 : self.o0, 6] = eta
         if self.n_walls:
-            self._wall_rows[:, :, 0:2] = scene.segment_points
-            self._wall_rows[:, :, 4:6] = scene.segment_points
+            wall_rows = t[:, self.w0 :].reshape(b, n, self.n_walls, NODE_DIM)
+            segment_points = self.segment_points[rows]
+            wall_rows[..., 0:2] = segment_points
+            wall_rows[..., 4:6] = segment_points
 
         # Node lists: ego first, then entities within the sensing radius by distance (ties by
         # entity index: stable sort). d(i, i) = 0 < R, so the count includes the ego.
-        dist_e = dist[:, :e]
+        dist_e = dist[:, :, :e]
         in_range = dist_e < radius
         key = np.where(in_range, dist_e, np.inf)
-        key[self._diag] = -1.0
-        order = key.argsort(axis=1, kind="stable")  # (N, E); E == M
-        counts = _sum(in_range, axis=1, dtype=np.intp)
-        node_mask = self._local < counts[:, None]
+        key[:, self._agent_index, self._agent_index] = -1.0
+        order = key.argsort(axis=2, kind="stable")  # (B, N, E); E == M
+        counts = _sum(in_range, axis=2, dtype=np.intp)
+        node_mask = self._local < counts[..., None]
         node_entity = np.where(node_mask, order, -1)
-
         # Only the first mu = max(counts) nodes of any graph exist; the rest is padding.
-        mu = max(counts.tolist())
-        rows = order[:, :mu]
+        mu = int(counts.max())
+        sel = order[:, :, :mu]
         if self.n_walls:  # a wall's row depends on the viewer
-            rows = np.where(rows >= self.w0, rows + self._wall_offset, rows)
-        feats = t.take(rows, axis=0)
-        feats -= sub[:, None, :]
-        nodes = np.zeros((n, m, NODE_DIM), dtype=np.float32)
+            sel = np.where(sel >= self.w0, sel + self._wall_offset, sel)
+        feats = t[envs[:, None, None], sel]
+        feats -= sub[:, :, None, :]
+        nodes = np.zeros((b, n, m, NODE_DIM), dtype=np.float32)
         # float64 differences rounded once to float32 (as astype); padding stays 0.
-        np.copyto(nodes[:, :mu], feats, casting="same_kind", where=node_mask[:, :mu, None])
+        np.copyto(nodes[:, :, :mu], feats, casting="same_kind", where=node_mask[:, :, :mu, None])
 
         # Edges a -> b inside each ego graph: the receiver b is an agent; the sender a is any
         # node within the sensing radius of b.
-        edge_dist = self._edge_dist
-        np.copyto(edge_dist[:n, :e], dist_e, where=self._off_diag)  # the diagonal stays inf
-        sender = np.where(node_mask[:, :mu], order[:, :mu], e)  # padding -> the +inf column
+        edge_dist = self._edge_dist[rows]
+        np.copyto(edge_dist[:, :n, :e], dist_e, where=self._off_diag)  # the diagonal stays inf
+        sender = np.where(node_mask[:, :, :mu], order[:, :, :mu], e)  # padding -> +inf column
         receiver = self._receiver_row.take(sender)  # not an agent -> the +inf row
-        # d_ab[i, a, b] = distance from the agent at node b to the entity at node a (a flat
-        # take: cheaper than two-array fancy indexing, same elements).
-        d_ab = edge_dist.take(sender[:, :, None] + receiver[:, None, :] * (e + 1))
+        # d_ab[., i, a, b] = distance from the agent at node b to the entity at node a (a
+        # flat take: cheaper than fancy indexing with several arrays, same elements).
+        stride = (n + 1) * (e + 1)
+        flat = (envs * stride)[:, None, None, None] + sender[:, :, :, None] + receiver[
+            :, :, None, :
+        ] * (e + 1)
+        d_ab = edge_dist.take(flat)
         pair_ok = d_ab < radius
-        grids = self._local_grids.get(mu)
+        grids = self._grids.get((b, mu))
         if grids is None:
-            grids = self._local_grids[mu] = _local_grids(n, mu)
-        n_edges = _sum(pair_ok.reshape(n, mu * mu), axis=1, dtype=np.intp)
+            local = np.arange(mu, dtype=np.int64)
+            shape = (b, n, mu, mu)
+            grids = self._grids[(b, mu)] = (
+                np.broadcast_to(local[:, None], shape),
+                np.broadcast_to(local[None, :], shape),
+            )
+        n_edges = _sum(pair_ok.reshape(b, n, mu * mu), axis=2, dtype=np.intp)
         # Boolean indexing lists the edges ego by ego, each in row-major (a, b) order, and
         # boolean assignment fills the slots in that same order.
-        slot = self._edge_slots < n_edges[:, None]
+        slot = self._edge_slots < n_edges[..., None]
         emax = self.max_edges
-        edge_index = np.zeros((n, 2, emax), dtype=np.int64)
-        edge_attr = np.zeros((n, emax, 1), dtype=np.float32)
-        edge_index[:, 0][slot] = grids[0][pair_ok]
-        edge_index[:, 1][slot] = grids[1][pair_ok]
-        edge_attr.reshape(n, emax)[slot] = d_ab[pair_ok]
-
+        edge_index = np.zeros((b, n, 2, emax), dtype=np.int64)
+        edge_attr = np.zeros((b, n, emax, 1), dtype=np.float32)
+        edge_index[:, :, 0][slot] = grids[0][pair_ok]
+        edge_index[:, :, 1][slot] = grids[1][pair_ok]
+        edge_attr.reshape(b, n, emax)[slot] = d_ab[pair_ok]
         return ObservationBatch(
             ego=ego,
             nodes=nodes,
@@ -480,17 +500,20 @@ def build_observations(
 
     One-shot form of :class:`ObservationBuilder` (the env keeps a builder across steps).
     """
-    builder = ObservationBuilder(sizes, sensing_radius, ego_goals, first_goal)
-    scene = builder.reset(
+    targets = np.asarray(targets, dtype=np.float64).reshape(-1, 2)
+    builder = ObservationBuilder(sizes, sensing_radius, ego_goals, first_goal,
+                                 n_targets=len(targets),
+                                 goal_nodes_are_targets=goal_nodes_are_targets)
+    builder.reset_env(
+        0,
         targets=targets,
         goal_nodes=goal_nodes,
-        goal_nodes_are_targets=goal_nodes_are_targets,
-        obstacle_pos=obstacle_pos,
-        obstacle_vel=obstacle_vel,
+        obstacle_pos=np.asarray(obstacle_pos, dtype=np.float64).reshape(-1, 2),
+        obstacle_vel=np.asarray(obstacle_vel, dtype=np.float64).reshape(-1, 2),
         wall_starts=wall_starts,
         wall_ends=wall_ends,
-        static_obstacles=True,
     )
-    agent_pos = np.asarray(agent_pos, dtype=np.float64)
-    scene.update(agent_pos)
-    return builder.build(scene, agent_pos, agent_vel, np.asarray(held), obstacle_pos, obstacle_vel)
+    agent_pos = np.asarray(agent_pos, dtype=np.float64).reshape(1, -1, 2)
+    builder.update(agent_pos)
+    agent_vel = np.asarray(agent_vel, dtype=np.float64).reshape(1, -1, 2)
+    return builder.build(agent_pos, agent_vel, np.asarray(held).reshape(1, -1)).row(0)

@@ -12,19 +12,17 @@ reproducible from one seed.
 from __future__ import annotations
 
 import multiprocessing as mp
-from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
+from .batched import BatchedVectorEnv, batch_supported
+from .core import OBS_KEYS, VectorStep
+from .core import check_actions as _check_actions
 from .env import FairNavEnv
 from .scenario import Scenario, load_scenario
 
 __all__ = ["OBS_KEYS", "SubprocVectorEnv", "VectorEnv", "VectorStep", "make_vector_env"]
-
-#: Keys of the stacked observation (the PettingZoo Dict observation's keys).
-OBS_KEYS = ("ego", "nodes", "node_mask", "edge_index", "edge_attr", "edge_mask", "action_mask")
-
 
 def env_observation(env: FairNavEnv) -> dict[str, np.ndarray]:
     """One env's current observations of all N agents, keyed by :data:`OBS_KEYS`."""
@@ -39,36 +37,6 @@ def stack_observations(envs: list[FairNavEnv]) -> dict[str, np.ndarray]:
     """The envs' current observations stacked along a leading env axis, (B, N, ...) arrays."""
     parts = [env_observation(e) for e in envs]
     return {key: np.stack([p[key] for p in parts]) for key in OBS_KEYS}
-
-
-def _check_actions(actions: np.ndarray, num_envs: int, n_agents: int) -> np.ndarray:
-    actions = np.asarray(actions)
-    if actions.shape != (num_envs, n_agents):
-        raise ValueError(f"actions: shape {actions.shape}, expected ({num_envs}, {n_agents})")
-    return actions
-
-
-@dataclass
-class VectorStep:
-    """Result of :meth:`VectorEnv.step` (B envs, N agents).
-
-    obs: next observations (after auto-reset for ended envs); reward (B, N) float32;
-    active (B, N) bool: the agent had not finished before this step (it acted);
-    finished (B, N) bool: the agent finished at this step; ended (B,) bool: the episode ended
-    at this step (all finished or time limit); truncated (B,) bool: it ended by the time limit;
-    final_obs: observations of the ended envs' last state (for value bootstrapping), arrays
-    with leading dimension ``ended.sum()`` in env order; episode_metrics: one dict per ended
-    env (``FairNavEnv.episode_metrics``).
-    """
-
-    obs: dict[str, np.ndarray]
-    reward: np.ndarray
-    active: np.ndarray
-    finished: np.ndarray
-    ended: np.ndarray
-    truncated: np.ndarray
-    final_obs: dict[str, np.ndarray]
-    episode_metrics: list[dict[str, float]] = field(default_factory=list)
 
 
 class VectorEnv:
@@ -250,7 +218,7 @@ def make_vector_env(
     workers: int = 0,
     batched: bool | None = None,
     **overrides: Any,
-) -> VectorEnv | SubprocVectorEnv:
+) -> VectorEnv | BatchedVectorEnv | SubprocVectorEnv:
     """The fastest vector env for the job; every choice gives the same results, bit for bit.
 
     ``workers=0``: in-process, :class:`~pymunk_fair.batched.BatchedVectorEnv` (one batch of
@@ -260,8 +228,6 @@ def make_vector_env(
     """
     if workers:
         return SubprocVectorEnv(scenario, num_envs, seed=seed, workers=workers, **overrides)
-    from .batched import BatchedVectorEnv, batch_supported
-
     resolved = load_scenario(scenario, **overrides)
     reason = batch_supported(resolved)
     if batched is None:

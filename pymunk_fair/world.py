@@ -24,7 +24,7 @@ from .limits import force_gain
 from .placement import Layout
 from .scenario import Scenario
 
-__all__ = ["World"]
+__all__ = ["World", "step_worlds"]
 
 try:  # pymunk.batch's own cffi handles, to call its C iterators without per-call set-up
     from pymunk._chipmunk_cffi import ffi as _ffi
@@ -310,89 +310,37 @@ class World:
         """Advance one env step with per-agent ``forces`` (N, 2) (newtons, before the gain).
 
         Frozen agents ignore their force. Returns the path length each agent travelled during
-        the step (N,), integrated over substeps from actual displacements.
+        the step (N,), integrated over substeps from actual displacements. This is
+        :func:`step_worlds` of this world alone.
         """
-        n = self.n_agents
-        substeps = self.substeps
-        sel = self._agent_sel
+        forces = np.asarray(forces, dtype=np.float64)
+        pos, vel, travelled = step_worlds(
+            [self], forces[None], self.agent_pos[None], self.agent_vel[None], self.frozen[None]
+        )
+        self.agent_pos = pos[0]
+        self.agent_vel = vel[0]
+        return travelled[0]
+
+    def _push_obstacles(self) -> None:
+        """Kinematic velocities that land the moving obstacles exactly on their motion law at
+        the end of the next substep (0 for a static obstacle: its target is where it is)."""
+        target = self._motion_positions(self.time + self.h)
+        self.obstacle_vel = (target - self.obstacle_pos) / self.h
         rec = self._set_records
-        any_frozen = self._any_frozen
-        max_speed = self.max_speed
-        applied = forces * self.force_gain
-        if any_frozen:
-            applied[self.frozen] = 0.0
-        rec[sel, 2:4] = applied
-        self._force_records[sel] = applied
-        get_io, set_io, force_io = self._get_io, self._set_io, self._force_io
-        data = get_io.records
-        # hist[s]: (px, py, vx, vy) of every agent after substep s (hist[0]: before the step).
-        # Path lengths are computed from it once per step instead of once per substep.
-        hist = np.empty((substeps + 1, n, 4))
-        hist[0, :, 0:2] = self.agent_pos
-        vel = self.agent_vel
-        # The velocities pymunk holds equal ours except at the first substep (agent_vel is
-        # the truth between steps), after a clamp, with frozen agents or moving obstacles:
-        # only then do they need pushing; otherwise only the forces (which pymunk resets
-        # after every step) are set. Writing the same values again would change nothing.
-        push_velocity = True
-        for k in range(1, substeps + 1):
-            if self.moving_obstacles:
-                target = self._motion_positions(self.time + self.h)
-                # Kinematic velocity that lands exactly on the motion law at the substep's end
-                # (0 for a static obstacle: its target is where it is).
-                self.obstacle_vel = (target - self.obstacle_pos) / self.h
-                if self._all_moving:
-                    rec[self._obst_rec, 0:2] = self.obstacle_vel
-                else:
-                    rec[self._obst_rec, 0:2] = self.obstacle_vel[self._moving_index]
-                push_velocity = True
-            if push_velocity:
-                rec[sel, 0:2] = vel
-                set_io.set()
-            else:
-                force_io.set()
-            self.space.step(self.h)
-            self.time += self.h
-            get_io.get()
-            now = hist[k]
-            now[:] = data[sel]
-            vel = now[:, 2:4]
-            # Speed clamp. The test runs in Python floats: sqrt(vx*vx + vy*vy) is the same
-            # IEEE arithmetic as the numpy norm, so it decides exactly as the clamp below,
-            # and it is cheaper than numpy calls at a few agents.
-            push_velocity = False
-            values = now.ravel().tolist()  # px, py, vx, vy, px, py, ...
-            for j in range(2, 4 * n, 4):
-                vx = values[j]
-                vy = values[j + 1]
-                if math.sqrt(vx * vx + vy * vy) > max_speed:
-                    push_velocity = True
-                    break
-            if push_velocity:
-                speed = np.linalg.norm(vel, axis=1)
-                too_fast = speed > max_speed
-                vel[too_fast] *= (max_speed / speed[too_fast])[:, None]
-            if any_frozen:
-                vel[self.frozen] = 0.0
-                push_velocity = True
-            if self.moving_obstacles:
-                if self._all_moving:
-                    self.obstacle_pos = data[self._obst_rec, 0:2].copy()
-                else:
-                    pos = self.obstacle_pos.copy()
-                    pos[self._moving_index] = data[self._obst_rec, 0:2]
-                    self.obstacle_pos = pos
-        # Path length: |displacement| of every substep, summed in substep order (cumsum is a
-        # running sum: the same additions as accumulating substep by substep).
-        step = hist[1:, :, 0:2] - hist[:-1, :, 0:2]
-        step *= step
-        lengths = np.sqrt(step[:, :, 0] + step[:, :, 1])
-        travelled = lengths.cumsum(axis=0)[-1]
-        self.agent_pos = hist[-1, :, 0:2].copy()
-        self.agent_vel = hist[-1, :, 2:4].copy()
-        if any_frozen:
-            travelled[self.frozen] = 0.0
-        return travelled
+        if self._all_moving:
+            rec[self._obst_rec, 0:2] = self.obstacle_vel
+        else:
+            rec[self._obst_rec, 0:2] = self.obstacle_vel[self._moving_index]
+
+    def _read_obstacles(self) -> None:
+        """Moving obstacles' positions from the records just read."""
+        data = self._get_io.records
+        if self._all_moving:
+            self.obstacle_pos = data[self._obst_rec, 0:2].copy()
+        else:
+            pos = self.obstacle_pos.copy()
+            pos[self._moving_index] = data[self._obst_rec, 0:2]
+            self.obstacle_pos = pos
 
     def freeze(self, agent: int) -> None:
         """Death masking: stop ``agent`` where it is; others cannot push it but still hit it."""
@@ -403,3 +351,83 @@ class World:
         self.frozen[agent] = True
         self._any_frozen = True
         self._refresh_order()
+
+
+def step_worlds(
+    worlds: list[World],
+    forces: np.ndarray,
+    pos: np.ndarray,
+    vel: np.ndarray,
+    frozen: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """One env step of every world of a batch (one scenario): the only physics step.
+
+    ``forces`` (B, N, 2) newtons before the gain; ``pos``/``vel`` (B, N, 2): the agents' state
+    before the step (the truth between steps); ``frozen`` (B, N) bool: agents that ignore
+    their force and keep zero velocity. The pymunk calls stay one per world and substep
+    (``pymunk.batch`` records); the numpy work (speed clamp, path lengths) runs once for the
+    batch. Returns fresh ``pos``, ``vel`` (B, N, 2) and the path length each agent travelled
+    (B, N), integrated over substeps from actual displacements. Obstacles that move follow
+    their motion law substep by substep (each world's ``obstacle_pos``/``obstacle_vel``).
+    """
+    b, n = forces.shape[:2]
+    first = worlds[0]
+    substeps, h, max_speed = first.substeps, first.h, first.max_speed
+    moving = first.moving_obstacles
+    frozen_env = frozen.any(axis=1)
+    any_frozen = bool(frozen_env.any())
+    applied = forces * first.force_gain
+    if any_frozen:
+        applied[frozen] = 0.0
+    # hist[s]: (px, py, vx, vy) of every agent after substep s (hist[0]: before the step).
+    # Path lengths are computed from it once per step instead of once per substep.
+    hist = np.empty((substeps + 1, b, n, 4))
+    hist[0, :, :, 0:2] = pos
+    handles = []
+    for k, w in enumerate(worlds):
+        sel = w._agent_sel
+        w._set_records[sel, 2:4] = applied[k]
+        w._force_records[sel] = applied[k]
+        handles.append((w, sel, w._set_records, w._set_io.set, w._force_io.set,
+                        w.space.step, w._get_io.get, w._get_io.records))
+    # The velocities pymunk holds equal ours except at the first substep, after a clamp,
+    # with frozen agents or moving obstacles: only then do they need pushing; otherwise only
+    # the forces (which pymunk resets after every step) are set. Writing the same values
+    # again would change nothing.
+    push = [True] * b
+    for s in range(1, substeps + 1):
+        now = hist[s]
+        for k, (w, sel, rec, set_all, set_force, space_step, get, data) in enumerate(handles):
+            if moving:
+                w._push_obstacles()
+            if push[k] or moving:
+                rec[sel, 0:2] = vel[k]
+                set_all()
+            else:
+                set_force()
+            space_step(h)
+            w.time += h
+            get()
+            now[k] = data[sel]
+            if moving:
+                w._read_obstacles()
+        vel = now[..., 2:4]
+        # Speed clamp: sqrt(vx*vx + vy*vy) is the numpy norm of each velocity, bit for bit.
+        speed = np.sqrt(vel[..., 0] * vel[..., 0] + vel[..., 1] * vel[..., 1])
+        too_fast = speed > max_speed
+        clamped = too_fast.any(axis=1)
+        if clamped.any():
+            vel[too_fast] *= (max_speed / speed[too_fast])[:, None]
+        if any_frozen:
+            vel[frozen] = 0.0
+            clamped |= frozen_env
+        push = clamped.tolist()
+    # Path length: |displacement| of every substep, summed in substep order (cumsum is a
+    # running sum: the same additions as accumulating substep by substep).
+    step = hist[1:, :, :, 0:2] - hist[:-1, :, :, 0:2]
+    step *= step
+    lengths = np.sqrt(step[..., 0] + step[..., 1])
+    travelled = lengths.cumsum(axis=0)[-1]
+    if any_frozen:
+        travelled[frozen] = 0.0
+    return hist[-1, :, :, 0:2].copy(), hist[-1, :, :, 2:4].copy(), travelled

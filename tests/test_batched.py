@@ -141,8 +141,8 @@ def test_custom_formations_match_the_loop_bit_for_bit(block):
 
 def test_seven_agents_use_the_per_env_fair_solver_and_still_match():
     env = BatchedVectorEnv("nav7", 2)
-    assert not env._enumerate  # 7! maps x 7 is past the enumeration limit
-    assert BatchedVectorEnv("nav5", 2)._enumerate
+    assert not env.core._enumerate  # 7! maps x 7 is past the enumeration limit
+    assert BatchedVectorEnv("nav5", 2).core._enumerate
     _assert_same_run("nav7", steps=40, num_envs=2)
 
 

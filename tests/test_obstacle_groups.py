@@ -239,7 +239,7 @@ def test_observations_count_every_obstacle():
         obs, *_ = env.step(_noop(env))
     # Obstacle rows of the entity table: positions and velocities of every group.
     b = env._obs_builder
-    table = b._table[b.o0:b.w0]
+    table = b._table[0, b.o0:b.w0]  # env 0 of the core (B = 1)
     np.testing.assert_array_equal(table[:, 0:2], env.world.obstacle_pos)
     np.testing.assert_array_equal(table[:, 2:4], env.world.obstacle_vel)
     flat = FairNavEnv(sc, observation__mode="flat")

@@ -1,0 +1,522 @@
+"""The step, written once: the state of B >= 1 worlds of one scenario in arrays with a leading
+env axis, and each step's maths run once for all of them.
+
+:class:`Core` is the single implementation of a step: physics (:func:`~pymunk_fair.world.step_worlds`),
+distances, collisions, the goal assignment, finishing, rewards (paper eq. 4), occupancy and the
+per-agent graphs (:class:`~pymunk_fair.observation.ObservationBuilder`). The PettingZoo env
+(:class:`~pymunk_fair.env.FairNavEnv`) is a core with B = 1 plus the dict API; the batched vector
+env (:class:`~pymunk_fair.batched.BatchedVectorEnv`) is the same core with B > 1 and automatic
+resets. What cannot be batched stays a loop over envs: each env owns its own
+``pymunk.Space``; episode resets (placement and building the bodies); the fair assignment
+beyond a few agents (an exact combinatorial solver per env; up to 6 agents the batch
+enumerates the injective maps at once, see :func:`fair_assignment_batch`), the optimal
+assignment (scipy) and ``finish_on: any_free_goal``.
+
+Per step, for an agent i that had not finished before the step::
+
+    r_i = -scale * dist(i, assigned goal) + R_fair + rho_i * R_goal - kappa_i * C
+
+A finished agent is frozen where it finished, its only legal action is no-op and it earns 0.
+Every batched operation is elementwise or per row, so env k of a batch gives bit for bit what
+it gives alone (``tests/test_batched.py``).
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from dataclasses import dataclass, field
+from functools import lru_cache
+
+import numpy as np
+
+from . import formation as formation_mod
+from .assignment import fair_assignment, optimal_assignment, random_assignment
+from .fairness import fairness_indices, fairness_reward, gini, jain_index
+from .observation import GraphSizes, ObservationBatch, ObservationBuilder
+from .placement import Layout, place
+from .scenario import Scenario
+from .world import World, step_worlds
+
+__all__ = [
+    "N_ACTIONS",
+    "OBS_KEYS",
+    "Core",
+    "StepResult",
+    "VectorStep",
+    "claim_free_goals",
+    "fair_assignment_batch",
+]
+
+#: Discrete actions: 0 no-op, 1 +x, 2 -x, 3 +y, 4 -y.
+N_ACTIONS = 5
+DIRECTIONS = np.array([[0, 0], [1, 0], [-1, 0], [0, 1], [0, -1]], dtype=np.float64)
+#: Action masks by finished flag: a finished agent may only no-op.
+MASKS = np.array([[1, 1, 1, 1, 1], [1, 0, 0, 0, 0]], dtype=np.int8)
+#: Keys of the stacked observation (the PettingZoo Dict observation's keys).
+OBS_KEYS = ("ego", "nodes", "node_mask", "edge_index", "edge_attr", "edge_mask", "action_mask")
+
+# Largest (injective maps x agents) enumerated at once by fair_assignment_batch: 6 agents on
+# 6 goals is 720 maps x 6; beyond that the per-env exact solver is cheaper.
+MAX_ENUMERATION = 5000
+
+_sum = np.add.reduce
+_min = np.minimum.reduce
+
+
+@dataclass
+class VectorStep:
+    """Result of a vector env's ``step`` (B envs, N agents).
+
+    obs: next observations (after auto-reset for ended envs); reward (B, N) float32;
+    active (B, N) bool: the agent had not finished before this step (it acted);
+    finished (B, N) bool: the agent finished at this step; ended (B,) bool: the episode ended
+    at this step (all finished or time limit); truncated (B,) bool: it ended by the time limit;
+    final_obs: observations of the ended envs' last state (for value bootstrapping), arrays
+    with leading dimension ``ended.sum()`` in env order; episode_metrics: one dict per ended
+    env (``FairNavEnv.episode_metrics``).
+    """
+
+    obs: dict[str, np.ndarray]
+    reward: np.ndarray
+    active: np.ndarray
+    finished: np.ndarray
+    ended: np.ndarray
+    truncated: np.ndarray
+    final_obs: dict[str, np.ndarray]
+    episode_metrics: list[dict[str, float]] = field(default_factory=list)
+
+
+@dataclass
+class StepResult:
+    """What :meth:`Core.step` returns (B envs, N agents): reward (B, N) float64; active (B, N):
+    the agent had not finished before the step; newly (B, N): it finished at this step;
+    all_done (B,): every agent has finished; time_up (B,): the episode length is reached."""
+
+    reward: np.ndarray
+    active: np.ndarray
+    newly: np.ndarray
+    all_done: np.ndarray
+    time_up: np.ndarray
+
+
+def check_actions(actions: np.ndarray, num_envs: int, n_agents: int) -> np.ndarray:
+    """``actions`` as an array of shape (num_envs, n_agents), or ValueError."""
+    actions = np.asarray(actions)
+    if actions.shape != (num_envs, n_agents):
+        raise ValueError(f"actions: shape {actions.shape}, expected ({num_envs}, {n_agents})")
+    return actions
+
+
+def claim_free_goals(
+    target_dist: np.ndarray,
+    active: np.ndarray,
+    free: np.ndarray,
+    threshold: float,
+    newly: np.ndarray,
+    held: np.ndarray,
+) -> None:
+    """``finish_on: any_free_goal``: active agents within ``threshold`` of a free target take
+    it, closest agent-target pairs first (ties by agent, then target), one agent per target.
+
+    ``target_dist`` (N, G); ``active``, ``free``: agent and target indices. Writes the
+    finishers into ``newly`` (N,) bool and their targets into ``held`` (N,).
+    """
+    if active.size == 0 or free.size == 0:
+        return
+    d = target_dist[np.ix_(active, free)]
+    cand_a, cand_g = np.nonzero(d < threshold)
+    order = np.lexsort((cand_g, cand_a, d[cand_a, cand_g]))
+    taken: set[int] = set()
+    for k in order:
+        i, j = active[cand_a[k]], free[cand_g[k]]
+        if newly[i] or j in taken:
+            continue
+        newly[i] = True
+        held[i] = j
+        taken.add(int(j))
+
+
+@lru_cache(maxsize=32)
+def _injective_maps(n_agents: int, n_goals: int) -> np.ndarray:
+    """Every injective map agents -> goals, (P, N) int64, in lexicographic order."""
+    maps = list(itertools.permutations(range(n_goals), n_agents))
+    return np.asarray(maps, dtype=np.int64).reshape(len(maps), n_agents)
+
+
+def fair_assignment_batch(cost: np.ndarray, allowed: np.ndarray | None = None) -> np.ndarray:
+    """Lexicographic min-max fair assignment of a batch of problems, (B, N) goal indices.
+
+    ``cost`` (B, N, G) with G >= N; ``allowed`` (B, N, G) bool, or None (everything allowed):
+    a row with one allowed goal is pinned to it (a finished agent on the goal it holds) and
+    does not count in the comparison. Every problem must have an injective map inside the
+    allowed edges.
+
+    The answer is :func:`~pymunk_fair.assignment.fair_assignment` of each problem restricted
+    to the free rows and columns, whenever the allowed costs of that problem are pairwise
+    distinct (then the optimum is unique); problems with equal costs are solved one by one
+    with :func:`~pymunk_fair.assignment.fair_assignment` itself, so the result is always
+    exactly the same as the per-env solver's.
+    """
+    cost = np.asarray(cost, dtype=np.float64)
+    b, n, g = cost.shape
+    if allowed is None:
+        allowed = np.ones(cost.shape, dtype=bool)
+    maps = _injective_maps(n, g)  # (P, N)
+    pinned = _sum(allowed, axis=2) == 1  # rows whose goal is fixed
+    # Pinned rows get distinct negative costs below every real one: the same in every valid
+    # map, they sort to the end of the descending vector and never decide a comparison.
+    masked = np.where(allowed, cost, np.inf)
+    masked = np.where(pinned[:, :, None] & allowed, -1.0 - np.arange(n)[None, :, None], masked)
+    per_map = masked[:, np.arange(n)[None, :], maps]  # (B, P, N)
+    desc = np.sort(per_map, axis=2)[:, :, ::-1]
+    candidate = np.ones(desc.shape[:2], dtype=bool)
+    for c in range(n):
+        column = desc[:, :, c]
+        best = _min(np.where(candidate, column, np.inf), axis=1)
+        candidate &= column == best[:, None]
+    goals = maps[candidate.argmax(axis=1)]
+    # Equal allowed costs (free rows only): the optimum may not be unique; solve exactly.
+    free_cost = np.where(allowed & ~pinned[:, :, None], cost, np.nan).reshape(b, n * g)
+    ordered = np.sort(free_cost, axis=1)  # NaN last
+    ties = (ordered[:, 1:] == ordered[:, :-1]).any(axis=1)
+    for k in np.flatnonzero(ties).tolist():
+        rows = np.flatnonzero(~pinned[k])
+        cols = np.flatnonzero(allowed[k, rows].any(axis=0)) if rows.size else rows
+        if rows.size:
+            goals[k, rows] = cols[fair_assignment(cost[k][np.ix_(rows, cols)])]
+        for i in np.flatnonzero(pinned[k]).tolist():
+            goals[k, i] = int(np.flatnonzero(allowed[k, i])[0])
+    return goals
+
+
+class Core:
+    """B worlds of one scenario: state arrays with a leading env axis and the step.
+
+    Env k is reset with :meth:`reset_env` (its own random generator: placement, obstacle
+    phases and a random assignment are drawn from it); :meth:`step` advances every env with
+    forces (B, N, 2); :meth:`observe` gives the observations of the current state.
+
+    State (rows are envs): ``pos``/``vel`` (B, N, 2), ``path_length`` (B, N), ``finished``,
+    ``held`` (target index or -1), ``arrival_step`` (-1: not arrived), ``assigned`` (every
+    agent's target: the held one once finished), ``last_collisions`` (B, N); ``step_count``,
+    ``collisions_total``, ``n_finished`` (B,); formations: ``shape_ok`` (B, N) and
+    ``shape_since`` (B,) (first step of the current all-pass run, -1: none).
+    """
+
+    def __init__(self, scenario: Scenario, num_envs: int = 1) -> None:
+        if num_envs < 1:
+            raise ValueError(f"num_envs: expected at least 1, got {num_envs}")
+        self.scenario = sc = scenario
+        self.num_envs = b = num_envs
+        self.n_agents = n = sc.n_agents
+        self.n_targets = g = sc.n_goals
+        self.is_formation = sc.formation is not None
+        n_goal_nodes = formation_mod.landmark_count(sc.formation) if self.is_formation else g
+        self.sizes = GraphSizes(n, n_goal_nodes, sc.n_obstacles, sc.n_walls)
+        self.worlds = [World(sc) for _ in range(b)]
+        first = self.worlds[0]
+        self.moving_obstacles = first.moving_obstacles and sc.n_obstacles > 0
+        self.force = sc.world.force * sc.agents.mass
+        self.force_table = DIRECTIONS * self.force  # row a: the force of discrete action a
+        self.builder = bd = ObservationBuilder(
+            self.sizes, sc.observation.sensing_radius, sc.observation.ego_goals,
+            sc.observation.first_goal, n_targets=g,
+            goal_nodes_are_targets=not self.is_formation, num_envs=b,
+        )
+        r = sc.agents.radius
+        # One collision threshold per distance column up to the walls (goal nodes: -inf).
+        self.hit_threshold = np.full(bd.w0, -np.inf)
+        self.hit_threshold[: bd.g0] = sc.collision.agent_factor * 2 * r
+        # Each obstacle with its own radius (obstacle groups may differ).
+        self.hit_threshold[bd.o0 : bd.w0] = sc.collision.obstacle_factor * (
+            r + first.obstacle_radius
+        )
+        rw = sc.reward
+        self._enumerate = rw.assignment == "fair" and math.perm(g, n) * n <= MAX_ENUMERATION
+        self._finish_needs_shape = self.is_formation and sc.formation.finish_requires_shape
+        self.pos = np.zeros((b, n, 2))
+        self.vel = np.zeros((b, n, 2))
+        self.path_length = np.zeros((b, n))
+        self.finished = np.zeros((b, n), dtype=bool)
+        self.n_finished = np.zeros(b, dtype=np.int64)
+        self.held = np.full((b, n), -1, dtype=np.int64)
+        self.arrival_step = np.full((b, n), -1, dtype=np.int64)
+        self.assigned = np.full((b, n), -1, dtype=np.int64)
+        self.fixed_assignment = np.zeros((b, n), dtype=np.int64)
+        self.last_collisions = np.zeros((b, n), dtype=np.int64)
+        self.step_count = np.zeros(b, dtype=np.int64)
+        self.collisions_total = np.zeros(b, dtype=np.int64)
+        self.wall_half = np.zeros((b, sc.n_walls))
+        self.shape_ok = np.ones((b, n), dtype=bool)
+        self.shape_since = np.full(b, -1, dtype=np.int64)
+        self.fairness: np.ndarray | None = None  # F of the last step's path lengths (B,)
+        self.layouts: list[Layout | None] = [None] * b
+        self.shape_tests: list[formation_mod.ShapeTest | None] = [None] * b
+        self._shape_starts: np.ndarray | None = None
+        self._shape_ends: np.ndarray | None = None
+        self._env_index = np.arange(b)
+        self._agent_index = np.arange(n)
+        self._all_targets = np.arange(g)
+
+    # ------------------------------------------------------------------------------ reset
+    def reset_env(self, k: int, rng: np.random.Generator) -> None:
+        """A new episode for env ``k``, drawn from ``rng`` (placement, the world's random
+        obstacle phases, then a random assignment)."""
+        sc = self.scenario
+        n = self.n_agents
+        layout = place(sc, rng)
+        world = self.worlds[k]
+        world.build(layout, rng)
+        self.layouts[k] = layout
+        if sc.reward.assignment == "random":
+            self.fixed_assignment[k] = random_assignment(n, self.n_targets, rng)
+        self.path_length[k] = 0.0
+        self.finished[k] = False
+        self.n_finished[k] = 0
+        self.held[k] = -1
+        self.arrival_step[k] = -1
+        self.last_collisions[k] = 0
+        self.step_count[k] = 0
+        self.collisions_total[k] = 0
+        # The world's agent arrays are rows of the batch's from now on.
+        self.pos[k] = world.agent_pos
+        self.vel[k] = world.agent_vel
+        world.agent_pos = self.pos[k]
+        world.agent_vel = self.vel[k]
+        self.wall_half[k] = world.wall_thickness / 2.0
+        self.builder.reset_env(
+            k,
+            targets=layout.targets,
+            goal_nodes=layout.landmarks if self.is_formation else layout.targets,
+            obstacle_pos=world.obstacle_pos,
+            obstacle_vel=world.obstacle_vel,
+            wall_starts=world.wall_starts,
+            wall_ends=world.wall_ends,
+        )
+        rows = slice(k, k + 1)
+        dist = self.builder.update(self.pos[rows], rows)
+        if self.is_formation:
+            # The shape's success test for this episode (fixed landmarks, expected positions).
+            test = formation_mod.shape_test(
+                sc.formation, layout.landmarks, expected=layout.targets, n_agents=n
+            )
+            self.shape_tests[k] = test
+            if self._shape_starts is None:  # every episode has the same number of segments
+                self._shape_starts = np.zeros((self.num_envs, *test.starts.shape))
+                self._shape_ends = np.zeros((self.num_envs, *test.ends.shape))
+                self._shape_rule = (test.band, test.low, test.high)
+            self._shape_starts[k] = test.starts
+            self._shape_ends[k] = test.ends
+            ok = test.passes(world.agent_pos)
+            self.shape_ok[k] = ok
+            self.shape_since[k] = 0 if ok.all() else -1
+        target_dist = dist[:, :, self.builder.target_cols]
+        self.assigned[k] = self._assign(target_dist, ~self.finished[rows], rows)[0]
+
+    # ------------------------------------------------------------------------------ step
+    def step(self, forces: np.ndarray) -> StepResult:
+        """Advance every env one step with ``forces`` (B, N, 2) (finished agents' are
+        ignored). Updates the state; call :meth:`observe` for the observations."""
+        sc = self.scenario
+        rw = sc.reward
+        active = ~self.finished
+        self.pos, self.vel, travelled = step_worlds(
+            self.worlds, forces, self.pos, self.vel, self.finished
+        )
+        for k, world in enumerate(self.worlds):
+            # Rows of the batch's fresh arrays (freezing an agent zeroes its world's velocity
+            # row, which is the batch's row too).
+            world.agent_pos = self.pos[k]
+            world.agent_vel = self.vel[k]
+        self.path_length += travelled
+        self.step_count += 1
+        if self.moving_obstacles:
+            self.builder.set_obstacles(
+                slice(None),
+                np.stack([w.obstacle_pos for w in self.worlds]),
+                np.stack([w.obstacle_vel for w in self.worlds]),
+            )
+        dist = self.builder.update(self.pos)
+        if self.is_formation:
+            band, low, high = self._shape_rule
+            self.shape_ok = ok = formation_mod.shape_test_passes(
+                self._shape_starts, self._shape_ends, self.pos, band, low, high
+            )
+            self.shape_since = np.where(
+                ok.all(axis=1),
+                np.where(self.shape_since < 0, self.step_count, self.shape_since),
+                -1,
+            )
+        collisions = self._collisions(dist)
+        target_dist = dist[:, :, self.builder.target_cols]
+        assigned = self._assign(target_dist, active)
+        rows = self._env_index[:, None]
+        # formation.finish_requires_shape: only agents that pass the shape test may finish.
+        may_finish = active & self.shape_ok if self._finish_needs_shape else active
+        if sc.episode.finish_on == "assigned":
+            # Every agent's assigned target (a finished one's is the target it holds) is the
+            # goal of its distance term, and finishing tests the same distance.
+            goal_dist = target_dist[rows, self._agent_index[None, :], assigned]
+            newly = (goal_dist < sc.goals.threshold) & may_finish
+            self.held = np.where(newly, assigned, self.held)
+        else:
+            newly = self._finish_any_free(target_dist, may_finish)
+            goal_of = np.where(newly, self.held, assigned)
+            safe = np.where(goal_of >= 0, goal_of, 0)
+            goal_dist = target_dist[rows, self._agent_index[None, :], safe]
+
+        # Rewards of agents active at the start of the step (paper eq. 4).
+        dist_term = -rw.distance_scale * goal_dist
+        # F of this step's path lengths (the infos' metrics reuse it).
+        self.fairness = fairness = fairness_indices(self.path_length, rw.fairness_epsilon)
+        r_fair = 0.0
+        if rw.fairness_reward:
+            r_fair = np.array([
+                fairness_reward(f, rw.fairness_lambda, rw.fairness_shift)
+                for f in fairness.tolist()
+            ])[:, None]
+        kappa = collisions
+        if rw.collision_mode != "count":
+            kappa = (kappa > 0).astype(np.float64)
+        reward = dist_term + r_fair + newly * rw.goal_reward - kappa * rw.collision_penalty
+        if rw.clip is not None:
+            reward = np.clip(reward, rw.clip[0], rw.clip[1])
+        reward = np.where(active, reward, 0.0)
+
+        if newly.any():
+            for k, i in zip(*np.nonzero(newly), strict=True):
+                self.worlds[k].freeze(int(i))  # zeroes the velocity row the observation shows
+            self.finished |= newly
+            self.arrival_step = np.where(newly, self.step_count[:, None], self.arrival_step)
+            self.n_finished = _sum(self.finished, axis=1, dtype=np.int64)
+        self.assigned = np.where(self.finished, self.held, assigned)
+        return StepResult(
+            reward=reward,
+            active=active,
+            newly=newly,
+            all_done=self.n_finished == self.n_agents,
+            time_up=self.step_count >= sc.episode.length,
+        )
+
+    def _collisions(self, dist: np.ndarray) -> np.ndarray:
+        """Collisions of every agent at this step (B, N): agents, obstacles and walls touched;
+        adds each env's contacts to ``collisions_total``."""
+        n, w0 = self.n_agents, self.builder.w0
+        # Agents and obstacles in one comparison: a threshold per distance column (the
+        # goal-node columns in between get -inf, they never hit).
+        hits = dist[:, :, :w0] < self.hit_threshold
+        hits[:, self._agent_index, self._agent_index] = False  # an agent does not hit itself
+        counts = _sum(hits, axis=2, dtype=np.int64)
+        # Agent pairs are counted twice (the distances are symmetric), other contacts once.
+        agent_total = _sum(hits[:, :, :n].reshape(self.num_envs, -1), axis=1, dtype=np.int64)
+        n_walls = self.sizes.n_walls
+        if n_walls:
+            sc = self.scenario
+            gap = dist[:, :, w0 : w0 + n_walls] - self.wall_half[:, None, :] - sc.agents.radius
+            counts += _sum(gap < sc.collision.wall_margin, axis=2, dtype=np.int64)
+        self.last_collisions = counts
+        self.collisions_total += agent_total // 2 + _sum(counts, axis=1) - agent_total
+        return counts
+
+    def _assign(
+        self, target_dist: np.ndarray, active: np.ndarray, rows: slice = slice(None)
+    ) -> np.ndarray:
+        """Every agent's target under the scenario's assignment (the held one if finished),
+        for envs ``rows``; ``target_dist`` (B', N, G), ``active`` (B', N)."""
+        kind = self.scenario.reward.assignment
+        held = self.held[rows]
+        if kind == "random":
+            return np.where(active, self.fixed_assignment[rows], held)
+        b = held.shape[0]
+        occupied = np.zeros((b, self.n_targets), dtype=bool)
+        any_done = ~active.all(axis=1)
+        if any_done.any():
+            hb, hi = np.nonzero(held >= 0)
+            occupied[hb, held[hb, hi]] = True
+        if kind == "none":  # nearest free target
+            masked = np.where(occupied[:, None, :], np.inf, target_dist)
+            return np.where(active, masked.argmin(axis=2), held)
+        if kind == "fair" and self._enumerate:
+            allowed = active[:, :, None] & ~occupied[:, None, :]
+            pinned = held >= 0
+            if pinned.any():
+                allowed |= pinned[:, :, None] & (
+                    self._all_targets[None, None, :] == held[:, :, None]
+                )
+            return fair_assignment_batch(target_dist, allowed)
+        solve = fair_assignment if kind == "fair" else optimal_assignment
+        out = held.copy()
+        for k in range(b):
+            if not any_done[k]:
+                out[k] = solve(target_dist[k].copy())
+                continue
+            act = np.flatnonzero(active[k])
+            free = np.flatnonzero(~occupied[k])
+            if act.size:
+                out[k, act] = free[solve(target_dist[k][np.ix_(act, free)])]
+        return out
+
+    def _finish_any_free(self, target_dist: np.ndarray, active: np.ndarray) -> np.ndarray:
+        """``finish_on: any_free_goal``, per env (:func:`claim_free_goals`); ``active``
+        (B, N): the agents that may finish."""
+        thr = self.scenario.goals.threshold
+        newly = np.zeros_like(active)
+        for k in range(self.num_envs):
+            held = self.held[k]
+            free_mask = np.ones(self.n_targets, dtype=bool)
+            free_mask[held[held >= 0]] = False
+            claim_free_goals(target_dist[k], np.flatnonzero(active[k]), np.flatnonzero(free_mask),
+                             thr, newly[k], held)
+        return newly
+
+    # ------------------------------------------------------------------------------ outputs
+    def observe(self, rows: slice = slice(None)) -> ObservationBatch:
+        """Observations of envs ``rows`` in their current state (leading env axis)."""
+        return self.builder.build(self.pos[rows], self.vel[rows], self.held[rows], rows)
+
+    def action_masks(self, rows: slice = slice(None)) -> np.ndarray:
+        """Legal discrete actions (B', N, 5) int8: a finished agent may only no-op."""
+        return MASKS[self.finished[rows].view(np.uint8)]
+
+    def obs_dict(self, batch: ObservationBatch, rows: slice = slice(None)) -> dict[str, np.ndarray]:
+        """The stacked observation keyed by :data:`OBS_KEYS` (B', N, ...)."""
+        return {
+            "ego": batch.ego, "nodes": batch.nodes, "node_mask": batch.node_mask,
+            "edge_index": batch.edge_index, "edge_attr": batch.edge_attr,
+            "edge_mask": batch.edge_mask, "action_mask": self.action_masks(rows),
+        }
+
+    def metrics(self, k: int, fairness: float | None = None) -> dict[str, float]:
+        """The paper's metrics (§4.2) of env ``k``'s episode so far (see
+        :meth:`~pymunk_fair.env.FairNavEnv.episode_metrics`); ``fairness``: F of the current
+        path lengths when the caller has it already."""
+        d = self.path_length[k]
+        length = self.scenario.episode.length
+        n = self.n_agents
+        n_arrived = int(self.n_finished[k])
+        t = 1.0 if n_arrived < n else float(self.arrival_step[k].max()) / length
+        if fairness is None:
+            fairness = float(fairness_indices(d[None], self.scenario.reward.fairness_epsilon)[0])
+        lengths = d.tolist()
+        metrics = {
+            "episode_step": float(self.step_count[k]),
+            "fairness": fairness,
+            # count / n is exactly the float64 mean of the boolean flags.
+            "success_rate": n_arrived / n if n else 0.0,
+            "time_fraction": t,
+            "total_distance": float(_sum(d)),
+            "collisions_total": float(self.collisions_total[k]),
+            "jain_index": jain_index(d),
+            "gini": gini(d),
+            "path_length_max": max(lengths) if lengths else 0.0,
+            "path_length_min": min(lengths) if lengths else 0.0,
+        }
+        if self.is_formation:
+            # By shape test: the fraction of agents whose current position passes the shape's
+            # success test, and the first step from which every agent passes at every step up
+            # to now, over the episode length (1 when some agent fails now).
+            metrics["shape_success"] = self.shape_ok[k].tolist().count(True) / n
+            since = int(self.shape_since[k])
+            metrics["shape_time_fraction"] = 1.0 if since < 0 else since / length
+        return metrics
