@@ -14,8 +14,8 @@ import torch
 from pymunk_fair.scenario import Scenario
 from pymunk_fair.vector import make_vector_env
 
+from .modeling import flat_agents_to_torch
 from .networks import ActorCritic
-from .policy import flat_agents_to_torch
 
 __all__ = ["eval_scenario", "evaluate_policy", "summarise"]
 

@@ -45,8 +45,8 @@ from pymunk_fair.vector import OBS_KEYS, make_vector_env
 from .checkpoint import CheckpointError, load_checkpoint, restoring, save_checkpoint
 from .config import NetworkFields, RunFields
 from .evaluate import evaluate_policy
+from .modeling import flat_agents_to_torch, obs_to_torch
 from .networks import ActorCritic, NetworkConfig
-from .policy import flat_agents_to_torch, obs_to_torch
 from .rollout import RolloutBuffer
 from .train import (
     RunningMeanStd,

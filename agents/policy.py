@@ -12,35 +12,11 @@ from pymunk_fair.observation import NODE_DIM, ego_size
 from pymunk_fair.scenario import Scenario
 
 from .checkpoint import CheckpointError, load_checkpoint
-from .config import TrainConfig
+from .modeling import build_model, flat_agents_to_torch, obs_to_torch
 from .networks import ActorCritic, NetworkConfig
 
 __all__ = ["TrainedPolicy", "build_model", "check_policy_fits", "flat_agents_to_torch",
            "load_policy", "obs_to_torch"]
-
-
-def build_model(scenario: Scenario, cfg: TrainConfig) -> ActorCritic:
-    """An ActorCritic sized for ``scenario``'s observations (independent of the agent count)."""
-    net = cfg.network.to_network_config(
-        node_dim=NODE_DIM, ego_dim=ego_size(scenario.observation.ego_goals), n_actions=5
-    )
-    return ActorCritic(net)
-
-
-def obs_to_torch(obs: dict[str, Any], device: torch.device | str = "cpu") -> dict[str, torch.Tensor]:
-    """Padded observation arrays (leading batch dim) as tensors; copies only across devices."""
-    out = {}
-    for key, value in obs.items():
-        tensor = value if isinstance(value, torch.Tensor) else torch.from_numpy(np.asarray(value))
-        out[key] = tensor.to(device)
-    return out
-
-
-def flat_agents_to_torch(
-    obs: dict[str, np.ndarray], device: torch.device | str = "cpu"
-) -> dict[str, torch.Tensor]:
-    """Stacked vector-env observations ``(B, N, ...)`` as one batch ``(B*N, ...)`` of tensors."""
-    return obs_to_torch({k: v.reshape(-1, *v.shape[2:]) for k, v in obs.items()}, device)
 
 
 class TrainedPolicy:

@@ -27,9 +27,9 @@ from pymunk_fair.scenario import Scenario
 from pymunk_fair.vector import make_vector_env
 
 from .config import TrainConfig
-from .policy import build_model
+from .modeling import build_model
 from .rollout import RolloutBuffer, collect_rollout, concat_buffers
-from .train import RunningMeanStd
+from .running_stats import RunningMeanStd
 
 try:
     import ray

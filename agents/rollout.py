@@ -15,7 +15,7 @@ import torch
 
 from pymunk_fair.vector import OBS_KEYS
 
-from .policy import flat_agents_to_torch
+from .modeling import flat_agents_to_torch
 
 __all__ = ["RolloutBuffer", "collect_rollout", "concat_buffers"]
 

@@ -29,44 +29,15 @@ from pymunk_fair.vector import make_vector_env
 from .checkpoint import load_checkpoint, restoring, save_checkpoint, write_json
 from .config import TrainConfig, config_conflict
 from .evaluate import evaluate_policy
-from .policy import build_model, obs_to_torch
+from .modeling import build_model, obs_to_torch
 from .rollout import collect_rollout
+from .running_stats import RunningMeanStd
 
 __all__ = ["RunningMeanStd", "TrainResult", "TrainingError", "compute_gae", "finish_run", "train"]
 
 
 class TrainingError(RuntimeError):
     """Training cannot go on (non-finite loss, incompatible resume); one-line message."""
-
-
-class RunningMeanStd:
-    """Running mean and variance of value targets (Chan et al. parallel update)."""
-
-    def __init__(self) -> None:
-        self.mean, self.var, self.count = 0.0, 1.0, 1e-4
-
-    def update(self, x: np.ndarray) -> None:
-        if x.size == 0:
-            return
-        b_mean, b_var, b_count = float(x.mean()), float(x.var()), x.size
-        delta = b_mean - self.mean
-        total = self.count + b_count
-        self.mean += delta * b_count / total
-        m2 = self.var * self.count + b_var * b_count + delta**2 * self.count * b_count / total
-        self.var, self.count = m2 / total, total
-
-    @property
-    def std(self) -> float:
-        return math.sqrt(max(self.var, 1e-8))
-
-    def state_dict(self) -> dict[str, float]:
-        return {"mean": self.mean, "var": self.var, "count": self.count}
-
-    def load_state_dict(self, state: dict[str, float]) -> None:
-        values = [float(state[k]) for k in ("mean", "var", "count")]
-        if not all(math.isfinite(v) for v in values) or values[1] < 0 or values[2] < 0:
-            raise ValueError(f"mean, var and count must be finite, var and count >= 0: {values}")
-        self.mean, self.var, self.count = values
 
 
 def resume_checkpoint(out_dir: Path, scenario: Scenario, cfg: TrainConfig) -> dict[str, Any]:

@@ -30,9 +30,12 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-if TYPE_CHECKING:  # imported for annotations only; the env module is not needed at run time
-    from .env import FairNavEnv
+if TYPE_CHECKING:  # imported for annotations only
     from .scenario import RenderConfig
+
+#: What is drawn: a :class:`~pymunk_fair.env.FairNavEnv` (its world, observations, targets,
+#: landmarks and metrics). Not imported: the env imports this module when it renders.
+FairNavEnv = Any
 
 __all__ = ["AGENT_COLORS", "Camera", "Renderer", "agent_color"]
 
