@@ -138,10 +138,17 @@ def claim_free_goals(
 
 
 @lru_cache(maxsize=32)
-def _injective_maps(n_agents: int, n_goals: int) -> np.ndarray:
-    """Every injective map agents -> goals, (P, N) int64, in lexicographic order."""
+def _injective_maps(n_agents: int, n_goals: int) -> tuple[np.ndarray, np.ndarray]:
+    """Every injective map agents -> goals, (P, N) int64, in lexicographic order, and the same
+    maps as flat indices into a row-major (N, G) cost matrix."""
     maps = list(itertools.permutations(range(n_goals), n_agents))
-    return np.asarray(maps, dtype=np.int64).reshape(len(maps), n_agents)
+    maps = np.asarray(maps, dtype=np.int64).reshape(len(maps), n_agents)
+    return maps, np.arange(n_agents, dtype=np.int64)[None, :] * n_goals + maps
+
+
+# Largest (problems x maps) whose lexicographic minimum is found with one np.lexsort; above
+# it the column-by-column elimination is cheaper (both give the first minimal map).
+MAX_LEXSORT = 1024
 
 
 def fair_assignment_batch(cost: np.ndarray, allowed: np.ndarray | None = None) -> np.ndarray:
@@ -160,27 +167,40 @@ def fair_assignment_batch(cost: np.ndarray, allowed: np.ndarray | None = None) -
     """
     cost = np.asarray(cost, dtype=np.float64)
     b, n, g = cost.shape
-    if allowed is None:
-        allowed = np.ones(cost.shape, dtype=bool)
-    maps = _injective_maps(n, g)  # (P, N)
-    pinned = _sum(allowed, axis=2) == 1  # rows whose goal is fixed
-    # Pinned rows get distinct negative costs below every real one: the same in every valid
-    # map, they sort to the end of the descending vector and never decide a comparison.
-    masked = np.where(allowed, cost, np.inf)
-    masked = np.where(pinned[:, :, None] & allowed, -1.0 - np.arange(n)[None, :, None], masked)
-    per_map = masked[:, np.arange(n)[None, :], maps]  # (B, P, N)
+    maps, flat_maps = _injective_maps(n, g)  # (P, N)
+    flat_cost = cost.reshape(b, n * g)
+    if allowed is None:  # nothing pinned, nothing forbidden: the costs themselves
+        per_map = flat_cost[:, flat_maps]  # (B, P, N)
+        free_cost = flat_cost
+    else:
+        pinned = _sum(allowed, axis=2) == 1  # rows whose goal is fixed
+        # Pinned rows get distinct negative costs below every real one: the same in every
+        # valid map, they sort to the end of the descending vector and never decide a
+        # comparison.
+        masked = np.where(allowed, cost, np.inf)
+        masked = np.where(pinned[:, :, None] & allowed, -1.0 - np.arange(n)[None, :, None], masked)
+        per_map = masked.reshape(b, n * g)[:, flat_maps]
+        free_cost = np.where(allowed & ~pinned[:, :, None], cost, np.nan).reshape(b, n * g)
     desc = np.sort(per_map, axis=2)[:, :, ::-1]
-    candidate = np.ones(desc.shape[:2], dtype=bool)
-    for c in range(n):
-        column = desc[:, :, c]
-        best = _min(np.where(candidate, column, np.inf), axis=1)
-        candidate &= column == best[:, None]
-    goals = maps[candidate.argmax(axis=1)]
+    # The lexicographically smallest descending vector, the first such map on ties.
+    if b * len(maps) <= MAX_LEXSORT:
+        # Stable: equal vectors keep map order, so the first row is the first minimal map.
+        best_map = np.lexsort(desc.transpose(2, 0, 1)[::-1], axis=-1)[:, 0]
+    else:
+        candidate = np.ones(desc.shape[:2], dtype=bool)
+        for c in range(n):
+            column = desc[:, :, c]
+            best = _min(np.where(candidate, column, np.inf), axis=1)
+            candidate &= column == best[:, None]
+        best_map = candidate.argmax(axis=1)
+    goals = maps[best_map]
     # Equal allowed costs (free rows only): the optimum may not be unique; solve exactly.
-    free_cost = np.where(allowed & ~pinned[:, :, None], cost, np.nan).reshape(b, n * g)
     ordered = np.sort(free_cost, axis=1)  # NaN last
     ties = (ordered[:, 1:] == ordered[:, :-1]).any(axis=1)
     for k in np.flatnonzero(ties).tolist():
+        if allowed is None:
+            goals[k] = fair_assignment(cost[k].copy())
+            continue
         rows = np.flatnonzero(~pinned[k])
         cols = np.flatnonzero(allowed[k, rows].any(axis=0)) if rows.size else rows
         if rows.size:
@@ -232,6 +252,13 @@ class Core:
         self.hit_threshold[bd.o0 : bd.w0] = sc.collision.obstacle_factor * (
             r + first.obstacle_radius
         )
+        # An agent does not hit itself: False on the diagonal of the agent block.
+        self._not_self = ~np.eye(n, bd.w0, dtype=bool)
+        # Flat index of (env, agent, first target column) in the distances (B, N, C): a
+        # target's distance is one take (the same elements as fancy indexing).
+        self._target_base = (
+            np.arange(b * n, dtype=np.int64).reshape(b, n) * bd.n_columns + bd.target_cols.start
+        )
         rw = sc.reward
         self._enumerate = rw.assignment == "fair" and math.perm(g, n) * n <= MAX_ENUMERATION
         self._finish_needs_shape = self.is_formation and sc.formation.finish_requires_shape
@@ -251,6 +278,9 @@ class Core:
         self.shape_ok = np.ones((b, n), dtype=bool)
         self.shape_since = np.full(b, -1, dtype=np.int64)
         self.fairness: np.ndarray | None = None  # F of the last step's path lengths (B,)
+        # Whether any agent of any env has finished: until then (most steps of most episodes)
+        # every mask below is all-true or all-false, and the step skips the work they select.
+        self.any_finished = False
         self.layouts: list[Layout | None] = [None] * b
         self.shape_tests: list[formation_mod.ShapeTest | None] = [None] * b
         self._shape_starts: np.ndarray | None = None
@@ -312,7 +342,8 @@ class Core:
             self.shape_ok[k] = ok
             self.shape_since[k] = 0 if ok.all() else -1
         target_dist = dist[:, :, self.builder.target_cols]
-        self.assigned[k] = self._assign(target_dist, ~self.finished[rows], rows)[0]
+        self.any_finished = bool(self.n_finished.any())
+        self.assigned[k] = self._assign(target_dist, ~self.finished[rows], rows, False)[0]
 
     # ------------------------------------------------------------------------------ step
     def step(self, forces: np.ndarray) -> StepResult:
@@ -320,9 +351,10 @@ class Core:
         ignored). Updates the state; call :meth:`observe` for the observations."""
         sc = self.scenario
         rw = sc.reward
+        any_finished = self.any_finished  # before this step
         active = ~self.finished
         self.pos, self.vel, travelled = step_worlds(
-            self.worlds, forces, self.pos, self.vel, self.finished
+            self.worlds, forces, self.pos, self.vel, self.finished, any_finished
         )
         for k, world in enumerate(self.worlds):
             # Rows of the batch's fresh arrays (freezing an agent zeroes its world's velocity
@@ -350,21 +382,23 @@ class Core:
             )
         collisions = self._collisions(dist)
         target_dist = dist[:, :, self.builder.target_cols]
-        assigned = self._assign(target_dist, active)
-        rows = self._env_index[:, None]
+        assigned = self._assign(target_dist, active, slice(None), any_finished)
         # formation.finish_requires_shape: only agents that pass the shape test may finish.
         may_finish = active & self.shape_ok if self._finish_needs_shape else active
         if sc.episode.finish_on == "assigned":
             # Every agent's assigned target (a finished one's is the target it holds) is the
             # goal of its distance term, and finishing tests the same distance.
-            goal_dist = target_dist[rows, self._agent_index[None, :], assigned]
+            goal_dist = dist.take(self._target_base + assigned)
             newly = (goal_dist < sc.goals.threshold) & may_finish
-            self.held = np.where(newly, assigned, self.held)
+            any_new = bool(newly.any())
+            if any_new:
+                self.held = np.where(newly, assigned, self.held)
         else:
             newly = self._finish_any_free(target_dist, may_finish)
+            any_new = bool(newly.any())
             goal_of = np.where(newly, self.held, assigned)
             safe = np.where(goal_of >= 0, goal_of, 0)
-            goal_dist = target_dist[rows, self._agent_index[None, :], safe]
+            goal_dist = dist.take(self._target_base + safe)
 
         # Rewards of agents active at the start of the step (paper eq. 4).
         dist_term = -rw.distance_scale * goal_dist
@@ -382,15 +416,18 @@ class Core:
         reward = dist_term + r_fair + newly * rw.goal_reward - kappa * rw.collision_penalty
         if rw.clip is not None:
             reward = np.clip(reward, rw.clip[0], rw.clip[1])
-        reward = np.where(active, reward, 0.0)
+        if any_finished:
+            reward = np.where(active, reward, 0.0)
 
-        if newly.any():
+        if any_new:
             for k, i in zip(*np.nonzero(newly), strict=True):
                 self.worlds[k].freeze(int(i))  # zeroes the velocity row the observation shows
             self.finished |= newly
             self.arrival_step = np.where(newly, self.step_count[:, None], self.arrival_step)
             self.n_finished = _sum(self.finished, axis=1, dtype=np.int64)
-        self.assigned = np.where(self.finished, self.held, assigned)
+            self.any_finished = True
+        # (assigned is a fresh array: a finished agent's entry is the target it holds.)
+        self.assigned = np.where(self.finished, self.held, assigned) if self.any_finished else assigned
         return StepResult(
             reward=reward,
             active=active,
@@ -406,34 +443,52 @@ class Core:
         # Agents and obstacles in one comparison: a threshold per distance column (the
         # goal-node columns in between get -inf, they never hit).
         hits = dist[:, :, :w0] < self.hit_threshold
-        hits[:, self._agent_index, self._agent_index] = False  # an agent does not hit itself
+        hits &= self._not_self  # an agent does not hit itself
+        touching = bool(hits.any())
         counts = _sum(hits, axis=2, dtype=np.int64)
-        # Agent pairs are counted twice (the distances are symmetric), other contacts once.
-        agent_total = _sum(hits[:, :, :n].reshape(self.num_envs, -1), axis=1, dtype=np.int64)
         n_walls = self.sizes.n_walls
         if n_walls:
             sc = self.scenario
             gap = dist[:, :, w0 : w0 + n_walls] - self.wall_half[:, None, :] - sc.agents.radius
-            counts += _sum(gap < sc.collision.wall_margin, axis=2, dtype=np.int64)
+            near = gap < sc.collision.wall_margin
+            if near.any():
+                counts += _sum(near, axis=2, dtype=np.int64)
+                touching = True
         self.last_collisions = counts
-        self.collisions_total += agent_total // 2 + _sum(counts, axis=1) - agent_total
+        if touching:  # (no contact anywhere: every count is 0, the totals stay)
+            # Agent pairs are counted twice (the distances are symmetric), other contacts once.
+            agent_total = _sum(hits[:, :, :n].reshape(self.num_envs, -1), axis=1, dtype=np.int64)
+            self.collisions_total += agent_total // 2 + _sum(counts, axis=1) - agent_total
         return counts
 
     def _assign(
-        self, target_dist: np.ndarray, active: np.ndarray, rows: slice = slice(None)
+        self, target_dist: np.ndarray, active: np.ndarray, rows: slice, any_finished: bool
     ) -> np.ndarray:
         """Every agent's target under the scenario's assignment (the held one if finished),
-        for envs ``rows``; ``target_dist`` (B', N, G), ``active`` (B', N)."""
+        for envs ``rows``; ``target_dist`` (B', N, G), ``active`` (B', N); ``any_finished``:
+        some agent of these envs has finished (otherwise every agent is active and every
+        target free, and the masks are skipped). Returns a fresh array."""
         kind = self.scenario.reward.assignment
+        if not any_finished:
+            if kind == "random":
+                return self.fixed_assignment[rows].copy()
+            if kind == "none":
+                return target_dist.argmin(axis=2)
+            if self._enumerate:
+                return fair_assignment_batch(target_dist)
+            solve = fair_assignment if kind == "fair" else optimal_assignment
+            out = np.empty(target_dist.shape[:2], dtype=np.int64)
+            for k in range(out.shape[0]):
+                out[k] = solve(target_dist[k].copy())
+            return out
         held = self.held[rows]
         if kind == "random":
             return np.where(active, self.fixed_assignment[rows], held)
         b = held.shape[0]
         occupied = np.zeros((b, self.n_targets), dtype=bool)
         any_done = ~active.all(axis=1)
-        if any_done.any():
-            hb, hi = np.nonzero(held >= 0)
-            occupied[hb, held[hb, hi]] = True
+        hb, hi = np.nonzero(held >= 0)
+        occupied[hb, held[hb, hi]] = True
         if kind == "none":  # nearest free target
             masked = np.where(occupied[:, None, :], np.inf, target_dist)
             return np.where(active, masked.argmin(axis=2), held)

@@ -221,7 +221,6 @@ class ObservationBuilder:
         # else (and the padding index E) the +inf row n.
         self._receiver_row = np.full(e + 1, n, dtype=np.int64)
         self._receiver_row[:n] = np.arange(n)
-        self._grids: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}
         table = np.zeros((b, self.w0 + n * w, NODE_DIM))
         table[:, : self.g0, 7] = 1.0
         table[:, self.g0 : self.o0, 8] = 1.0
@@ -335,16 +334,21 @@ class ObservationBuilder:
         # [0, 1] is the maximum with 0; a held target has eta 1.
         eta = 1.0 - _min(dist_at, axis=1)  # (B, G)
         np.maximum(eta, 0.0, out=eta)
-        occupied = np.zeros((b, g), dtype=bool)
         if any_held:
+            occupied = np.zeros((b, g), dtype=bool)
             hb, hi = np.nonzero(holding)
             occupied[hb, held[hb, hi]] = True
             eta[occupied] = 1.0
         # Goal slots (_goal_slots over the batch): the nearest targets; when no unoccupied
         # target is within the sensing radius (with nearest_free: always), the nearest
         # unoccupied one goes first; a finished agent's first slot is the target it holds.
-        if g:
-            free_dist = np.where(occupied[:, None, :], np.inf, dist_at) if any_held else dist_at
+        if g and not any_held:
+            # Nothing occupied: the nearest target is the nearest unoccupied one, already
+            # first in the stable order (argmin and a stable sort agree on ties), so a
+            # request would not move it.
+            order_g = dist_at.argsort(axis=2, kind="stable")
+        elif g:
+            free_dist = np.where(occupied[:, None, :], np.inf, dist_at)
             nearest_free_d = _min(free_dist, axis=2)
             request = np.isfinite(nearest_free_d)
             if not self.nearest_free:
@@ -377,7 +381,10 @@ class ObservationBuilder:
         ego[..., 0:4] = sub[..., 0:4]
         ego_slots = ego[..., 4:].reshape(b, n, k, 3)  # a view: splits the contiguous last axis
         if g >= k:  # every slot holds a target
-            slot_rows = targets_eta[envs[:, None, None], slots]  # (B, N, K, 3): x, y, eta
+            # (B, N, K, 3): x, y, eta (a flat take: cheaper than fancy indexing with several
+            # arrays, same elements).
+            index = slots + (envs * g)[:, None, None] if b > 1 else slots
+            slot_rows = targets_eta.reshape(b * g, 3).take(index, axis=0)
             np.subtract(slot_rows, sub[:, :, None, 4:7], out=ego_slots)
             # Each agent's goal as shown to others: its first slot.
             t[:, :n, 4:7] = slot_rows[:, :, 0]
@@ -424,7 +431,10 @@ class ObservationBuilder:
         sel = order[:, :, :mu]
         if self.n_walls:  # a wall's row depends on the viewer
             sel = np.where(sel >= self.w0, sel + self._wall_offset, sel)
-        feats = t[envs[:, None, None], sel]
+        n_rows = t.shape[1]
+        if b > 1:
+            sel = sel + (envs * n_rows)[:, None, None]
+        feats = t.reshape(b * n_rows, NODE_DIM).take(sel, axis=0)
         feats -= sub[:, :, None, :]
         nodes = np.zeros((b, n, m, NODE_DIM), dtype=np.float32)
         # float64 differences rounded once to float32 (as astype); padding stays 0.
@@ -439,29 +449,23 @@ class ObservationBuilder:
         # d_ab[., i, a, b] = distance from the agent at node b to the entity at node a (a
         # flat take: cheaper than fancy indexing with several arrays, same elements).
         stride = (n + 1) * (e + 1)
-        flat = (envs * stride)[:, None, None, None] + sender[:, :, :, None] + receiver[
-            :, :, None, :
-        ] * (e + 1)
-        d_ab = edge_dist.take(flat)
+        offset = receiver * (e + 1)
+        if b > 1:
+            offset += (envs * stride)[:, None, None]
+        d_ab = edge_dist.take(sender[:, :, :, None] + offset[:, :, None, :])
         pair_ok = d_ab < radius
-        grids = self._grids.get((b, mu))
-        if grids is None:
-            local = np.arange(mu, dtype=np.int64)
-            shape = (b, n, mu, mu)
-            grids = self._grids[(b, mu)] = (
-                np.broadcast_to(local[:, None], shape),
-                np.broadcast_to(local[None, :], shape),
-            )
         n_edges = _sum(pair_ok.reshape(b, n, mu * mu), axis=2, dtype=np.intp)
-        # Boolean indexing lists the edges ego by ego, each in row-major (a, b) order, and
-        # boolean assignment fills the slots in that same order.
+        # The edges ego by ego, each in row-major (a, b) order (flat positions in the
+        # (B, N, mu, mu) pair grid), and boolean assignment fills the slots in that order.
+        hit = np.flatnonzero(pair_ok)
+        pair, receiver_local = np.divmod(hit, mu)
         slot = self._edge_slots < n_edges[..., None]
         emax = self.max_edges
         edge_index = np.zeros((b, n, 2, emax), dtype=np.int64)
         edge_attr = np.zeros((b, n, emax, 1), dtype=np.float32)
-        edge_index[:, :, 0][slot] = grids[0][pair_ok]
-        edge_index[:, :, 1][slot] = grids[1][pair_ok]
-        edge_attr.reshape(b, n, emax)[slot] = d_ab[pair_ok]
+        edge_index[:, :, 0][slot] = pair % mu  # the sender's local index a
+        edge_index[:, :, 1][slot] = receiver_local
+        edge_attr.reshape(b, n, emax)[slot] = d_ab.take(hit)
         return ObservationBatch(
             ego=ego,
             nodes=nodes,

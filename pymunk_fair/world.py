@@ -41,6 +41,8 @@ except (ImportError, AttributeError):  # pragma: no cover - other pymunk builds
 _GET = pb.BodyFields.POSITION | pb.BodyFields.VELOCITY
 _SET = pb.BodyFields.VELOCITY | pb.BodyFields.FORCE
 _SET_FORCE = pb.BodyFields.FORCE
+# Largest number of agents (all envs together) whose speed test runs in Python floats.
+_PYTHON_SPEED_TEST = 24
 _AGENT_CATEGORY = 0b01
 _OBSTACLE_CATEGORY = 0b10
 # ShapeFilter is an immutable named tuple: one instance serves every shape.
@@ -359,12 +361,14 @@ def step_worlds(
     pos: np.ndarray,
     vel: np.ndarray,
     frozen: np.ndarray,
+    any_frozen: bool | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """One env step of every world of a batch (one scenario): the only physics step.
 
     ``forces`` (B, N, 2) newtons before the gain; ``pos``/``vel`` (B, N, 2): the agents' state
     before the step (the truth between steps); ``frozen`` (B, N) bool: agents that ignore
-    their force and keep zero velocity. The pymunk calls stay one per world and substep
+    their force and keep zero velocity; ``any_frozen``: whether some agent is frozen, when the
+    caller knows (otherwise computed). The pymunk calls stay one per world and substep
     (``pymunk.batch`` records); the numpy work (speed clamp, path lengths) runs once for the
     batch. Returns fresh ``pos``, ``vel`` (B, N, 2) and the path length each agent travelled
     (B, N), integrated over substeps from actual displacements. Obstacles that move follow
@@ -374,11 +378,16 @@ def step_worlds(
     first = worlds[0]
     substeps, h, max_speed = first.substeps, first.h, first.max_speed
     moving = first.moving_obstacles
-    frozen_env = frozen.any(axis=1)
-    any_frozen = bool(frozen_env.any())
+    if any_frozen is None:
+        any_frozen = bool(frozen.any())
     applied = forces * first.force_gain
     if any_frozen:
+        frozen_env = frozen.any(axis=1)
         applied[frozen] = 0.0
+    # Few agents in all: the speed test runs in Python floats (cheaper than numpy calls there);
+    # sqrt(vx*vx + vy*vy) is the same IEEE arithmetic, so it decides exactly as numpy does.
+    python_test = b * n <= _PYTHON_SPEED_TEST
+    no_push = [False] * b
     # hist[s]: (px, py, vx, vy) of every agent after substep s (hist[0]: before the step).
     # Path lengths are computed from it once per step instead of once per substep.
     hist = np.empty((substeps + 1, b, n, 4))
@@ -413,15 +422,27 @@ def step_worlds(
                 w._read_obstacles()
         vel = now[..., 2:4]
         # Speed clamp: sqrt(vx*vx + vy*vy) is the numpy norm of each velocity, bit for bit.
-        speed = np.sqrt(vel[..., 0] * vel[..., 0] + vel[..., 1] * vel[..., 1])
-        too_fast = speed > max_speed
-        clamped = too_fast.any(axis=1)
-        if clamped.any():
-            vel[too_fast] *= (max_speed / speed[too_fast])[:, None]
+        fast = True
+        if python_test:
+            fast = False
+            values = now.ravel().tolist()  # px, py, vx, vy, px, py, ...
+            for j in range(2, 4 * b * n, 4):
+                vx = values[j]
+                vy = values[j + 1]
+                if math.sqrt(vx * vx + vy * vy) > max_speed:
+                    fast = True
+                    break
+        if fast:
+            speed = np.sqrt(vel[..., 0] * vel[..., 0] + vel[..., 1] * vel[..., 1])
+            too_fast = speed > max_speed
+            clamped = too_fast.any(axis=1)
+            if clamped.any():
+                vel[too_fast] *= (max_speed / speed[too_fast])[:, None]
         if any_frozen:
             vel[frozen] = 0.0
-            clamped |= frozen_env
-        push = clamped.tolist()
+            push = (clamped | frozen_env).tolist() if fast else frozen_env.tolist()
+        else:
+            push = clamped.tolist() if fast else no_push
     # Path length: |displacement| of every substep, summed in substep order (cumsum is a
     # running sum: the same additions as accumulating substep by substep).
     step = hist[1:, :, :, 0:2] - hist[:-1, :, :, 0:2]
