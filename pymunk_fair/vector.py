@@ -95,7 +95,9 @@ class VectorEnv:
                 {a: (int(act[i]) if active[k, i] else 0) for i, a in enumerate(names)}
             )
             for i, a in enumerate(names):
-                reward[k, i] = rew[a]
+                # An agent removed earlier (episode.remove_finished) gets no reward entry: it
+                # earns 0, as a finished agent does when it is kept.
+                reward[k, i] = rew.get(a, 0.0)
             finished[k] = e.finished & active[k]
             if not e.agents:
                 ended[k] = True
