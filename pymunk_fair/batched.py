@@ -4,9 +4,9 @@
 as a (B, N) integer array, stacked observations out, automatic resets). The step's maths is
 the core's, the same code the PettingZoo env runs with B = 1, so results are bit for bit those
 of :class:`~pymunk_fair.vector.VectorEnv` (a loop over single envs) with the same seed
-(``tests/test_batched.py``). Scenarios it does not cover (continuous actions,
-``episode.remove_finished``) are refused here; :func:`~pymunk_fair.vector.make_vector_env`
-then falls back to :class:`~pymunk_fair.vector.VectorEnv`.
+(``tests/test_batched.py``). ``episode.remove_finished`` changes nothing here: a vector env
+marks finished agents inactive (``VectorStep.active``) either way and they earn 0. Continuous
+actions are refused (the vector envs take (B, N) integer actions).
 """
 
 from __future__ import annotations
@@ -25,8 +25,6 @@ def batch_supported(scenario: Scenario) -> str | None:
     """Why ``scenario`` cannot run in :class:`BatchedVectorEnv` (None when it can)."""
     if scenario.agents.action != "discrete":
         return "agents.action must be discrete"
-    if scenario.episode.remove_finished:
-        return "episode.remove_finished is not supported by the batched env"
     if scenario.n_goals < 1:
         return "the batched env needs at least one goal"
     return None
@@ -38,8 +36,7 @@ class BatchedVectorEnv:
 
     Parameters
     ----------
-    scenario : bundled name, YAML path or :class:`Scenario` (discrete actions, agents kept
-        until the episode ends).
+    scenario : bundled name, YAML path or :class:`Scenario` (discrete actions).
     num_envs : number of envs B.
     seed : base seed; env k starts from ``seed + 1000 k`` and continues its own stream.
     **overrides : scenario overrides.

@@ -185,12 +185,54 @@ def test_make_vector_env_chooses_the_batch_when_it_applies():
     assert type(make_vector_env("nav3", 1)) is VectorEnv  # one env: the loop is as fast
     assert type(make_vector_env("nav3", 4, batched=False)) is VectorEnv
     removing = {"episode__remove_finished": True}
-    assert type(make_vector_env("nav3", 4, **removing)) is VectorEnv
-    assert batch_supported(load_scenario("nav3", **removing))
-    with pytest.raises(ValueError, match="remove_finished"):
-        make_vector_env("nav3", 4, batched=True, **removing)
-    with pytest.raises(ValueError, match="remove_finished"):
-        BatchedVectorEnv("nav3", 2, **removing)
+    assert batch_supported(load_scenario("nav3", **removing)) is None
+    assert isinstance(make_vector_env("nav3", 4, **removing), BatchedVectorEnv)
+    continuous = {"agents__action": "continuous"}
+    assert "discrete" in batch_supported(load_scenario("nav3", **continuous))
+    with pytest.raises(ValueError, match="discrete"):
+        make_vector_env("nav3", 4, batched=True, **continuous)
+    with pytest.raises(ValueError, match="discrete"):
+        BatchedVectorEnv("nav3", 2, **continuous)
+
+
+def _vector_steps(env, steps: int, seed: int) -> list:
+    rng = np.random.default_rng(seed)
+    out = [env.reset()]
+    for _ in range(steps):
+        s = env.step(rng.integers(0, 5, (env.num_envs, env.n_agents)))
+        out.append([s.obs, s.reward, s.active, s.finished, s.ended, s.truncated, s.final_obs,
+                    s.episode_metrics])
+    return out
+
+
+def _assert_same(a, b, where: str = "") -> None:
+    if isinstance(a, dict):
+        assert a.keys() == b.keys(), where
+        for key in a:
+            _assert_same(a[key], b[key], f"{where}/{key}")
+    elif isinstance(a, (list, tuple)):
+        assert len(a) == len(b), where
+        for i, (x, y) in enumerate(zip(a, b, strict=True)):
+            _assert_same(x, y, f"{where}[{i}]")
+    elif isinstance(a, np.ndarray):
+        assert a.dtype == b.dtype and a.shape == b.shape, where
+        np.testing.assert_array_equal(a, b, err_msg=where)
+    else:
+        assert a == b, where
+
+
+def test_remove_finished_batched_agrees_with_the_loop_and_with_kept_agents():
+    """episode.remove_finished: the batch equals the loop over single envs (which remove the
+    agents), and both equal the run that keeps finished agents (a vector env marks them
+    inactive either way)."""
+    removing = {"episode__remove_finished": True}
+    steps = 120  # several episodes end and reset, agents finish on the way
+    batched = _vector_steps(BatchedVectorEnv("nav3", 3, seed=5, **removing), steps, 1)
+    loop = _vector_steps(VectorEnv("nav3", 3, seed=5, **removing), steps, 1)
+    kept = _vector_steps(BatchedVectorEnv("nav3", 3, seed=5), steps, 1)
+    assert any(bool(step[3].any()) for step in batched[1:])  # some agents finished
+    _assert_same(batched, loop)
+    _assert_same(batched, kept)
 
 
 def test_bad_actions_are_refused_with_the_culprit_named():
