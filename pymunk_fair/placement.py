@@ -9,12 +9,13 @@ gives up after a bounded number of tries with a one-line error instead of loopin
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 
 from . import formation as formation_mod
-from .geometry import closest_points_on_segments, pairwise_distances
+from .geometry import _closest_points, _segment_constants
 from .scenario import Scenario, ScenarioError
 
 __all__ = ["Layout", "PlacementError", "place", "MAX_TRIES_PER_BODY"]
@@ -60,41 +61,51 @@ class _Neighbours:
 
     :meth:`clear` tells whether a point keeps ``distance`` from every placed point by looking
     at the 3 x 3 cells around it only, so placing n bodies costs O(n) instead of O(n^2): a
-    point outside those cells is at least one cell side away.
+    point outside those cells is at least one cell side away. Points are kept as Python
+    floats: a few placed points per cell are tested faster in plain float arithmetic than
+    through numpy calls, with the same IEEE operations (``sqrt(dx*dx + dy*dy)``, as
+    :func:`~pymunk_fair.geometry.pairwise_distances`).
     """
 
     def __init__(self, distance: float, points: np.ndarray | None = None) -> None:
-        self.distance = distance
-        self._points: list[np.ndarray] = []
-        self._cells: dict[tuple[int, int], list[int]] = {}
-        for p in (points if points is not None else ()):
+        self.distance = float(distance)
+        self.count = 0
+        self._cells: dict[tuple[int, int], list[tuple[float, float]]] = {}
+        for p in (np.asarray(points).tolist() if points is not None else ()):
             self.add(p)
 
-    def _cell(self, p: np.ndarray) -> tuple[int, int]:
-        return (math.floor(p[0] / self.distance), math.floor(p[1] / self.distance))
-
-    def add(self, p: np.ndarray) -> None:
+    def add(self, p) -> None:
+        """Add the point ``p`` (x, y)."""
+        self.count += 1
         if self.distance > 0:
-            self._cells.setdefault(self._cell(p), []).append(len(self._points))
-        self._points.append(p)
+            x, y = float(p[0]), float(p[1])
+            cell = (math.floor(x / self.distance), math.floor(y / self.distance))
+            self._cells.setdefault(cell, []).append((x, y))
 
-    def clear(self, p: np.ndarray) -> bool:
-        if self.distance <= 0 or not self._points:
+    def clear(self, p) -> bool:
+        """Whether ``p`` (x, y) keeps ``distance`` from every placed point."""
+        d = self.distance
+        if d <= 0 or not self.count:
             return True
-        cx, cy = self._cell(p)
-        near = [i for dx in (-1, 0, 1) for dy in (-1, 0, 1)
-                for i in self._cells.get((cx + dx, cy + dy), ())]
-        if not near:
-            return True
-        others = np.array([self._points[i] for i in near])
-        return bool((pairwise_distances(p[None, :], others) >= self.distance).all())
+        x, y = float(p[0]), float(p[1])
+        cx, cy = math.floor(x / d), math.floor(y / d)
+        cells = self._cells
+        sqrt = math.sqrt
+        for i in (cx - 1, cx, cx + 1):
+            for j in (cy - 1, cy, cy + 1):
+                for qx, qy in cells.get((i, j), ()):
+                    dx = x - qx
+                    dy = y - qy
+                    if sqrt(dx * dx + dy * dy) < d:
+                        return False
+        return True
 
 
 def _sample(
     rng: np.random.Generator,
     count: int,
     region: np.ndarray,
-    ok: callable,
+    ok: Callable[[np.ndarray], np.ndarray | None],
     min_spacing: float,
     what: str,
     keep_from: tuple[_Neighbours, ...] = (),
@@ -106,6 +117,8 @@ def _sample(
     """
     placed = np.zeros((count, 2))
     own = _Neighbours(min_spacing)
+    low = region[0]
+    span = region[1] - region[0]
     for k in range(count):
         tries = 0
         while True:
@@ -117,14 +130,20 @@ def _sample(
                     f"{MAX_TRIES_PER_BODY} tries for one body); enlarge the region or reduce "
                     "the count or spacing"
                 )
-            cand = rng.uniform(region[0], region[1], size=(_BLOCK, 2))
+            # What rng.uniform(low, high, (_BLOCK, 2)) draws, bit for bit (low + range * u
+            # with the same doubles), without its per-call argument checks.
+            cand = rng.random((_BLOCK, 2))
+            cand *= span
+            cand += low
             tries += _BLOCK
-            hit = next((i for i in np.flatnonzero(ok(cand))
-                        if own.clear(cand[i]) and all(g.clear(cand[i]) for g in keep_from)),
-                       None)
+            passes = ok(cand)
+            points = cand.tolist()
+            hit = next((p for p in (points if passes is None else
+                                    (points[i] for i in np.flatnonzero(passes)))
+                        if own.clear(p) and all(g.clear(p) for g in keep_from)), None)
             if hit is not None:
-                placed[k] = cand[hit]
-                own.add(placed[k])
+                placed[k] = hit
+                own.add(hit)
                 break
     return placed
 
@@ -185,12 +204,18 @@ def place(scenario: Scenario, rng: np.random.Generator) -> Layout:
     wall_thickness = np.concatenate([listed_t, rt, bt])
     gap = scenario.walls.clearance
 
+    # The walls' constants once per layout (closest_points_on_segments computes them on
+    # every call, with the same operations: the same distances, bit for bit).
+    seg, length_sq = _segment_constants(wall_starts, wall_ends)
+
     def clear_of_walls(radius: float):
+        if len(wall_starts) == 0:
+            return lambda cand: None  # every candidate passes
+        least = radius + wall_thickness[None, :] / 2.0 + gap
+
         def ok(cand: np.ndarray) -> np.ndarray:
-            if len(wall_starts) == 0:
-                return np.ones(len(cand), dtype=bool)
-            _, dist = closest_points_on_segments(cand, wall_starts, wall_ends)
-            return (dist >= radius + wall_thickness[None, :] / 2.0 + gap).all(axis=1)
+            _, dist = _closest_points(cand, wall_starts, seg, length_sq)
+            return (dist >= least).all(axis=1)
 
         return ok
 
