@@ -169,9 +169,7 @@ class World:
         for x, y in layout.agents:
             body = pymunk.Body(self.agent_mass, moment)
             body.position = (float(x), float(y))
-            shape = pymunk.Circle(body, r)
-            shape.elasticity = 0.0
-            shape.friction = 0.0
+            shape = pymunk.Circle(body, r)  # elasticity and friction: Chipmunk's default 0
             shape.filter = _AGENT_FILTER
             space.add(body, shape)
             self.agent_bodies.append(body)
@@ -202,18 +200,13 @@ class World:
             else:
                 shape = pymunk.Circle(space.static_body, radii[k], (float(x), float(y)))
                 space.add(shape)
-            shape.elasticity = 0.0
-            shape.friction = 0.0
             shape.filter = _OBSTACLE_FILTER
 
         self.wall_starts = np.asarray(layout.wall_starts, dtype=np.float64).reshape(-1, 2)
         self.wall_ends = np.asarray(layout.wall_ends, dtype=np.float64).reshape(-1, 2)
         self.wall_thickness = np.asarray(layout.wall_thickness, dtype=np.float64).reshape(-1)
         for a, b, t in zip(self.wall_starts, self.wall_ends, self.wall_thickness, strict=True):
-            seg = pymunk.Segment(space.static_body, tuple(a), tuple(b), float(t) / 2.0)
-            seg.elasticity = 0.0
-            seg.friction = 0.0
-            space.add(seg)
+            space.add(pymunk.Segment(space.static_body, tuple(a), tuple(b), float(t) / 2.0))
 
         self.agent_pos = np.asarray(layout.agents, dtype=np.float64).reshape(-1, 2).copy()
         self.agent_vel = np.zeros_like(self.agent_pos)

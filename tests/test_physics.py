@@ -39,6 +39,17 @@ def test_terminal_speed_under_held_action_is_two(substeps):
     assert speeds[1] == pytest.approx(0.875, rel=1e-6)
 
 
+def test_every_contact_is_inelastic_and_frictionless():
+    # World.build relies on Chipmunk's defaults (elasticity 0, friction 0) instead of setting
+    # them shape by shape; a pymunk whose defaults differ must fail here.
+    sc = load_scenario("nav3-walls", **{"world.bounds": "walls"})
+    world = World(sc)
+    world.build(place(sc, np.random.default_rng(0)), np.random.default_rng(0))
+    shapes = world.space.shapes
+    assert len(shapes) == sc.n_agents + sc.n_obstacles + len(world.wall_starts)
+    assert all(s.elasticity == 0.0 and s.friction == 0.0 for s in shapes)
+
+
 def test_damping_without_force_keeps_three_quarters_per_step():
     sc = _single_agent()
     world = World(sc)
