@@ -34,8 +34,10 @@ try:  # pymunk.batch's own cffi handles, to call its C iterators without per-cal
     _SET_FN = _ffi.addressof(_lib, "pmSpaceBodySetIteratorFuncBatched")
     # Only for the pinned version whose batch.py these calls mirror line by line.
     _DIRECT = pymunk.version == "7.4.0" and hasattr(pb.Buffer, "_float_arr")
+    # Bodies move from episode to episode only where their bias velocity can be cleared.
+    _REUSE = hasattr(_lib, "cpBodyUpdatePosition")
 except (ImportError, AttributeError):  # pragma: no cover - other pymunk builds
-    _DIRECT = False
+    _DIRECT = _REUSE = False
 
 # Record layouts (floats per body): get (px, py, vx, vy); set (vx, vy, fx, fy); force (fx, fy).
 _GET = pb.BodyFields.POSITION | pb.BodyFields.VELOCITY
@@ -107,6 +109,17 @@ class _BodyRecords:
             pb.set_space_bodies(self._space, self._fields, self._buf)
 
 
+def _clear_bias(body: pymunk.Body) -> None:
+    """Zero the body's bias velocities, as in a new body.
+
+    Chipmunk's solver leaves the position-correction (bias) velocity of a step's contacts in
+    the body, to be used by the next step's position update; pymunk has no setter for it. A
+    position update of zero seconds uses it and zeroes it without moving anything
+    (p + (v + v_bias) * 0 = p), so a body moved into a new episode starts as a new one.
+    """
+    _lib.cpBodyUpdatePosition(body._body, 0.0)
+
+
 class World:
     """Physics of one scenario. Call :meth:`build` with a layout at every episode start.
 
@@ -153,7 +166,18 @@ class World:
 
     # -----------------------------------------------------------------------------------------
     def build(self, layout: Layout, rng: np.random.Generator) -> None:
-        """Create a fresh pymunk space for ``layout`` (a new space keeps episodes independent)."""
+        """Set up the pymunk space of a new episode for ``layout``.
+
+        Every episode gets a fresh ``pymunk.Space`` (no contact cache, body order or shape ids
+        carried over, so episodes stay independent), but the bodies and shapes are created
+        once, at the first episode, and moved into each new space: building pymunk objects
+        costs about as much as the rest of a reset. They are reset to the state a new body
+        has (position, zero velocity, force and angle; a frozen agent dynamic again) and added
+        in the same order as at the first episode.
+        """
+        reuse = self.space is not None and _REUSE
+        if reuse:
+            self.space.remove(*self._shapes, *self._bodies)
         space = pymunk.Space(threaded=False)
         space.iterations = 10
         # pymunk's default slop (0.1 world units) is two agent radii at our scale; allow a
@@ -163,20 +187,8 @@ class World:
         space.gravity = (0.0, 0.0)
         self.space = space
         self.time = 0.0
-        r = self.agent_radius
-        moment = pymunk.moment_for_circle(self.agent_mass, 0.0, r)
-        self.agent_bodies: list[pymunk.Body] = []
-        for x, y in layout.agents:
-            body = pymunk.Body(self.agent_mass, moment)
-            body.position = (float(x), float(y))
-            shape = pymunk.Circle(body, r)  # elasticity and friction: Chipmunk's default 0
-            shape.filter = _AGENT_FILTER
-            space.add(body, shape)
-            self.agent_bodies.append(body)
 
         self.obstacle_anchor = np.asarray(layout.obstacles, dtype=np.float64).reshape(-1, 2)
-        self.obstacle_bodies: list[pymunk.Body] = []
-        n_obs = len(self.obstacle_anchor)
         # Per-obstacle motion parameters drawn once per episode (deterministic from rng),
         # group after group.
         phases = []
@@ -187,26 +199,14 @@ class World:
             else:
                 phases.append(np.zeros(count))
         self._phase = phases[0] if len(phases) == 1 else np.concatenate(phases)
-        start_pos = self._motion_positions(0.0) if n_obs else self.obstacle_anchor
-        radii = self.obstacle_radius.tolist()
-        moving = self.obstacle_moving.tolist()
-        for k, (x, y) in enumerate(start_pos):
-            if moving[k]:
-                body = pymunk.Body(body_type=pymunk.Body.KINEMATIC)
-                body.position = (float(x), float(y))
-                shape = pymunk.Circle(body, radii[k])
-                space.add(body, shape)
-                self.obstacle_bodies.append(body)
-            else:
-                shape = pymunk.Circle(space.static_body, radii[k], (float(x), float(y)))
-                space.add(shape)
-            shape.filter = _OBSTACLE_FILTER
-
+        start_pos = (self._motion_positions(0.0) if len(self.obstacle_anchor)
+                     else self.obstacle_anchor)
         self.wall_starts = np.asarray(layout.wall_starts, dtype=np.float64).reshape(-1, 2)
         self.wall_ends = np.asarray(layout.wall_ends, dtype=np.float64).reshape(-1, 2)
         self.wall_thickness = np.asarray(layout.wall_thickness, dtype=np.float64).reshape(-1)
-        for a, b, t in zip(self.wall_starts, self.wall_ends, self.wall_thickness, strict=True):
-            space.add(pymunk.Segment(space.static_body, tuple(a), tuple(b), float(t) / 2.0))
+        if not reuse:
+            self._create_bodies(len(start_pos), len(self.wall_starts))
+        self._place_bodies(layout.agents, start_pos)
 
         self.agent_pos = np.asarray(layout.agents, dtype=np.float64).reshape(-1, 2).copy()
         self.agent_vel = np.zeros_like(self.agent_pos)
@@ -215,6 +215,73 @@ class World:
         self.frozen = np.zeros(self.n_agents, dtype=bool)
         self._any_frozen = False
         self._refresh_order()
+
+    def _create_bodies(self, n_obstacles: int, n_walls: int) -> None:
+        """The pymunk bodies and shapes of every episode (their places are set per episode)."""
+        r = self.agent_radius
+        self._moment = pymunk.moment_for_circle(self.agent_mass, 0.0, r)
+        # One static body owns the static obstacles and the walls; a shape cannot move to
+        # another body, so it cannot be a space's own static_body.
+        self._static = pymunk.Body(body_type=pymunk.Body.STATIC)
+        self.agent_bodies: list[pymunk.Body] = []
+        self._agent_shapes: list[pymunk.Circle] = []
+        for _ in range(self.n_agents):
+            body = pymunk.Body(self.agent_mass, self._moment)
+            shape = pymunk.Circle(body, r)  # elasticity and friction: Chipmunk's default 0
+            shape.filter = _AGENT_FILTER
+            self.agent_bodies.append(body)
+            self._agent_shapes.append(shape)
+        self.obstacle_bodies: list[pymunk.Body] = []
+        self._obstacle_shapes: list[pymunk.Circle] = []
+        radii = self.obstacle_radius.tolist()
+        for k, moving in enumerate(self.obstacle_moving.tolist()[:n_obstacles]):
+            if moving:
+                body = pymunk.Body(body_type=pymunk.Body.KINEMATIC)
+                self.obstacle_bodies.append(body)
+            shape = pymunk.Circle(body if moving else self._static, radii[k])
+            shape.filter = _OBSTACLE_FILTER
+            self._obstacle_shapes.append(shape)
+        self._wall_shapes = [pymunk.Segment(self._static, (0.0, 0.0), (1.0, 0.0), 0.0)
+                             for _ in range(n_walls)]
+        self._bodies = [self._static, *self.agent_bodies, *self.obstacle_bodies]
+        self._shapes = [*self._agent_shapes, *self._obstacle_shapes, *self._wall_shapes]
+
+    def _place_bodies(self, agents: np.ndarray, obstacles: np.ndarray) -> None:
+        """Move the bodies to this episode's places, in their new-body state, into the space."""
+        space = self.space
+        space.add(self._static)
+        mass, moment = self.agent_mass, self._moment
+        for body, shape, (x, y) in zip(self.agent_bodies, self._agent_shapes,
+                                       np.asarray(agents, dtype=np.float64).tolist(),
+                                       strict=True):
+            if body.body_type != pymunk.Body.DYNAMIC:  # frozen in the last episode
+                body.body_type = pymunk.Body.DYNAMIC
+                body.mass = mass
+                body.moment = moment
+            body.position = (x, y)
+            body.velocity = (0.0, 0.0)
+            body.force = (0.0, 0.0)
+            body.angle = 0.0
+            body.angular_velocity = 0.0
+            _clear_bias(body)
+            space.add(body, shape)
+        for shape, (x, y) in zip(self._obstacle_shapes, obstacles.tolist(), strict=True):
+            body = shape.body
+            if body is self._static:
+                shape.unsafe_set_offset((x, y))
+                space.add(shape)
+            else:
+                body.position = (x, y)
+                body.velocity = (0.0, 0.0)
+                body.angle = 0.0
+                _clear_bias(body)
+                space.add(body, shape)
+        for seg, a, b, t in zip(self._wall_shapes, self.wall_starts.tolist(),
+                                self.wall_ends.tolist(), self.wall_thickness.tolist(),
+                                strict=True):
+            seg.unsafe_set_endpoints(a, b)
+            seg.unsafe_set_radius(t / 2.0)
+            space.add(seg)
 
     def _refresh_order(self) -> None:
         """Map batch record order to agents / obstacles (the order changes with body types)."""

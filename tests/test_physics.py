@@ -50,6 +50,33 @@ def test_every_contact_is_inelastic_and_frictionless():
     assert all(s.elasticity == 0.0 and s.friction == 0.0 for s in shapes)
 
 
+@pytest.mark.parametrize("scenario", ["nav3", "formation-circle", "nav3-walls"])
+def test_bodies_moved_into_a_new_episode_behave_as_new_bodies(scenario, monkeypatch):
+    # World.build moves the first episode's bodies into every new space. A body that ends an
+    # episode in contact keeps the solver's bias velocity, and a frozen agent is kinematic;
+    # both must start the next episode exactly like a newly created body.
+    import pymunk_fair.world as world_mod
+
+    def trajectory() -> list[np.ndarray]:
+        env = parallel_env(scenario)
+        env.reset(seed=7)
+        rng = np.random.default_rng(3)
+        seen = []
+        for _ in range(300):
+            if not env.agents:
+                env.reset(seed=int(rng.integers(1 << 30)))
+            env.step({a: int(rng.integers(5)) for a in env.agents})
+            seen.append(np.concatenate([env.world.agent_pos.ravel(), env.world.agent_vel.ravel()]))
+        return seen
+
+    moved = trajectory()
+    monkeypatch.setattr(world_mod, "_REUSE", False)
+    created = trajectory()
+    assert len(moved) == len(created) == 300
+    for a, b in zip(moved, created, strict=True):
+        np.testing.assert_array_equal(a, b)
+
+
 def test_damping_without_force_keeps_three_quarters_per_step():
     sc = _single_agent()
     world = World(sc)
