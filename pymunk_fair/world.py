@@ -15,6 +15,7 @@ arrays held here are the truth between steps.
 from __future__ import annotations
 
 import math
+from functools import partial
 
 import numpy as np
 import pymunk
@@ -186,6 +187,12 @@ class World:
         space.damping = self._space_damping
         space.gravity = (0.0, 0.0)
         self.space = space
+        # Space.step's Python part checks new bodies' masses and runs the additions, removals
+        # and callbacks queued during a step; this package queues none and validates masses
+        # in the scenario, so on the pinned version the C step is called directly (same
+        # physics, without about a microsecond of Python per substep).
+        self.space_step = (partial(_lib.cpSpaceStep, space._space) if _DIRECT
+                           else space.step)
         self.time = 0.0
 
         self.obstacle_anchor = np.asarray(layout.obstacles, dtype=np.float64).reshape(-1, 2)
@@ -214,7 +221,7 @@ class World:
         self.obstacle_vel = np.zeros_like(self.obstacle_pos)
         self.frozen = np.zeros(self.n_agents, dtype=bool)
         self._any_frozen = False
-        self._refresh_order()
+        self._refresh_order(new_episode=True)
 
     def _create_bodies(self, n_obstacles: int, n_walls: int) -> None:
         """The pymunk bodies and shapes of every episode (their places are set per episode)."""
@@ -283,8 +290,18 @@ class World:
             seg.unsafe_set_radius(t / 2.0)
             space.add(seg)
 
-    def _refresh_order(self) -> None:
-        """Map batch record order to agents / obstacles (the order changes with body types)."""
+    def _refresh_order(self, new_episode: bool = False) -> None:
+        """Map batch record order to agents / obstacles (the order changes with body types).
+
+        At a new episode the bodies were added in the same order as at the first one, and
+        none is frozen, so the record order is the first episode's: it is kept from then.
+        """
+        if new_episode and getattr(self, "_episode_order", None) is not None:
+            (self._n_records, self._agent_rec, self._obst_rec,
+             self._agent_sel) = self._episode_order
+            for io in self._ios:
+                io.bind(self.space)
+            return
         id_buf = pb.Buffer()
         pb.get_space_bodies(self.space, pb.BodyFields.BODY_ID, id_buf)
         ids = np.frombuffer(id_buf.int_buf(), dtype=np.uintp)
@@ -320,6 +337,9 @@ class World:
         self._set_io, self._force_io, self._get_io = ios
         self._set_records = self._set_io.records
         self._force_records = self._force_io.records
+        if new_episode and _REUSE:
+            self._episode_order = (self._n_records, self._agent_rec, self._obst_rec,
+                                   self._agent_sel)
 
     # -----------------------------------------------------------------------------------------
     def _motion_positions(self, t: float) -> np.ndarray:
@@ -458,7 +478,7 @@ def step_worlds(
         w._set_records[sel, 2:4] = applied[k]
         w._force_records[sel] = applied[k]
         handles.append((w, sel, w._set_records, w._set_io.set, w._force_io.set,
-                        w.space.step, w._get_io.get, w._get_io.records))
+                        w.space_step, w._get_io.get, w._get_io.records))
     # The velocities pymunk holds equal ours except at the first substep, after a clamp,
     # with frozen agents or moving obstacles: only then do they need pushing; otherwise only
     # the forces (which pymunk resets after every step) are set. Writing the same values
