@@ -15,7 +15,14 @@ from typing import Any
 
 import numpy as np
 
-from .core import N_ACTIONS, Core, VectorStep, check_actions, fair_assignment_batch
+from .core import (
+    N_ACTIONS,
+    Core,
+    CoreField,
+    VectorStep,
+    check_actions,
+    fair_assignment_batch,
+)
 from .scenario import Scenario, load_scenario
 
 __all__ = ["BatchedVectorEnv", "batch_supported", "fair_assignment_batch"]
@@ -59,29 +66,13 @@ class BatchedVectorEnv:
         self._rngs: list[np.random.Generator | None] = [None] * num_envs
 
     # The stacked episode state (rows are envs): the core's arrays.
-    @property
-    def pos(self) -> np.ndarray:
-        return self.core.pos
-
-    @property
-    def finished(self) -> np.ndarray:
-        return self.core.finished
-
-    @property
-    def path_length(self) -> np.ndarray:
-        return self.core.path_length
-
-    @property
-    def step_count(self) -> np.ndarray:
-        return self.core.step_count
-
-    @property
-    def shape_ok(self) -> np.ndarray:
-        return self.core.shape_ok
-
-    @property
-    def shape_since(self) -> np.ndarray:
-        return self.core.shape_since
+    # Views of the core's (B, ...) state arrays.
+    pos = CoreField(holder="core")
+    finished = CoreField(holder="core")
+    path_length = CoreField(holder="core")
+    step_count = CoreField(holder="core")
+    shape_ok = CoreField(holder="core")
+    shape_since = CoreField(holder="core")
 
     def _reset_env(self, k: int) -> None:
         rng = self._rngs[k]

@@ -27,6 +27,7 @@ import itertools
 import math
 from dataclasses import dataclass, field
 from functools import lru_cache
+from typing import Any
 
 import numpy as np
 
@@ -42,11 +43,41 @@ __all__ = [
     "N_ACTIONS",
     "OBS_KEYS",
     "Core",
+    "CoreField",
     "StepResult",
     "VectorStep",
     "claim_free_goals",
     "fair_assignment_batch",
 ]
+
+class CoreField:
+    """A read-only attribute of a :class:`Core` wrapper that shows one of the core's state
+    arrays: the whole (B, ...) array, or with ``env0`` the row of env 0 (the single env's
+    state), turned into a Python value by ``cast`` when given.
+
+    The wrapper holds its core in the attribute ``holder``. One line per field instead of a
+    property each, and the values stay views of the core's arrays (the truth of the state).
+    """
+
+    def __init__(self, field: str | None = None, *, env0: bool = False,
+                 cast: type | None = None, holder: str = "_core") -> None:
+        self.field, self.env0, self.cast, self.holder = field, env0, cast, holder
+
+    def __set_name__(self, owner: type, name: str) -> None:
+        if self.field is None:
+            self.field = name
+
+    def __get__(self, obj: object, owner: type | None = None) -> Any:
+        if obj is None:
+            return self
+        value = getattr(getattr(obj, self.holder), self.field)
+        if self.env0:
+            value = value[0]
+        return value if self.cast is None else self.cast(value)
+
+    def __set__(self, obj: object, value: object) -> None:
+        raise AttributeError(f"{self.field} is the step core's state; it cannot be set")
+
 
 #: Discrete actions: 0 no-op, 1 +x, 2 -x, 3 +y, 4 -y.
 N_ACTIONS = 5

@@ -25,7 +25,7 @@ from gymnasium import spaces
 from pettingzoo import ParallelEnv
 from pettingzoo.utils.conversions import parallel_to_aec
 
-from .core import DIRECTIONS, MASKS, N_ACTIONS, Core, claim_free_goals
+from .core import DIRECTIONS, MASKS, N_ACTIONS, Core, CoreField, claim_free_goals
 from .observation import NODE_DIM, ObservationBatch, ego_size
 from .scenario import Scenario, load_scenario
 
@@ -137,41 +137,15 @@ class FairNavEnv(ParallelEnv):
 
     # ------------------------------------------------------------------------------ state
     # The episode's state lives in the core's arrays (row 0); these are views or values.
-    @property
-    def path_length(self) -> np.ndarray:
-        return self._core.path_length[0]
-
-    @property
-    def finished(self) -> np.ndarray:
-        return self._core.finished[0]
-
-    @property
-    def held(self) -> np.ndarray:
-        return self._core.held[0]
-
-    @property
-    def arrival_step(self) -> np.ndarray:
-        return self._core.arrival_step[0]
-
-    @property
-    def assigned(self) -> np.ndarray:
-        return self._core.assigned[0]
-
-    @property
-    def last_collisions(self) -> np.ndarray:
-        return self._core.last_collisions[0]
-
-    @property
-    def step_count(self) -> int:
-        return int(self._core.step_count[0])
-
-    @property
-    def collisions_total(self) -> int:
-        return int(self._core.collisions_total[0])
-
-    @property
-    def _n_finished(self) -> int:
-        return int(self._core.n_finished[0])
+    path_length = CoreField(env0=True)
+    finished = CoreField(env0=True)
+    held = CoreField(env0=True)
+    arrival_step = CoreField(env0=True)
+    assigned = CoreField(env0=True)
+    last_collisions = CoreField(env0=True)
+    step_count = CoreField(env0=True, cast=int)
+    collisions_total = CoreField(env0=True, cast=int)
+    _n_finished = CoreField("n_finished", env0=True, cast=int)
 
     @property
     def layout(self):
@@ -195,13 +169,8 @@ class FairNavEnv(ParallelEnv):
     def shape_test(self):
         return self._core.shape_tests[0]
 
-    @property
-    def shape_ok(self) -> np.ndarray:
-        return self._core.shape_ok[0]
-
-    @property
-    def shape_since(self) -> int:
-        return int(self._core.shape_since[0])
+    shape_ok = CoreField(env0=True)
+    shape_since = CoreField(env0=True, cast=int)
 
     # ------------------------------------------------------------------------------ spaces
     def _make_obs_space(self) -> gymnasium.Space:
