@@ -481,6 +481,7 @@ def train(
     from .train import TrainingError, resume_checkpoint
     from .train import train as run_training
 
+    ckpt = None
     if resume:  # a checkpoint that cannot be resumed: one line, before anything is printed
         import torch
 
@@ -521,7 +522,7 @@ def train(
 
         try:
             result = run_training(  # the steps line comes once set-up errors are ruled out
-                sc, cfg, run_dir, resume=resume, progress=on_update, logger=logger,
+                sc, cfg, run_dir, resume=resume, checkpoint=ckpt, progress=on_update, logger=logger,
                 on_start=lambda: bar.console.print(_steps_line(cfg), highlight=False,
                                                    markup=False))
         except (CheckpointError, TrainingError) as exc:

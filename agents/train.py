@@ -196,8 +196,13 @@ def train(
     progress: Callable[[dict[str, Any]], None] | None = None,
     logger: Any = None,
     on_start: Callable[[], None] | None = None,
+    checkpoint: dict[str, Any] | None = None,
 ) -> TrainResult:
     """Train ``scenario`` with ``cfg``, writing checkpoints to ``out_dir``.
+
+    ``resume`` continues from the newest checkpoint in ``out_dir``; ``checkpoint`` is that
+    checkpoint already read and checked by :func:`resume_checkpoint` (it implies ``resume``,
+    and the file is not read a second time).
 
     ``progress`` is called after each update with a dict of counters and metrics; ``logger``
     is an object with ``add_scalar(tag, value, step)`` (a TensorBoard SummaryWriter);
@@ -224,8 +229,9 @@ def train(
     scenario_dump = scenario.model_dump(mode="json")
     train_dump = cfg.model_dump(mode="json")
 
+    resume = resume or checkpoint is not None
     if resume:
-        ckpt = resume_checkpoint(out_dir, scenario, cfg)
+        ckpt = resume_checkpoint(out_dir, scenario, cfg) if checkpoint is None else checkpoint
         restore_training_state(ckpt, model, optimizer, value_norm)
         updates_done = ckpt["counters"]["updates"]
         env_steps = ckpt["counters"]["env_steps"]

@@ -191,3 +191,28 @@ def test_train_resume_with_a_broken_field_is_one_line(tmp_path, good):
     assert res.exit_code == 2, res.output
     assert res.output.strip().splitlines() == [
         f"{tmp_path / 'ckpt-0000001.pt'}: field 'optimizer' cannot be restored ('param_groups')"]
+
+
+def test_train_resume_reads_the_checkpoint_once(tmp_path, good, monkeypatch):
+    # The CLI checks the checkpoint before printing anything and hands the checked payload to
+    # the trainer, which must not read (and unpickle-check) the file a second time.
+    import agents.train as train_mod
+
+    payload = copy.deepcopy(good)
+    total = payload["counters"]["env_steps"]
+    payload["counters"] = {"updates": payload["counters"]["updates"] - 1,
+                           "env_steps": total - 3200}  # one update (128 envs x 25) to go
+    _write(tmp_path, payload)
+    reads = []
+
+    def counting(path, *args, **kwargs):
+        reads.append(path)
+        return load_checkpoint(path, *args, **kwargs)
+
+    monkeypatch.setattr(train_mod, "load_checkpoint", counting)
+    res = CliRunner().invoke(app, ["train", "nav3", "--resume", "--out", str(tmp_path),
+                                   "--set", "reward.variant=FA+FR"])
+    assert res.exit_code == 0, res.output
+    assert len(reads) == 1
+    final = load_checkpoint(tmp_path)  # the newest checkpoint: the one update trained
+    assert final["counters"] == good["counters"]
