@@ -2,7 +2,7 @@
 
 Usage::
 
-    pip install numba
+    pip install -e '.[bench]'      # numba, with the other benchmark tools
     python benchmarks/numba_observation.py --scenarios nav3,nav10,nav3-walls
 
 The largest part of a single-env step is :meth:`ObservationBuilder.build
@@ -26,7 +26,7 @@ import numpy as np
 try:
     import numba
 except ImportError as exc:  # pragma: no cover - optional
-    raise SystemExit(f"this benchmark needs numba ({exc}); pip install numba") from None
+    raise SystemExit(f"this benchmark needs numba ({exc}); pip install -e '.[bench]'") from None
 
 from pymunk_fair.env import FairNavEnv
 from pymunk_fair.scenario import load_scenario
