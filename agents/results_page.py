@@ -346,7 +346,9 @@ def _settings_line(exp: Experiment, by_variant: dict[str, list[dict]]) -> str:
     return text
 
 
-def _nav_goals(means: dict[tuple, float], counts: tuple[int, ...]) -> list[str]:
+def _nav_goals(means: dict[tuple, float], counts: tuple[int, ...],
+               success_targets: bool = True) -> list[str]:
+    """The paper's ordering at every m (and, in navigation, FA+FR's success targets)."""
     lines = ["| goal | m | ours | met |", "|---|---|---|---|"]
 
     def get(m: int, v: str, k: str) -> float | None:
@@ -358,22 +360,38 @@ def _nav_goals(means: dict[tuple, float], counts: tuple[int, ...]) -> list[str]:
         d_ra = get(m, "RA", "distance_median")
         if f_fr is not None and f_oa is not None:
             r = f_fr / f_oa
-            lines.append(f"| F(FA+FR) ≥ 1.15·F(OA) | {m} | {r:.2f}× | {'yes' if r >= 1.15 else 'no'} |")
+            lines.append(f"| F(FA+FR) ≥ 1.15·F(OA) | {m} | {r:.3f}× | {'yes' if r >= 1.15 else 'no'} |")
         if d_fr is not None and d_oa is not None:
             r = d_fr / d_oa
-            lines.append(f"| D(FA+FR) ≤ 1.10·D(OA) | {m} | {r:.2f}× | {'yes' if r <= 1.10 else 'no'} |")
+            lines.append(f"| D(FA+FR) ≤ 1.10·D(OA) | {m} | {r:.3f}× | {'yes' if r <= 1.10 else 'no'} |")
         if d_fr is not None and d_ra is not None:
             r = d_fr / d_ra
-            lines.append(f"| D(FA+FR) ≤ 0.90·D(RA) | {m} | {r:.2f}× | {'yes' if r <= 0.90 else 'no'} |")
+            lines.append(f"| D(FA+FR) ≤ 0.90·D(RA) | {m} | {r:.3f}× | {'yes' if r <= 0.90 else 'no'} |")
         s = {v: get(m, v, "success_mean") for v in ("RA", "OA", "FA", "FA+FR")}
         if all(x is not None for x in s.values()):
             lowest = min(s, key=lambda v: s[v])
             lines.append(f"| S(RA) the lowest | {m} | lowest: {lowest} | "
                          f"{'yes' if lowest == 'RA' else 'no'} |")
-        target = {3: 99.0, 10: 96.0}.get(m)
+        target = {3: 99.0, 10: 96.0}.get(m) if success_targets else None
         if target is not None and s.get("FA+FR") is not None:
             lines.append(f"| S(FA+FR) ≥ {target:g} % | {m} | {s['FA+FR']:.1f} % | "
                          f"{'yes' if s['FA+FR'] >= target else 'no'} |")
+    return lines if len(lines) > 2 else []
+
+
+def _shape_goals(means: dict[tuple, float], shapes: list[tuple[str, int]]) -> list[str]:
+    """FA+FR's S >= 98 % on every formation at m = 5, by expected position and by the
+    shape's own test."""
+    lines = ["| goal | shape | m | by expected position | by the shape's test | met |",
+             "|---|---|---|---|---|---|"]
+    for shape, m in shapes:
+        s = means.get((shape, "FA+FR", "success_mean"))
+        s_shape = means.get((shape, "FA+FR", "shape_success_mean"))
+        if s is None or s_shape is None:
+            continue
+        met = ("both" if min(s, s_shape) >= 98.0 else "by expected position" if s >= 98.0
+               else "by the shape's test" if s_shape >= 98.0 else "no")
+        lines.append(f"| S(FA+FR) ≥ 98 % | {shape} | {m} | {s:.1f} % | {s_shape:.1f} % | {met} |")
     return lines if len(lines) > 2 else []
 
 
@@ -538,10 +556,14 @@ def write_results_page(out: Path, page: Path, media: Path) -> Path:
                     parts += [line, ""]
             if ev.name == "paper":
                 nav_means = means
+        shape_means: dict[tuple, float] = {}
+        shape_keys: list[tuple[str, int]] = []
         if exp.name == "formation":
             shape_rows = [(e.scenario.split("-", 1)[1], e) for e in exp.evals if e.scenario]
             if shape_rows:
-                parts += _shapes_section(exp, by_variant, shape_rows)
+                section, shape_means = _shapes_section(exp, by_variant, shape_rows)
+                parts += section
+                shape_keys = [(shape, e.agents[0]) for shape, e in shape_rows]
         if nav_means and exp.name in ("nav", "walls", "formation"):
             counts = tuple(m for m in exp.evals[0].agents if m <= 10)
             heads = []
@@ -556,10 +578,13 @@ def write_results_page(out: Path, page: Path, media: Path) -> Path:
                         heads += [f"- {h}. Paper: {PAPER_HEADLINES[key]}."]
             if heads:
                 parts += ["### Headline comparisons (paper protocol)", "", *heads, ""]
-            if exp.name == "nav":
-                goals = _nav_goals(nav_means, counts)
-                if goals:
-                    parts += ["### Goals (paper protocol, mean over seeds)", "", *goals, ""]
+            goals = []
+            if exp.name in ("nav", "walls"):
+                goals = _nav_goals(nav_means, counts, success_targets=exp.name == "nav")
+            elif shape_means:
+                goals = _shape_goals(shape_means, shape_keys)
+            if goals:
+                parts += ["### Goals (paper protocol, mean over seeds)", "", *goals, ""]
         curve = media / f"curves-{name}.png"
         if _learning_curves(exp, by_variant, curve):
             parts += [f"![learning curves of {name}]({rel_media / curve.name})", "",
@@ -590,21 +615,24 @@ def write_results_page(out: Path, page: Path, media: Path) -> Path:
 
 
 def _shapes_section(exp: Experiment, by_variant: dict[str, list[dict]],
-                    shape_rows: list[tuple[str, Any]]) -> list[str]:
+                    shape_rows: list[tuple[str, Any]]) -> tuple[list[str], dict[tuple, float]]:
+    """The shapes table, and its means keyed (shape, variant, statistic)."""
     paper = PAPER_TABLES["formation-shapes"]
     lines_all: list[str] = []
+    means: dict[tuple, float] = {}
     first = True
     for shape, ev in shape_rows:
         m = ev.agents[0]
-        table, _ = _table(exp, by_variant, ev.name, paper, [(shape, m)],
-                          STATS + SHAPE_STATS, row_label="shape")
+        table, shape_means = _table(exp, by_variant, ev.name, paper, [(shape, m)],
+                                    STATS + SHAPE_STATS, row_label="shape")
+        means.update(shape_means)
         rows = table.splitlines()
         lines_all += rows if first else rows[2:]
         first = False
     return ["### Circle-trained models on every shape (5 agents, paper protocol)", "",
             "S % and T by expected position (an agent within 0.05 of a unique expected "
             "position, what the authors' evaluation computed) and by each shape's own test "
-            "(S % (shape), T (shape); the paper's definitions).", "", *lines_all, ""]
+            "(S % (shape), T (shape); the paper's definitions).", "", *lines_all, ""], means
 
 
 def _example_section(exp: Experiment, by_variant: dict[str, list[dict]], out: Path,

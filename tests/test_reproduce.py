@@ -180,10 +180,10 @@ def test_results_page_from_a_fixture(tmp_path: Path) -> None:
     assert "| 3 | FA+FR | 2 | 2.10 ± 1.27 | 2.09 | 99.5 ± 6.4 | 99.7 |" in text
     # The paper's m = 10 row is beside ours.
     assert "| 10 | OA | 2 | 1.53 ± 1.14 | 1.05 |" in text
-    # Goals computed from the means: F(FA+FR)/F(OA) = 2.1/1.7 = 1.24 -> met; D ratio 4.3/4.1.
-    assert "| F(FA+FR) ≥ 1.15·F(OA) | 3 | 1.24× | yes |" in text
-    assert "| D(FA+FR) ≤ 1.10·D(OA) | 3 | 1.05× | yes |" in text
-    assert "| D(FA+FR) ≤ 0.90·D(RA) | 3 | 0.83× | yes |" in text
+    # Goals computed from the means: F(FA+FR)/F(OA) = 2.1/1.7 = 1.235 -> met; D ratio 4.3/4.1.
+    assert "| F(FA+FR) ≥ 1.15·F(OA) | 3 | 1.235× | yes |" in text
+    assert "| D(FA+FR) ≤ 1.10·D(OA) | 3 | 1.049× | yes |" in text
+    assert "| D(FA+FR) ≤ 0.90·D(RA) | 3 | 0.827× | yes |" in text
     assert "| S(RA) the lowest | 3 | lowest: RA | yes |" in text
     assert "| S(FA+FR) ≥ 99 % | 3 | 99.5 % | yes |" in text
     assert "| S(FA+FR) ≥ 96 % | 10 | 89.5 % | no |" in text
@@ -199,6 +199,30 @@ def test_results_page_from_a_fixture(tmp_path: Path) -> None:
     assert (tmp_path / "media" / "curves-nav.png").is_file()
     assert "`walls`" in text.split("## Not run yet")[1]  # experiments without runs are named
     assert "| 3 | FA+FR | 2.00 | 100.0 | 0.40 | 4.20 |" in text  # the seed-0 model's own row
+
+
+def test_goals_of_walls_and_formations() -> None:
+    from agents.results_page import _nav_goals, _shape_goals
+
+    means = {(3, "FA+FR", "fairness_median"): 1.9, (3, "OA", "fairness_median"): 1.7,
+             (3, "FA+FR", "distance_median"): 4.0, (3, "OA", "distance_median"): 3.9,
+             (3, "RA", "distance_median"): 4.45, **{(3, v, "success_mean"): s for v, s in
+                                                   (("RA", 80.0), ("OA", 95.0), ("FA", 93.0),
+                                                    ("FA+FR", 94.0))}}
+    walls = _nav_goals(means, (3,), success_targets=False)
+    assert "| F(FA+FR) ≥ 1.15·F(OA) | 3 | 1.118× | no |" in walls
+    assert "| D(FA+FR) ≤ 0.90·D(RA) | 3 | 0.899× | yes |" in walls
+    assert "| S(RA) the lowest | 3 | lowest: RA | yes |" in walls
+    assert not any("S(FA+FR) ≥" in line for line in walls)  # navigation's own targets
+    assert any("S(FA+FR) ≥ 99 %" in line for line in _nav_goals(means, (3,)))
+    shapes = {("circle", "FA+FR", "success_mean"): 99.0,
+              ("circle", "FA+FR", "shape_success_mean"): 98.5,
+              ("line", "FA+FR", "success_mean"): 99.0,
+              ("line", "FA+FR", "shape_success_mean"): 60.0,
+              ("arrow", "FA+FR", "success_mean"): 50.0}  # no shape test: no row
+    rows = _shape_goals(shapes, [("circle", 5), ("line", 5), ("arrow", 5)])
+    assert rows[2:] == ["| S(FA+FR) ≥ 98 % | circle | 5 | 99.0 % | 98.5 % | both |",
+                        "| S(FA+FR) ≥ 98 % | line | 5 | 99.0 % | 60.0 % | by expected position |"]
 
 
 def test_readme_table_between_markers(tmp_path: Path) -> None:
