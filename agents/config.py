@@ -49,7 +49,8 @@ class RunFields(BaseModel):
 
     seed: int = Field(0, ge=0, description="Seed of envs, network initialisation and sampling.")
     torch_threads: int = Field(
-        1, ge=0, description="torch.set_num_threads (1 measured fastest on 2 cores); 0: torch's default."
+        1, ge=0, description="torch.set_num_threads; 1: reproducible, and fastest when two runs "
+        "share 2 cores; 2: about 1.5x faster alone (other weights); 0: torch's default."
     )
     checkpoint_every: int = Field(25, ge=1, description="Updates between checkpoints.")
     keep_checkpoints: int = Field(3, ge=1, description="Checkpoints kept (the newest ones).")
