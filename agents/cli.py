@@ -266,6 +266,17 @@ def bench(
 
 
 @app.command(cls=_Command)
+def _one_torch_thread() -> None:
+    """Greedy rollouts are many tiny forward passes. On 2 cores a second torch thread gains a
+    few percent while the machine is idle (an evaluation took 7.6 s against 8.1 s) and makes
+    it several times slower while the other core is busy (the README's evaluation took 12
+    minutes beside a training run instead of 2), so eval and render use one thread; the
+    greedy actions, and so the rows, are the same either way."""
+    import torch
+
+    torch.set_num_threads(1)
+
+
 def render(
     scenario: Annotated[str, typer.Argument(help="Scenario YAML file or bundled name.")],
     out: Annotated[
@@ -347,6 +358,8 @@ def render(
     if checkpoint is not None:
         from .checkpoint import CheckpointError
         from .policy import check_policy_fits, load_policy
+
+        _one_torch_thread()
 
         try:
             act, payload = load_policy(checkpoint)
@@ -634,6 +647,7 @@ def eval_(
     from .evaluate import eval_scenario, evaluate_policy
     from .policy import check_policy_fits, load_policy
     from .report import violin_plot
+    _one_torch_thread()
     # Every checkpoint and evaluation scenario is checked before the first episode runs.
     loaded = []
     for ck in checkpoints:
