@@ -265,7 +265,6 @@ def bench(
         typer.echo(f"wrote {json_out}")
 
 
-@app.command(cls=_Command)
 def _one_torch_thread() -> None:
     """Greedy rollouts are many tiny forward passes. On 2 cores a second torch thread gains a
     few percent while the machine is idle (an evaluation took 7.6 s against 8.1 s) and makes
@@ -277,6 +276,7 @@ def _one_torch_thread() -> None:
     torch.set_num_threads(1)
 
 
+@app.command(cls=_Command)
 def render(
     scenario: Annotated[str, typer.Argument(help="Scenario YAML file or bundled name.")],
     out: Annotated[
