@@ -213,7 +213,7 @@ class World:
         self.wall_thickness = np.asarray(layout.wall_thickness, dtype=np.float64).reshape(-1)
         if not reuse:
             self._create_bodies(len(start_pos), len(self.wall_starts))
-        self._place_bodies(layout.agents, start_pos)
+        self._place_bodies(layout.agents, start_pos, moved=reuse)
 
         self.agent_pos = np.asarray(layout.agents, dtype=np.float64).reshape(-1, 2).copy()
         self.agent_vel = np.zeros_like(self.agent_pos)
@@ -253,8 +253,9 @@ class World:
         self._bodies = [self._static, *self.agent_bodies, *self.obstacle_bodies]
         self._shapes = [*self._agent_shapes, *self._obstacle_shapes, *self._wall_shapes]
 
-    def _place_bodies(self, agents: np.ndarray, obstacles: np.ndarray) -> None:
-        """Move the bodies to this episode's places, in their new-body state, into the space."""
+    def _place_bodies(self, agents: np.ndarray, obstacles: np.ndarray, moved: bool) -> None:
+        """Move the bodies to this episode's places, in their new-body state, into the space
+        (``moved``: they come from the last episode's space, so their bias is cleared)."""
         space = self.space
         space.add(self._static)
         mass, moment = self.agent_mass, self._moment
@@ -270,7 +271,8 @@ class World:
             body.force = (0.0, 0.0)
             body.angle = 0.0
             body.angular_velocity = 0.0
-            _clear_bias(body)
+            if moved:
+                _clear_bias(body)
             space.add(body, shape)
         for shape, (x, y) in zip(self._obstacle_shapes, obstacles.tolist(), strict=True):
             body = shape.body
@@ -281,7 +283,8 @@ class World:
                 body.position = (x, y)
                 body.velocity = (0.0, 0.0)
                 body.angle = 0.0
-                _clear_bias(body)
+                if moved:
+                    _clear_bias(body)
                 space.add(body, shape)
         for seg, a, b, t in zip(self._wall_shapes, self.wall_starts.tolist(),
                                 self.wall_ends.tolist(), self.wall_thickness.tolist(),
