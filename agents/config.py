@@ -30,6 +30,9 @@ class NetworkFields(BaseModel):
     critic: Literal["ego", "team"] = Field(
         "ego", description="Critic input: the ego graph, or also the mean of its env's graphs."
     )
+    recurrent: bool = Field(
+        False, description="A GRU before the actor's and critic's output layers (reference: on)."
+    )
 
     def to_network_config(self, node_dim: int, ego_dim: int, n_actions: int) -> Any:
         """The :class:`agents.networks.NetworkConfig` (imported here: torch is heavy and
@@ -80,6 +83,9 @@ class TrainConfig(RunFields):
         None, description="Ray cluster to join with workers > 0 (auto or HOST:PORT; null: local)."
     )
     rollout_steps: int = Field(25, ge=1, description="Steps per env per update (reference 25).")
+    chunk_length: int = Field(
+        10, ge=1, description="Steps per BPTT sequence of a recurrent policy (reference 10)."
+    )
     learning_rate: float = Field(
         2e-3, gt=0, description="Adam learning rate (reference 7e-4; 2e-3 learned nav3 3x faster)."
     )

@@ -79,7 +79,8 @@ def evaluate_policy(
     Episode k uses its own env seeded ``seed + 1000 k`` so results do not depend on
     ``batch_envs``. ``model`` is anything with ``logits(obs) -> (S, 5)``; a stateful policy
     (one that picks sub-policies over time, such as FEN's) may also define
-    ``begin_episodes(num_envs, n_agents)``, called before each batch of episodes starts.
+    ``begin_episodes(num_envs, n_agents)``, called before each batch of episodes starts. A
+    recurrent :class:`ActorCritic` runs with its state, zero at each episode's start.
     ``progress(n)`` is called whenever ``n`` more episodes have ended. The protocol names the
     scenario (``protocol["scenario"]``).
     """
@@ -96,8 +97,14 @@ def evaluate_policy(
             model.begin_episodes(count, sc.n_agents)
         pending = np.ones(count, dtype=bool)
         got: dict[int, dict[str, float]] = {}
+        recurrent = getattr(model, "recurrent", False)
+        state = model.initial_state(count * sc.n_agents, device) if recurrent else None
         while pending.any():
-            logits = model.logits(flat_agents_to_torch(obs, device))
+            if recurrent:  # an env's state runs on past its episode's end, which is not kept
+                logits, _, state = model.step(flat_agents_to_torch(obs, device), state,
+                                              team=sc.n_agents)
+            else:
+                logits = model.logits(flat_agents_to_torch(obs, device))
             actions = logits.argmax(-1).view(count, sc.n_agents).cpu().numpy()
             res = envs.step(actions)
             ended = 0

@@ -23,18 +23,44 @@ class TrainedPolicy:
     """A checkpoint's actor as a callable: ``policy(obs_dict) -> {agent: action}`` (greedy).
 
     ``obs_dict`` is the PettingZoo env's observation dict (dict mode); one forward pass for all
-    agents. ``deterministic=False`` samples from the policy instead.
+    agents. ``deterministic=False`` samples from the policy instead. A recurrent policy
+    (``network.recurrent``) keeps each agent's state between calls: call
+    :meth:`begin_episodes` when an episode starts.
     """
 
     def __init__(self, model: ActorCritic, deterministic: bool = True, seed: int = 0) -> None:
         self.model = model.eval()
         self.deterministic = deterministic
         self.generator = torch.Generator().manual_seed(seed)
+        self.states: dict[str, torch.Tensor] = {}
+        """A recurrent policy's state of each agent seen since :meth:`begin_episodes`."""
+
+    def begin_episodes(self, num_envs: int = 1, n_agents: int | None = None) -> None:
+        """A new episode starts: a recurrent policy forgets every agent's state (call it at
+        each ``env.reset``; the package's video and trajectory recorders do). A feed-forward
+        policy has no state, so this changes nothing for it."""
+        self.states = {}
 
     @torch.no_grad()
-    def act_arrays(self, obs: dict[str, np.ndarray]) -> np.ndarray:
-        """Actions for a batch of padded observations ``(S, ...)`` -> ``(S,)`` int64."""
-        logits = self.model.logits(obs_to_torch(obs))
+    def act_arrays(self, obs: dict[str, np.ndarray],
+                   names: list[str] | None = None) -> np.ndarray:
+        """Actions for a batch of padded observations ``(S, ...)`` -> ``(S,)`` int64.
+
+        A recurrent policy keeps a state per row: ``names`` (length S) says whose rows they
+        are (an agent not seen since :meth:`begin_episodes` starts from a zero state); it is
+        required for a recurrent policy.
+        """
+        t_obs = obs_to_torch(obs)
+        if self.model.recurrent:
+            if names is None or len(names) != t_obs["ego"].shape[0]:
+                raise ValueError("TrainedPolicy.act_arrays: a recurrent policy needs the name "
+                                 "of every row's agent (names=...)")
+            zero = self.model.initial_state(1)[0]
+            state = torch.stack([self.states.get(a, zero) for a in names])
+            logits, _, state = self.model.step(t_obs, state, team=len(names))  # one env
+            self.states.update(zip(names, state, strict=True))
+        else:
+            logits = self.model.logits(t_obs)
         if self.deterministic:
             return logits.argmax(-1).numpy()
         probs = torch.softmax(logits, -1)
@@ -48,7 +74,7 @@ class TrainedPolicy:
         if not isinstance(first, dict):
             raise ValueError("TrainedPolicy needs dict observations (observation.mode: dict)")
         batch = {k: np.stack([observations[a][k] for a in names]) for k in first}
-        actions = self.act_arrays(batch)
+        actions = self.act_arrays(batch, names)
         return {a: int(actions[i]) for i, a in enumerate(names)}
 
 

@@ -104,6 +104,7 @@ class RolloutWorker:
         self.envs = make_vector_env(scenario, num_envs, seed=base_seed + 1000 * env_offset,
                                     workers=0)
         self.obs = self.envs.reset()
+        self.state: np.ndarray | None = None  # a recurrent policy's state, rollout to rollout
 
     def first_obs(self) -> dict[str, np.ndarray]:
         """The observations the next rollout starts from."""
@@ -119,7 +120,9 @@ class RolloutWorker:
         gen = torch.Generator().manual_seed(
             sampling_seed(self.cfg.seed, self.worker_index, update_index))
         buffer, self.obs = collect_rollout(self.model, self.envs, self.obs, t_len,
-                                           _denormaliser(value_norm), "cpu", generator=gen)
+                                           _denormaliser(value_norm), "cpu", generator=gen,
+                                           state=self.state)
+        self.state = buffer.final_state
         return buffer
 
     def close(self) -> None:

@@ -30,6 +30,10 @@ class RolloutBuffer:
     episode ended at that step); boot: ``(T, B, N)`` float32, the value of the last observation
     of an episode cut by the time limit (0 elsewhere); last_value: ``(B, N)`` value of the
     observation after the last step; metrics: ``episode_metrics`` of the episodes that ended.
+    A recurrent policy's buffer also has state: ``(T, B, N, 2, hidden)`` float32, each agent's
+    state before the step (zero at an episode's first step), and final_state: ``(B, N, 2,
+    hidden)``, the state after the last step (where the next rollout continues); both are None
+    for a feed-forward policy.
     """
 
     obs: dict[str, np.ndarray]
@@ -43,6 +47,8 @@ class RolloutBuffer:
     boot: np.ndarray
     last_value: np.ndarray
     metrics: list[dict[str, float]] = field(default_factory=list)
+    state: np.ndarray | None = None
+    final_state: np.ndarray | None = None
 
     @property
     def shape(self) -> tuple[int, int, int]:
@@ -74,28 +80,42 @@ def collect_rollout(
     denormalise: Callable[[np.ndarray], np.ndarray],
     device: torch.device | str = "cpu",
     generator: torch.Generator | None = None,
+    state: np.ndarray | None = None,
 ) -> tuple[RolloutBuffer, dict[str, np.ndarray]]:
     """Step ``envs`` (``make_vector_env``'s interface) ``t_len`` times from ``obs``.
 
     Actions are sampled from ``model``'s policy: from torch's global RNG when ``generator`` is
     None (what the in-process trainer does), else from ``generator``. ``denormalise`` maps the
     critic's output to value units (the trainer's value normaliser). Returns the buffer and
-    the observations after the last step (where the next rollout continues).
+    the observations after the last step (where the next rollout continues). A recurrent
+    policy continues from ``state`` ``(B, N, 2, hidden)`` (None: episodes that just began);
+    the buffer's ``final_state`` is where the next rollout continues. An env that ends starts
+    its next episode from a zero state.
     """
     buffer = RolloutBuffer.zeros(obs, t_len)
     b, n = buffer.end.shape[1], buffer.act.shape[2]
     buf_obs, buf_act, buf_logp, buf_val = buffer.obs, buffer.act, buffer.logp, buffer.val
     buf_rew, buf_active, buf_fin = buffer.rew, buffer.active, buffer.fin
     buf_end, buf_boot, metrics = buffer.end, buffer.boot, buffer.metrics
+    h: torch.Tensor | None = None
+    if getattr(model, "recurrent", False):
+        h = (model.initial_state(b * n, device) if state is None
+             else torch.from_numpy(state).reshape(b * n, *state.shape[2:]).to(device))
+        buffer.state = np.zeros((t_len, b, n, *h.shape[1:]), dtype=np.float32)
 
-    def values_of(o: dict[str, np.ndarray]) -> np.ndarray:
-        return denormalise(model.value(flat_agents_to_torch(o, device), team=n).cpu().numpy())
+    def values_of(o: dict[str, np.ndarray], rows_state: torch.Tensor | None) -> np.ndarray:
+        flat = flat_agents_to_torch(o, device)
+        if h is None:
+            return denormalise(model.value(flat, team=n).cpu().numpy())
+        return denormalise(model.step(flat, rows_state, team=n)[1].cpu().numpy())
 
     with torch.no_grad():
         for t in range(t_len):
             for k in OBS_KEYS:
                 buf_obs[k][t] = obs[k]
-            logits, value = model(flat_agents_to_torch(obs, device), team=n)
+            if h is not None:
+                buffer.state[t] = h.view(b, n, *h.shape[1:]).cpu().numpy()
+            logits, value, h = model.step(flat_agents_to_torch(obs, device), h, team=n)
             dist = torch.distributions.Categorical(logits=logits)
             if generator is None:
                 action = dist.sample()
@@ -109,14 +129,23 @@ def collect_rollout(
             buf_active[t] = res.active
             buf_fin[t] = res.finished
             buf_end[t] = res.ended
+            ended_idx = np.flatnonzero(res.ended)
             if res.truncated.any():
-                boot = values_of(res.final_obs)  # (ended * N,)
-                ended_idx = np.flatnonzero(res.ended)
+                ended_state = None
+                if h is not None:  # the state after the episode's last step
+                    ended_state = h.view(b, n, *h.shape[1:])[ended_idx].reshape(-1, *h.shape[1:])
+                boot = values_of(res.final_obs, ended_state)  # (ended * N,)
                 trunc_rows = res.truncated[ended_idx]
                 buf_boot[t, ended_idx[trunc_rows]] = boot.reshape(len(ended_idx), n)[trunc_rows]
+            if h is not None and len(ended_idx):  # their next episodes start afresh
+                h = h.view(b, n, *h.shape[1:]).clone()
+                h[torch.from_numpy(ended_idx).to(h.device)] = 0.0
+                h = h.view(b * n, *h.shape[2:])
             metrics.extend(res.episode_metrics)
             obs = res.obs
-        buffer.last_value = values_of(obs).reshape(b, n)
+        buffer.last_value = values_of(obs, h).reshape(b, n)
+        if h is not None:
+            buffer.final_state = h.view(b, n, *h.shape[1:]).cpu().numpy()
     return buffer, obs
 
 
@@ -133,4 +162,6 @@ def concat_buffers(parts: list[RolloutBuffer]) -> RolloutBuffer:
         act=cat("act", 1), logp=cat("logp", 1), val=cat("val", 1), rew=cat("rew", 1),
         active=cat("active", 1), fin=cat("fin", 1), end=cat("end", 1), boot=cat("boot", 1),
         last_value=cat("last_value", 0), metrics=[m for p in parts for m in p.metrics],
+        state=None if parts[0].state is None else cat("state", 1),
+        final_state=None if parts[0].final_state is None else cat("final_state", 0),
     )

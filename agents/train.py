@@ -137,6 +137,45 @@ def _huber(x: torch.Tensor, delta: float) -> torch.Tensor:
     return torch.where(a <= delta, 0.5 * x**2, delta * (a - 0.5 * delta))
 
 
+def sequence_minibatches(
+    buf: Any, chunk_length: int, minibatches: int, gen: torch.Generator,
+    device: torch.device | str,
+) -> list[tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]]:
+    """A recurrent policy's PPO minibatches: BPTT sequences of ``chunk_length`` steps.
+
+    A sequence is one env's ``N`` agents over the steps ``c*L .. c*L+L-1`` of the rollout;
+    the last one is padded past the rollout's end with repeats of its last step, which the
+    losses skip. The sequences are shuffled with ``gen`` and split into ``minibatches``. Each
+    minibatch is (rows, real, state, starts): its flat row indices into the ``(T, B, N)``
+    buffer, step-major ``(L, K, N)``; ``real`` (same length, float 0/1), 0 on padding rows;
+    the state ``(K*N, 2, hidden)`` stored at each sequence's first step; and ``starts``
+    ``(L, K*N)``, True where an episode begins inside a sequence (the state is zeroed there),
+    for :meth:`agents.networks.ActorCritic.sequence`.
+    """
+    t_len, b, n = buf.shape
+    length = min(chunk_length, t_len)
+    n_chunks = -(-t_len // length)
+    seq = torch.randperm(b * n_chunks, generator=gen)
+    env, chunk = seq // n_chunks, seq % n_chunks
+    steps = chunk[None, :] * length + torch.arange(length)[:, None]  # (L, S) rollout steps
+    real = steps < t_len
+    steps = steps.clamp(max=t_len - 1)
+    # A new episode begins at step t of a sequence (t > 0) when its env ended at t - 1.
+    starts = torch.zeros_like(real)
+    starts[1:] = torch.from_numpy(buf.end)[steps[:-1], env[None, :]]
+    state = torch.from_numpy(buf.state)
+    rows = (steps[..., None] * b + env[None, :, None]) * n + torch.arange(n)  # (L, S, N)
+    out = []
+    for part in torch.arange(len(seq)).chunk(minibatches):
+        out.append((
+            rows[:, part].reshape(-1),
+            real[:, part, None].expand(-1, -1, n).reshape(-1).float().to(device),
+            state[steps[0, part], env[part]].reshape(-1, *state.shape[3:]).to(device),
+            starts[:, part, None].expand(-1, -1, n).reshape(length, -1).to(device),
+        ))
+    return out
+
+
 @dataclass
 class UpdateBook:
     """What a trainer does after every update (MAPPO here, FEN in agents/fen.py): evaluate every
@@ -222,6 +261,7 @@ def train(
         torch.set_num_threads(cfg.torch_threads)
     torch.manual_seed(cfg.seed)
     model = build_model(scenario, cfg).to(device)
+    recurrent = model.recurrent
     optimizer = torch.optim.Adam(model.parameters(), lr=cfg.learning_rate, eps=cfg.adam_eps)
     value_norm = RunningMeanStd()
     updates_done, env_steps = 0, 0
@@ -263,6 +303,7 @@ def train(
     start = time.perf_counter()
     steps_at_start, updates_at_start = env_steps, updates_done
     recent: list[dict[str, float]] = []
+    rollout_state: np.ndarray | None = None  # a recurrent policy's state between rollouts
 
     def save(tag: int) -> Path:
         payload = {
@@ -291,7 +332,9 @@ def train(
             model.eval()
             # ---------------------------------------------------------------- rollout
             if collector is None:
-                buf, obs = collect_rollout(model, envs, obs, t_len, denormalise, device)
+                buf, obs = collect_rollout(model, envs, obs, t_len, denormalise, device,
+                                           state=rollout_state)
+                rollout_state = buf.final_state
             else:
                 buf = collector.collect(model, value_norm.state_dict() if cfg.value_norm else None,
                                         t_len, updates_done)
@@ -311,9 +354,12 @@ def train(
             if cfg.value_norm:
                 value_norm.update(returns.reshape(-1)[valid])
             # The team critic needs every agent of an env step in the same minibatch, finished
-            # ones included (their graphs feed the others' values; the losses skip them).
+            # ones included (their graphs feed the others' values; the losses skip them); a
+            # recurrent policy needs every step of its sequences. Both weight the losses by
+            # the active mask instead of dropping rows.
             team = cfg.network.critic == "team"
-            rows = np.arange(t_len * b * n) if team else valid
+            whole = team or recurrent
+            rows = np.arange(t_len * b * n) if whole else valid
             flat_obs = {k: torch.from_numpy(v.reshape(t_len * b * n, *v.shape[3:])[rows])
                         for k, v in buf_obs.items()}
             flat_obs = obs_to_torch(flat_obs, device)
@@ -327,7 +373,7 @@ def train(
             old_v = buf_val.reshape(-1)[rows]
             # Loss weights: None (every row is an active agent), or the active mask (team).
             weight_t = (torch.from_numpy(buf_active.reshape(-1).astype(np.float32)).to(device)
-                        if team else None)
+                        if whole else None)
             if cfg.value_norm:
                 ret = (ret - value_norm.mean) / value_norm.std
                 old_v = (old_v - value_norm.mean) / value_norm.std
@@ -340,19 +386,28 @@ def train(
             n_steps = 0
             gen = torch.Generator().manual_seed(cfg.seed * 1_000_003 + updates_done)
             for _ in range(cfg.epochs):
-                if team:  # minibatches of whole env steps: N consecutive rows each
+                if recurrent:  # minibatches of whole BPTT sequences (all N agents of an env)
+                    seqs = sequence_minibatches(buf, cfg.chunk_length, cfg.minibatches, gen,
+                                                device)
+                    chunks = [rows_of for rows_of, *_ in seqs]
+                elif team:  # minibatches of whole env steps: N consecutive rows each
                     steps = torch.randperm(t_len * b, generator=gen)
                     chunks = [(c[:, None] * n + torch.arange(n)).reshape(-1)
                               for c in steps.chunk(cfg.minibatches)]
                 else:
                     chunks = torch.randperm(len(valid), generator=gen).chunk(cfg.minibatches)
-                for mb in chunks:
+                for i, mb in enumerate(chunks):
                     mb = mb.to(device)
                     w = None if weight_t is None else weight_t[mb]
+                    if recurrent:
+                        w = w * seqs[i][1]  # padding rows past the rollout's end count 0
                     if w is not None and not bool(w.any()):
                         continue  # every agent of these env steps had finished
                     sub = {k: v[mb] for k, v in flat_obs.items()}
-                    logits, value = model(sub, team=n)
+                    if recurrent:
+                        logits, value = model.sequence(sub, seqs[i][2], seqs[i][3], team=n)
+                    else:
+                        logits, value = model(sub, team=n)
                     dist = torch.distributions.Categorical(logits=logits)
                     new_logp = dist.log_prob(act_t[mb])
                     ratio = (new_logp - logp_t[mb]).exp()
