@@ -79,6 +79,10 @@ class TrainConfig(RunFields):
     workers: int = Field(
         0, ge=0, description="Ray actors collecting rollouts, num_envs split evenly (0: in-process)."
     )
+    overlap: bool = Field(
+        False, description="Collect the next rollout in a subprocess during the update (a "
+        "policy one update old; docs/performance.md)."
+    )
     ray_address: str | None = Field(
         None, description="Ray cluster to join with workers > 0 (auto or HOST:PORT; null: local)."
     )

@@ -30,6 +30,7 @@ from .checkpoint import load_checkpoint, restoring, save_checkpoint, write_json
 from .config import TrainConfig, config_conflict
 from .evaluate import evaluate_policy
 from .modeling import build_model, obs_to_torch
+from .overlap import CollectorError, OverlapCollector
 from .rollout import collect_rollout
 from .running_stats import RunningMeanStd
 
@@ -257,6 +258,11 @@ def train(
             f"train.env_workers {cfg.env_workers} with train.workers {cfg.workers}: Ray workers "
             "step their envs in-process; set train.env_workers=0"
         )
+    if cfg.overlap and (cfg.workers or cfg.env_workers):
+        raise TrainingError(
+            f"train.overlap with train.workers {cfg.workers} and train.env_workers "
+            f"{cfg.env_workers}: overlap collects in one subprocess of its own; set both to 0"
+        )
     if cfg.torch_threads:
         torch.set_num_threads(cfg.torch_threads)
     torch.manual_seed(cfg.seed)
@@ -293,6 +299,12 @@ def train(
         except Exception as exc:  # noqa: BLE001 - Ray's errors (no cluster at the address, ...)
             first = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
             raise TrainingError(f"train.workers {cfg.workers}: Ray: {first}") from None
+    elif cfg.overlap:
+        # Rollouts in a subprocess, one update ahead of the learner (agents/overlap.py).
+        try:
+            collector = OverlapCollector(scenario, cfg, env_seed)
+        except CollectorError as exc:
+            raise TrainingError(str(exc)) from None
     else:
         envs = make_vector_env(scenario, cfg.num_envs, seed=env_seed, workers=cfg.env_workers)
         obs = envs.reset()
@@ -336,8 +348,13 @@ def train(
                                            state=rollout_state)
                 rollout_state = buf.final_state
             else:
-                buf = collector.collect(model, value_norm.state_dict() if cfg.value_norm else None,
-                                        t_len, updates_done)
+                try:
+                    buf = collector.collect(
+                        model, value_norm.state_dict() if cfg.value_norm else None, t_len,
+                        updates_done)
+                except CollectorError as exc:
+                    raise TrainingError(
+                        f"{exc}; last good checkpoint: {book.checkpoint_path}") from None
             recent.extend(buf.metrics)
             buf_obs, buf_act, buf_logp, buf_val, buf_active = (
                 buf.obs, buf.act, buf.logp, buf.val, buf.active)
