@@ -510,7 +510,9 @@ def write_results_page(out: Path, page: Path, media: Path) -> Path:
         "observation follows the paper's definitions (occupancy η = clip(1 − d, 0, 1) for "
         "every goal, no goal-history id), not the authors' code; the paper's models trained "
         "for 5M env steps (RA 3M) with a 3-layer encoder and a GRU, ours for the budget "
-        "stated per experiment; and the paper reports one seed per model with no interval.",
+        "stated per experiment ([training.md](training.md) measures that length, that depth "
+        "and the GRU against our recipe, one change at a time); and the paper reports one "
+        "seed per model with no interval.",
         "",
     ]
     missing = []
