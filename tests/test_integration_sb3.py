@@ -49,6 +49,10 @@ def test_ppo_trains_saves_reloads_and_acts(tmp_path: Path):
     sb3.common.utils.set_random_seed(0)
     venv = _vec_env(2, seed=0)  # 2 copies x 2 agents = 4 SB3 envs
     model = sb3.PPO("MlpPolicy", venv, n_steps=64, batch_size=64, n_epochs=2, device="cpu")
+    # SB3's default logger makes a folder under the system temp dir; keep it in tmp_path.
+    from stable_baselines3.common.logger import configure
+
+    model.set_logger(configure(str(tmp_path / "sb3-log"), []))
     before = {k: v.clone() for k, v in model.policy.state_dict().items()}
     model.learn(total_timesteps=4096)
     assert model.num_timesteps >= 4096
