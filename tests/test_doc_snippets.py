@@ -89,6 +89,8 @@ BUDGETS: list[tuple[str, str, str, str]] = [
     ("python benchmarks/learner_speed.py", "--configs", "trainer", "the 3-layer network is slower"),
     ("python benchmarks/reset_speed.py", "--calls", "5", "200 calls per measurement"),
     ("python benchmarks/reset_speed.py", "--repeats", "1", "7 interleaved rounds"),
+    ("python benchmarks/overlap_speed.py", "--updates", "1", "40 updates per training run"),
+    ("python benchmarks/overlap_speed.py", "--rounds", "1", "3 rounds of 2 training runs"),
     ("python benchmarks/shared_space.py", "--envs", "2,4", "up to 1,024 envs"),
     ("python benchmarks/shared_space.py", "--env-steps", "20", "8,000 env steps per measurement"),
     ("python benchmarks/shared_space.py", "--repeats", "1", "median of 3"),
