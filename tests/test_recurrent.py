@@ -158,3 +158,19 @@ def test_a_recurrent_run_trains_resumes_and_loads(tmp_path):
     assert payload["network"]["recurrent"] is True and policy.model.recurrent
     res = evaluate_policy(policy.model, sc, episodes=2, seed=0, episode_length=10)
     assert len(res["episodes"]) == 2
+
+
+def test_a_rollout_worker_carries_the_state_between_rollouts():
+    """What Ray workers and overlapped collection run: the next rollout starts from the state
+    the last one ended with."""
+    from agents.ray_workers import RolloutWorker
+
+    sc = pymunk_fair.load_scenario("nav3")
+    cfg = TrainConfig(network={"recurrent": True}, num_envs=2, rollout_steps=5)
+    worker = RolloutWorker(sc, cfg, 0, 2, 0, 7)
+    weights = {k: v.detach().clone() for k, v in _model(cfg).state_dict().items()}
+    first = worker.collect(weights, None, 5, 0)
+    second = worker.collect(weights, None, 5, 1)
+    worker.close()
+    assert np.abs(first.final_state).sum() > 0
+    np.testing.assert_array_equal(second.state[0], first.final_state)
