@@ -73,7 +73,9 @@ class OverlapCollector:
     def _receive(self, kind: str) -> Any:
         try:
             got, payload = self.conn.recv()
+            self.in_flight = False
         except EOFError:
+            self.in_flight = False
             self.close()
             raise CollectorError("train.overlap: the collecting subprocess died") from None
         if got == "error":
@@ -84,7 +86,9 @@ class OverlapCollector:
 
     def _start(self, model: torch.nn.Module, value_norm: dict[str, float] | None,
                t_len: int, update_index: int) -> None:
-        weights = {k: v.detach().cpu().numpy().copy() for k, v in model.state_dict().items()}
+        # Numpy arrays, pickled by value as send() returns (torch tensors would go through
+        # torch's shared-memory reductions).
+        weights = {k: v.detach().cpu().numpy() for k, v in model.state_dict().items()}
         self.conn.send((weights, value_norm, t_len, update_index))
         self.in_flight = True
 

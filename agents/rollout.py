@@ -97,15 +97,16 @@ def collect_rollout(
     buf_obs, buf_act, buf_logp, buf_val = buffer.obs, buffer.act, buffer.logp, buffer.val
     buf_rew, buf_active, buf_fin = buffer.rew, buffer.active, buffer.fin
     buf_end, buf_boot, metrics = buffer.end, buffer.boot, buffer.metrics
-    h: torch.Tensor | None = None
-    if getattr(model, "recurrent", False):
+    recurrent = getattr(model, "recurrent", False)
+    h: torch.Tensor | None = None  # a recurrent policy's state, (B * N, 2, hidden)
+    if recurrent:
         h = (model.initial_state(b * n, device) if state is None
              else torch.from_numpy(state).reshape(b * n, *state.shape[2:]).to(device))
         buffer.state = np.zeros((t_len, b, n, *h.shape[1:]), dtype=np.float32)
 
     def values_of(o: dict[str, np.ndarray], rows_state: torch.Tensor | None) -> np.ndarray:
         flat = flat_agents_to_torch(o, device)
-        if h is None:
+        if not recurrent:
             return denormalise(model.value(flat, team=n).cpu().numpy())
         return denormalise(model.step(flat, rows_state, team=n)[1].cpu().numpy())
 

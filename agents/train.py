@@ -388,7 +388,8 @@ def train(
             adv_t = torch.from_numpy(adv_np.astype(np.float32)).to(device)
             ret = returns.reshape(-1)[rows]
             old_v = buf_val.reshape(-1)[rows]
-            # Loss weights: None (every row is an active agent), or the active mask (team).
+            # Loss weights: None (every row is an active agent), or the active mask (team
+            # critic, recurrent policy).
             weight_t = (torch.from_numpy(buf_active.reshape(-1).astype(np.float32)).to(device)
                         if whole else None)
             if cfg.value_norm:
@@ -417,12 +418,13 @@ def train(
                     mb = mb.to(device)
                     w = None if weight_t is None else weight_t[mb]
                     if recurrent:
-                        w = w * seqs[i][1]  # padding rows past the rollout's end count 0
+                        _, real, first_state, starts = seqs[i]
+                        w = w * real  # padding rows past the rollout's end count 0
                     if w is not None and not bool(w.any()):
                         continue  # every agent of these env steps had finished
                     sub = {k: v[mb] for k, v in flat_obs.items()}
                     if recurrent:
-                        logits, value = model.sequence(sub, seqs[i][2], seqs[i][3], team=n)
+                        logits, value = model.sequence(sub, first_state, starts, team=n)
                     else:
                         logits, value = model(sub, team=n)
                     dist = torch.distributions.Categorical(logits=logits)
