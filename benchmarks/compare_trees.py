@@ -48,7 +48,7 @@ def workload(kind: str, name: str, size: int) -> float:
 
     envs = BatchedVectorEnv(name, size, seed=0)
     envs.reset()
-    steps = max(1, 6000 // size)
+    steps = max(10, 6000 // size)
     actions = np.random.default_rng(0).integers(0, 5, (steps, size, envs.n_agents))
     start = time.process_time()
     for t in range(steps):
@@ -68,6 +68,9 @@ def main() -> None:
     parser.add_argument("before", nargs="?", type=Path, help="source tree of the old code")
     parser.add_argument("after", nargs="?", type=Path, help="source tree of the new code")
     parser.add_argument("--rounds", type=int, default=3)
+    parser.add_argument("--workloads", default=None,
+                        help="comma-separated KIND:SCENARIO:SIZE (default: the built-in list), "
+                             "e.g. batched:nav10:128,single:nav10:2000")
     parser.add_argument("--child", nargs=3, metavar=("KIND", "SCENARIO", "SIZE"),
                         help=argparse.SUPPRESS)
     args = parser.parse_args()
@@ -81,10 +84,18 @@ def main() -> None:
     for tag, tree in trees.items():
         if not (tree / "pymunk_fair" / "__init__.py").is_file():
             parser.error(f"{tag} {tree}: no pymunk_fair package there")
+    workloads = WORKLOADS
+    if args.workloads:
+        workloads = []
+        for item in args.workloads.split(","):
+            kind, name, size = item.split(":")
+            if kind not in ("single", "batched"):
+                parser.error(f"--workloads {item}: KIND must be single or batched")
+            workloads.append((kind, name, int(size)))
     speed: dict[tuple, dict[str, list[float]]] = {w: {"before": [], "after": []}
-                                                  for w in WORKLOADS}
+                                                  for w in workloads}
     for r in range(args.rounds):
-        for w in WORKLOADS:
+        for w in workloads:
             for tag in (("before", "after") if r % 2 else ("after", "before")):
                 speed[w][tag].append(_run(trees[tag], *w))
     print(f"env steps per CPU second, median of {args.rounds} alternating rounds")

@@ -7,10 +7,9 @@ per-agent graphs (:class:`~pymunk_fair.observation.ObservationBuilder`). The Pet
 (:class:`~pymunk_fair.env.FairNavEnv`) is a core with B = 1 plus the dict API; the batched vector
 env (:class:`~pymunk_fair.batched.BatchedVectorEnv`) is the same core with B > 1 and automatic
 resets. What cannot be batched stays a loop over envs: each env owns its own
-``pymunk.Space``; episode resets (placement and building the bodies); the fair assignment
-beyond a few agents (an exact combinatorial solver per env; up to 6 agents the batch
-enumerates the injective maps at once, see :func:`fair_assignment_batch`), the optimal
-assignment (scipy) and ``finish_on: any_free_goal``.
+``pymunk.Space``; episode resets (placement and building the bodies); the optimal
+assignment (scipy) and ``finish_on: any_free_goal``. The fair assignment of all envs is one
+compiled call (:mod:`~pymunk_fair.fair_kernel`, see :func:`fair_assignment_batch`).
 
 Per step, for an agent i that had not finished before the step::
 
@@ -31,6 +30,7 @@ from typing import Any
 
 import numpy as np
 
+from . import fair_kernel
 from . import formation as formation_mod
 from .assignment import fair_assignment, optimal_assignment, random_assignment
 from .fairness import fairness_indices, fairness_reward, gini, jain_index
@@ -48,6 +48,7 @@ __all__ = [
     "VectorStep",
     "claim_free_goals",
     "fair_assignment_batch",
+    "fair_goals",
 ]
 
 class CoreField:
@@ -87,8 +88,8 @@ MASKS = np.array([[1, 1, 1, 1, 1], [1, 0, 0, 0, 0]], dtype=np.int8)
 #: Keys of the stacked observation (the PettingZoo Dict observation's keys).
 OBS_KEYS = ("ego", "nodes", "node_mask", "edge_index", "edge_attr", "edge_mask", "action_mask")
 
-# Largest (injective maps x agents) enumerated at once by fair_assignment_batch: 6 agents on
-# 6 goals is 720 maps x 6; beyond that the per-env exact solver is cheaper.
+# Without numba: the largest (injective maps x agents) enumerated at once by fair_goals, 6
+# agents on 6 goals is 720 maps x 6; beyond that the per-env exact solver is cheaper.
 MAX_ENUMERATION = 5000
 
 _sum = np.add.reduce
@@ -187,31 +188,79 @@ def fair_assignment_batch(cost: np.ndarray, allowed: np.ndarray | None = None) -
 
     ``cost`` (B, N, G) with G >= N; ``allowed`` (B, N, G) bool, or None (everything allowed):
     a row with one allowed goal is pinned to it (a finished agent on the goal it holds) and
-    does not count in the comparison. Every problem must have an injective map inside the
-    allowed edges.
+    does not count in the comparison; the other rows may take any goal that one of them is
+    allowed. Every problem must have an injective map inside the allowed edges.
 
-    The answer is :func:`~pymunk_fair.assignment.fair_assignment` of each problem restricted
-    to the free rows and columns, whenever the allowed costs of that problem are pairwise
-    distinct (then the optimum is unique); problems with equal costs are solved one by one
-    with :func:`~pymunk_fair.assignment.fair_assignment` itself, so the result is always
-    exactly the same as the per-env solver's.
+    The answer is always exactly :func:`~pymunk_fair.assignment.fair_assignment` of each problem
+    restricted to its free rows and columns. Problems whose allowed costs are pairwise distinct
+    (then the optimum is unique) are solved together: by the compiled kernel of
+    :mod:`~pymunk_fair.fair_kernel` when numba is installed, else, up to a few agents, by
+    enumerating every injective map at once. The rest (equal costs, or too many agents to
+    enumerate without numba) are solved one by one with the reference solver itself.
     """
     cost = np.asarray(cost, dtype=np.float64)
     b, n, g = cost.shape
+    goals = np.zeros((b, n), dtype=np.int64)
+    if allowed is None:
+        return fair_goals(cost, None, None, goals)
+    pinned = _sum(allowed, axis=2) == 1  # rows whose goal is fixed
+    pb, pi = np.nonzero(pinned)
+    goals[pb, pi] = allowed[pb, pi].argmax(axis=1)
+    return fair_goals(cost, ~pinned, (allowed & ~pinned[:, :, None]).any(axis=1), goals)
+
+
+def fair_goals(
+    cost: np.ndarray, active: np.ndarray | None, free: np.ndarray | None, goals: np.ndarray
+) -> np.ndarray:
+    """:func:`fair_assignment_batch` given as masks: ``cost`` (B, N, G) float64; ``active``
+    (B, N) the rows to assign and ``free`` (B, G) the goals they may take (None: all);
+    ``goals`` (B, N) int64 holds the goals of the other rows and receives the answer (it is
+    returned)."""
+    b, n, g = cost.shape
+    if fair_kernel.AVAILABLE and g <= fair_kernel.MAX_GOALS:
+        if active is None:
+            active = np.ones((b, n), dtype=bool)
+            free = np.ones((b, g), dtype=bool)
+        unsolved = ~fair_kernel.fair_assignment_distinct(cost, active, free, goals)
+    elif math.perm(g, n) * n <= MAX_ENUMERATION:
+        unsolved = _enumerated_fair(cost, active, free, goals)
+    else:
+        unsolved = np.ones(b, dtype=bool)
+    if not unsolved.any():
+        return goals
+    for k in np.flatnonzero(unsolved).tolist():
+        if active is None:
+            goals[k] = fair_assignment(cost[k].copy())
+            continue
+        rows = np.flatnonzero(active[k])
+        if rows.size:
+            cols = np.flatnonzero(free[k])
+            goals[k, rows] = cols[fair_assignment(cost[k][np.ix_(rows, cols)])]
+    return goals
+
+
+def _enumerated_fair(
+    cost: np.ndarray, active: np.ndarray | None, free: np.ndarray | None, goals: np.ndarray
+) -> np.ndarray:
+    """:func:`fair_goals` without numba: write the fair map of every problem with distinct
+    free costs into ``goals`` by comparing all injective maps at once; returns the (B,) mask
+    of the problems with equal costs (left to the caller)."""
+    b, n, g = cost.shape
     maps, flat_maps = _injective_maps(n, g)  # (P, N)
     flat_cost = cost.reshape(b, n * g)
-    if allowed is None:  # nothing pinned, nothing forbidden: the costs themselves
+    if active is None:  # nothing pinned, nothing forbidden: the costs themselves
         per_map = flat_cost[:, flat_maps]  # (B, P, N)
         free_cost = flat_cost
     else:
-        pinned = _sum(allowed, axis=2) == 1  # rows whose goal is fixed
-        # Pinned rows get distinct negative costs below every real one: the same in every
-        # valid map, they sort to the end of the descending vector and never decide a
-        # comparison.
-        masked = np.where(allowed, cost, np.inf)
-        masked = np.where(pinned[:, :, None] & allowed, -1.0 - np.arange(n)[None, :, None], masked)
+        usable = active[:, :, None] & free[:, None, :]
+        held = ~active[:, :, None] & (np.arange(g)[None, None, :] == goals[:, :, None])
+        # Rows that keep their goal get distinct negative costs below every real one: the
+        # same in every valid map, they sort to the end of the descending vector and never
+        # decide a comparison.
+        masked = np.where(usable, cost, np.inf)
+        masked = np.where(held, -1.0 - np.arange(n)[None, :, None], masked)
         per_map = masked.reshape(b, n * g)[:, flat_maps]
-        free_cost = np.where(allowed & ~pinned[:, :, None], cost, np.nan).reshape(b, n * g)
+        free_cost = np.where(usable, cost, np.nan).reshape(b, n * g)
     desc = np.sort(per_map, axis=2)[:, :, ::-1]
     # The lexicographically smallest descending vector, the first such map on ties.
     if b * len(maps) <= MAX_LEXSORT:
@@ -224,21 +273,10 @@ def fair_assignment_batch(cost: np.ndarray, allowed: np.ndarray | None = None) -
             best = _min(np.where(candidate, column, np.inf), axis=1)
             candidate &= column == best[:, None]
         best_map = candidate.argmax(axis=1)
-    goals = maps[best_map]
-    # Equal allowed costs (free rows only): the optimum may not be unique; solve exactly.
+    goals[:] = maps[best_map]
+    # Equal allowed costs (free rows only): the optimum may not be unique.
     ordered = np.sort(free_cost, axis=1)  # NaN last
-    ties = (ordered[:, 1:] == ordered[:, :-1]).any(axis=1)
-    for k in np.flatnonzero(ties).tolist():
-        if allowed is None:
-            goals[k] = fair_assignment(cost[k].copy())
-            continue
-        rows = np.flatnonzero(~pinned[k])
-        cols = np.flatnonzero(allowed[k, rows].any(axis=0)) if rows.size else rows
-        if rows.size:
-            goals[k, rows] = cols[fair_assignment(cost[k][np.ix_(rows, cols)])]
-        for i in np.flatnonzero(pinned[k]).tolist():
-            goals[k, i] = int(np.flatnonzero(allowed[k, i])[0])
-    return goals
+    return (ordered[:, 1:] == ordered[:, :-1]).any(axis=1)
 
 
 class Core:
@@ -290,8 +328,6 @@ class Core:
         self._target_base = (
             np.arange(b * n, dtype=np.int64).reshape(b, n) * bd.n_columns + bd.target_cols.start
         )
-        rw = sc.reward
-        self._enumerate = rw.assignment == "fair" and math.perm(g, n) * n <= MAX_ENUMERATION
         self._finish_needs_shape = self.is_formation and sc.formation.finish_requires_shape
         self.pos = np.zeros((b, n, 2))
         self.vel = np.zeros((b, n, 2))
@@ -318,7 +354,6 @@ class Core:
         self._shape_ends: np.ndarray | None = None
         self._env_index = np.arange(b)
         self._agent_index = np.arange(n)
-        self._all_targets = np.arange(g)
 
     # ------------------------------------------------------------------------------ reset
     def reset_env(self, k: int, rng: np.random.Generator) -> None:
@@ -505,12 +540,11 @@ class Core:
                 return self.fixed_assignment[rows].copy()
             if kind == "none":
                 return target_dist.argmin(axis=2)
-            if self._enumerate:
+            if kind == "fair":
                 return fair_assignment_batch(target_dist)
-            solve = fair_assignment if kind == "fair" else optimal_assignment
             out = np.empty(target_dist.shape[:2], dtype=np.int64)
             for k in range(out.shape[0]):
-                out[k] = solve(target_dist[k].copy())
+                out[k] = optimal_assignment(target_dist[k].copy())
             return out
         held = self.held[rows]
         if kind == "random":
@@ -523,24 +557,17 @@ class Core:
         if kind == "none":  # nearest free target
             masked = np.where(occupied[:, None, :], np.inf, target_dist)
             return np.where(active, masked.argmin(axis=2), held)
-        if kind == "fair" and self._enumerate:
-            allowed = active[:, :, None] & ~occupied[:, None, :]
-            pinned = held >= 0
-            if pinned.any():
-                allowed |= pinned[:, :, None] & (
-                    self._all_targets[None, None, :] == held[:, :, None]
-                )
-            return fair_assignment_batch(target_dist, allowed)
-        solve = fair_assignment if kind == "fair" else optimal_assignment
+        if kind == "fair":
+            return fair_goals(target_dist, active, ~occupied, held.copy())
         out = held.copy()
         for k in range(b):
             if not any_done[k]:
-                out[k] = solve(target_dist[k].copy())
+                out[k] = optimal_assignment(target_dist[k].copy())
                 continue
             act = np.flatnonzero(active[k])
             free = np.flatnonzero(~occupied[k])
             if act.size:
-                out[k, act] = free[solve(target_dist[k][np.ix_(act, free)])]
+                out[k, act] = free[optimal_assignment(target_dist[k][np.ix_(act, free)])]
         return out
 
     def _finish_any_free(self, target_dist: np.ndarray, active: np.ndarray) -> np.ndarray:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from pymunk_fair import FORMATION_INFO_KEYS, bundled_scenarios, fair_assignment
+from pymunk_fair import FORMATION_INFO_KEYS, bundled_scenarios, fair_assignment, fair_kernel
 from pymunk_fair.batched import BatchedVectorEnv, batch_supported, fair_assignment_batch
 from pymunk_fair.scenario import Scenario, load_scenario
 from pymunk_fair.vector import VectorEnv, make_vector_env
@@ -139,10 +139,8 @@ def test_custom_formations_match_the_loop_bit_for_bit(block):
     assert _assert_same_run(_with_formation(block), steps=75, num_envs=3) > 0
 
 
-def test_seven_agents_use_the_per_env_fair_solver_and_still_match():
-    env = BatchedVectorEnv("nav7", 2)
-    assert not env.core._enumerate  # 7! maps x 7 is past the enumeration limit
-    assert BatchedVectorEnv("nav5", 2).core._enumerate
+def test_seven_agents_match_the_loop():
+    # 7! maps x 7 is past the enumeration limit: the kernel or the per-env solver.
     _assert_same_run("nav7", steps=40, num_envs=2)
 
 
@@ -159,9 +157,14 @@ def _pinned_problem(rng, n, g, integer=False):
     return cost, allowed, np.flatnonzero(done), held
 
 
+@pytest.mark.parametrize("kernel", [True, False], ids=["kernel", "no-numba"])
 @pytest.mark.parametrize("integer", [False, True], ids=["distinct", "tie-heavy"])
-@pytest.mark.parametrize("shape", [(3, 3), (4, 6), (5, 5), (6, 6)])
-def test_fair_assignment_batch_equals_the_exact_solver(shape, integer):
+@pytest.mark.parametrize("shape", [(3, 3), (4, 6), (5, 5), (6, 6), (7, 8)])
+def test_fair_assignment_batch_equals_the_exact_solver(shape, integer, kernel, monkeypatch):
+    if kernel and not fair_kernel.AVAILABLE:
+        pytest.skip("numba is not installed")
+    # Without numba: the enumeration up to 6 agents, the per-problem solver beyond.
+    monkeypatch.setattr(fair_kernel, "AVAILABLE", kernel)
     rng = np.random.default_rng(sum(shape) + integer)
     n, g = shape
     problems = [_pinned_problem(rng, n, g, integer) for _ in range(40)]
