@@ -37,7 +37,7 @@ from .fairness import fairness_indices, fairness_reward, gini, jain_index
 from .observation import GraphSizes, ObservationBatch, ObservationBuilder
 from .placement import Layout, place
 from .scenario import Scenario
-from .world import World, step_worlds
+from .world import RecordBank, World, step_worlds
 
 __all__ = [
     "N_ACTIONS",
@@ -303,7 +303,11 @@ class Core:
         self.is_formation = sc.formation is not None
         n_goal_nodes = formation_mod.landmark_count(sc.formation) if self.is_formation else g
         self.sizes = GraphSizes(n, n_goal_nodes, sc.n_obstacles, sc.n_walls)
-        self.worlds = [World(sc) for _ in range(b)]
+        # The worlds' pymunk.batch records live in one bank, so that each substep writes and
+        # reads the agents of all worlds at once.
+        bank = RecordBank(b, n)
+        self.worlds = [World(sc, bank, k) for k in range(b)]
+        bank.worlds = self.worlds
         first = self.worlds[0]
         self.moving_obstacles = first.moving_obstacles and sc.n_obstacles > 0
         self.force = sc.world.force * sc.agents.mass

@@ -25,7 +25,7 @@ from .limits import force_gain
 from .placement import Layout
 from .scenario import Scenario
 
-__all__ = ["World", "step_worlds"]
+__all__ = ["RecordBank", "World", "step_worlds"]
 
 try:  # pymunk.batch's own cffi handles, to call its C iterators without per-call set-up
     from pymunk._chipmunk_cffi import ffi as _ffi
@@ -66,10 +66,16 @@ class _BodyRecords:
     spare record and is never grown (numpy memory is never reallocated by C).
     """
 
-    def __init__(self, space: pymunk.Space, fields: pb.BodyFields, n_records: int) -> None:
+    def __init__(
+        self, space: pymunk.Space, fields: pb.BodyFields, n_records: int,
+        storage: np.ndarray | None = None,
+    ) -> None:
         stride = pb.get_body_layout(fields).float_stride
         self.n_records = n_records
-        self._storage = np.zeros((n_records + 1) * stride, dtype=np.float64)
+        # ``storage``: a contiguous float64 view of (n_records + 1) * stride floats owned by a
+        # RecordBank (one row of its array), else our own.
+        self._storage = (np.zeros((n_records + 1) * stride, dtype=np.float64)
+                         if storage is None else storage)
         self.records = self._storage[: n_records * stride].reshape(n_records, stride)
         self._fields = fields
         self._buf = pb.Buffer()
@@ -110,6 +116,51 @@ class _BodyRecords:
             pb.set_space_bodies(self._space, self._fields, self._buf)
 
 
+class RecordBank:
+    """The ``pymunk.batch`` records of the B worlds of a batch in three shared arrays.
+
+    Row k of each array is world k's storage: ``set`` (B, R + 1, 4) vx, vy, fx, fy;
+    ``force`` (B, R + 1, 2) fx, fy; ``get`` (B, R + 1, 4) px, py, vx, vy (R records and the
+    spare one). ``agent_rec`` (B, N) is the record of every agent in its world, kept up to date
+    by the worlds. With them :func:`step_worlds` writes the forces and velocities of every
+    world's agents, and reads their states back, with one numpy operation per substep instead
+    of one per world; the pymunk calls stay one per world. The same records are copied, so
+    the results are the same bit for bit.
+    """
+
+    def __init__(self, num_worlds: int, n_agents: int) -> None:
+        self.num_worlds = num_worlds
+        self.n_records: int | None = None
+        self.agent_rec = np.zeros((num_worlds, n_agents), dtype=np.int64)
+        # Per world: (C space, then array / C data / float count for set, force and get).
+        self.handles: list[tuple | None] = [None] * num_worlds
+        self.worlds: list[World] | None = None  # the batch's list, set by its owner
+
+    def storage(self, k: int, n_records: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """World ``k``'s storage for the set, force and get layouts (flat views)."""
+        if self.n_records is None:
+            self.n_records = n_records
+            b = self.num_worlds
+            self.set, self.force, self.get = (
+                np.zeros((b, n_records + 1, pb.get_body_layout(f).float_stride))
+                for f in (_SET, _SET_FORCE, _GET)
+            )
+            self._first_record = (np.arange(b, dtype=np.int64) * (n_records + 1))[:, None]
+        elif n_records != self.n_records:
+            raise RuntimeError(
+                f"RecordBank: world {k} has {n_records} bodies, the others {self.n_records}")
+        return self.set[k].reshape(-1), self.force[k].reshape(-1), self.get[k].reshape(-1)
+
+    @property
+    def ready(self) -> bool:
+        """Every world has bound its records (each has been built once)."""
+        return all(h is not None for h in self.handles)
+
+    def flat_agents(self) -> np.ndarray:
+        """(B, N) row of every agent in the arrays flattened to (B * (R + 1), stride)."""
+        return self._first_record + self.agent_rec
+
+
 def _clear_bias(body: pymunk.Body) -> None:
     """Zero the body's bias velocities, as in a new body.
 
@@ -132,9 +183,14 @@ class World:
     kinematic body following its group's motion; otherwise a static circle).
     """
 
-    def __init__(self, scenario: Scenario) -> None:
+    def __init__(
+        self, scenario: Scenario, bank: RecordBank | None = None, index: int = 0
+    ) -> None:
         w = scenario.world
         self.scenario = scenario
+        # A batch's shared records (this world is row ``index``), or None: records of its own.
+        self._bank = bank
+        self._bank_index = index
         self.n_agents = scenario.n_agents
         self.n_obstacles = scenario.n_obstacles
         self.dt = w.dt
@@ -304,6 +360,7 @@ class World:
              self._agent_sel) = self._episode_order
             for io in self._ios:
                 io.bind(self.space)
+            self._update_bank()
             return
         id_buf = pb.Buffer()
         pb.get_space_bodies(self.space, pb.BodyFields.BODY_ID, id_buf)
@@ -332,7 +389,10 @@ class World:
         # episodes while the number of records stays the same (it is fixed by the scenario).
         ios = getattr(self, "_ios", None)
         if ios is None or ios[0].n_records != self._n_records:
-            ios = tuple(_BodyRecords(self.space, f, self._n_records) for f in (_SET, _SET_FORCE, _GET))
+            storage = ((None, None, None) if self._bank is None
+                       else self._bank.storage(self._bank_index, self._n_records))
+            ios = tuple(_BodyRecords(self.space, f, self._n_records, st)
+                        for f, st in zip((_SET, _SET_FORCE, _GET), storage, strict=True))
             self._ios = ios
         else:
             for io in ios:
@@ -343,6 +403,21 @@ class World:
         if new_episode and _REUSE:
             self._episode_order = (self._n_records, self._agent_rec, self._obst_rec,
                                    self._agent_sel)
+        self._update_bank()
+
+    def _update_bank(self) -> None:
+        """Tell the batch's record bank this world's agent records and C handles."""
+        bank = self._bank
+        if bank is None or not _DIRECT:
+            return
+        bank.agent_rec[self._bank_index] = self._agent_rec
+        set_io, force_io, get_io = self._ios
+        bank.handles[self._bank_index] = (
+            set_io._c_space,
+            set_io._buf._float_arr, set_io._data, set_io._n_floats,
+            force_io._buf._float_arr, force_io._data, force_io._n_floats,
+            get_io._buf._float_arr, get_io._data,
+        )
 
     # -----------------------------------------------------------------------------------------
     def _motion_positions(self, t: float) -> np.ndarray:
@@ -475,34 +550,75 @@ def step_worlds(
     # Path lengths are computed from it once per step instead of once per substep.
     hist = np.empty((substeps + 1, b, n, 4))
     hist[0, :, :, 0:2] = pos
-    handles = []
-    for k, w in enumerate(worlds):
-        sel = w._agent_sel
-        w._set_records[sel, 2:4] = applied[k]
-        w._force_records[sel] = applied[k]
-        handles.append((w, sel, w._set_records, w._set_io.set, w._force_io.set,
-                        w.space_step, w._get_io.get, w._get_io.records))
+    bank = first._bank
+    # A batch whose records share one bank: the agents' records of all worlds are written and
+    # read with one numpy operation per substep (moving obstacles keep the per-world path).
+    banked = (_DIRECT and not moving and bank is not None and bank.worlds is worlds
+              and bank.ready)
+    if banked:
+        flat = bank.flat_agents()  # (B, N)
+        flat_all = flat.ravel()
+        set_rows = bank.set.reshape(-1, bank.set.shape[2])
+        get_rows = bank.get.reshape(-1, bank.get.shape[2])
+        flat_applied = applied.reshape(b * n, 2)
+        set_rows[flat_all, 2:4] = flat_applied
+        bank.force.reshape(-1, 2)[flat_all] = flat_applied
+        handles = bank.handles
+        each_body, c_step = _lib.cpSpaceEachBody, _lib.cpSpaceStep
+    else:
+        handles = []
+        for k, w in enumerate(worlds):
+            sel = w._agent_sel
+            w._set_records[sel, 2:4] = applied[k]
+            w._force_records[sel] = applied[k]
+            handles.append((w, sel, w._set_records, w._set_io.set, w._force_io.set,
+                            w.space_step, w._get_io.get, w._get_io.records))
     # The velocities pymunk holds equal ours except at the first substep, after a clamp,
     # with frozen agents or moving obstacles: only then do they need pushing; otherwise only
     # the forces (which pymunk resets after every step) are set. Writing the same values
     # again would change nothing.
     push = [True] * b
+    push_mask: np.ndarray | None = None  # (B,) bool of push; None: every world pushes
+    any_push = True
     for s in range(1, substeps + 1):
         now = hist[s]
-        for k, (w, sel, rec, set_all, set_force, space_step, get, data) in enumerate(handles):
-            if moving:
-                w._push_obstacles()
-            if push[k] or moving:
-                rec[sel, 0:2] = vel[k]
-                set_all()
-            else:
-                set_force()
-            space_step(h)
-            w.time += h
-            get()
-            now[k] = data[sel]
-            if moving:
-                w._read_obstacles()
+        if banked:
+            if any_push:
+                if push_mask is None:
+                    set_rows[flat_all, 0:2] = vel.reshape(b * n, 2)
+                else:
+                    set_rows[flat[push_mask].ravel(), 0:2] = vel[push_mask].reshape(-1, 2)
+            for k, (c_space, set_arr, set_data, set_n, force_arr, force_data, force_n,
+                    get_arr, get_data) in enumerate(handles):
+                # What _BodyRecords.set / .get and World.space_step do, inlined.
+                if push[k]:
+                    set_arr.num = 0
+                    each_body(c_space, _SET_FN, set_data)
+                    set_arr.num = set_n
+                else:
+                    force_arr.num = 0
+                    each_body(c_space, _SET_FN, force_data)
+                    force_arr.num = force_n
+                c_step(c_space, h)
+                get_arr.num = 0
+                each_body(c_space, _GET_FN, get_data)
+            now[:] = get_rows[flat_all].reshape(b, n, 4)
+        else:
+            for k, (w, sel, rec, set_all, set_force, space_step, get, data) in enumerate(
+                    handles):
+                if moving:
+                    w._push_obstacles()
+                if push[k] or moving:
+                    rec[sel, 0:2] = vel[k]
+                    set_all()
+                else:
+                    set_force()
+                space_step(h)
+                w.time += h
+                get()
+                now[k] = data[sel]
+                if moving:
+                    w._read_obstacles()
         vel = now[..., 2:4]
         # Speed clamp: sqrt(vx*vx + vy*vy) is the numpy norm of each velocity, bit for bit.
         fast = True
@@ -523,9 +639,21 @@ def step_worlds(
                 vel[too_fast] *= (max_speed / speed[too_fast])[:, None]
         if any_frozen:
             vel[frozen] = 0.0
-            push = (clamped | frozen_env).tolist() if fast else frozen_env.tolist()
+            push_mask = (clamped | frozen_env) if fast else frozen_env
+            push = push_mask.tolist()
+        elif fast:
+            push_mask = clamped
+            push = push_mask.tolist()
         else:
-            push = clamped.tolist() if fast else no_push
+            push_mask = None
+            push = no_push
+        any_push = push_mask is not None and bool(push_mask.any())
+    if banked:
+        for w in worlds:  # the same additions as once per substep in the loop
+            t = w.time
+            for _ in range(substeps):
+                t += h
+            w.time = t
     # Path length: |displacement| of every substep, summed in substep order (cumsum is a
     # running sum: the same additions as accumulating substep by substep).
     step = hist[1:, :, :, 0:2] - hist[:-1, :, :, 0:2]

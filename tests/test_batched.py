@@ -252,3 +252,26 @@ def test_bad_actions_are_refused_with_the_culprit_named():
         env.step(np.full((2, 3), np.nan))
     np.testing.assert_array_equal(env.pos, before)  # nothing moved
     assert (env.step_count == 0).all()
+
+
+def test_the_batch_steps_through_its_shared_record_bank(monkeypatch):
+    """B > 1 worlds share one RecordBank: the physics writes and reads every world's agents at
+    once. The bank must follow each world's record order (it changes when agents freeze)."""
+    from pymunk_fair import world as world_mod
+
+    batch = BatchedVectorEnv("nav3", 4, seed=11)
+    obs = batch.reset()
+    bank = batch.core.worlds[0]._bank
+    assert bank is not None and bank.worlds is batch.core.worlds and bank.ready
+    # Count the per-world fallback's record writes: the bank path never calls them.
+    calls = []
+    monkeypatch.setattr(world_mod._BodyRecords, "set", lambda self: calls.append(self))
+    rng = np.random.default_rng(0)
+    frozen_seen = False
+    for _ in range(60):
+        obs = batch.step(_actions(obs, rng)).obs
+        frozen_seen |= bool(batch.core.finished.any())
+        for k, w in enumerate(batch.core.worlds):
+            np.testing.assert_array_equal(bank.agent_rec[k], w._agent_rec)
+    assert frozen_seen  # record orders changed on the way
+    assert not calls
