@@ -22,11 +22,15 @@ from pathlib import Path
 import numpy as np
 import scipy
 
+from pymunk_fair import fair_kernel
 from pymunk_fair.assignment import fair_assignment, optimal_assignment, random_assignment
+from pymunk_fair.core import fair_assignment_batch
 
 DEFAULT_NS = (3, 10, 50)
 DEFAULT_REPEATS = 300
 WARMUP_CALLS = 5
+# Problems per call in the batched measurement (envs of a vector env).
+BATCH = 128
 
 
 def distance_costs(rng: np.random.Generator, n: int) -> np.ndarray:
@@ -71,7 +75,10 @@ def measure(
     -------
     list of dict
         One dict per size with keys ``n``, ``repeats``, ``random_us``, ``optimal_us``,
-        ``fair_us`` (median microseconds per call) and ``fair_over_optimal``.
+        ``fair_us`` (median microseconds per call), ``fair_over_optimal``, and the env's
+        batched entry :func:`~pymunk_fair.core.fair_assignment_batch` (the compiled kernel
+        when numba is installed): ``batch1_us`` for one problem per call and ``batch_us``, per
+        problem, for ``BATCH`` problems per call (``kernel``: whether numba ran).
     """
     if repeats < 1:
         raise ValueError(f"repeats must be >= 1, got {repeats}")
@@ -87,6 +94,15 @@ def measure(
         )
         optimal_us = _median_call_us(lambda k, costs=costs: optimal_assignment(costs[k]), repeats)
         fair_us = _median_call_us(lambda k, costs=costs: fair_assignment(costs[k]), repeats)
+        singles = [c[None] for c in costs]
+        for k in range(repeats):  # the same answer as the reference solver, checked
+            np.testing.assert_array_equal(fair_assignment_batch(singles[k])[0],
+                                          fair_assignment(costs[k]))
+        batch1_us = _median_call_us(lambda k, s=singles: fair_assignment_batch(s[k]), repeats)
+        stacks = [np.stack([distance_costs(rng, n) for _ in range(BATCH)])
+                  for _ in range(max(3, repeats // BATCH))]
+        batch_us = _median_call_us(
+            lambda k, st=stacks: fair_assignment_batch(st[k % len(st)]), repeats) / BATCH
         results.append(
             {
                 "n": int(n),
@@ -95,6 +111,9 @@ def measure(
                 "optimal_us": optimal_us,
                 "fair_us": fair_us,
                 "fair_over_optimal": fair_us / optimal_us,
+                "batch1_us": batch1_us,
+                "batch_us": batch_us,
+                "kernel": fair_kernel.AVAILABLE,
             }
         )
     return results
@@ -102,13 +121,18 @@ def measure(
 
 def format_table(results: list[dict]) -> str:
     """Render :func:`measure` results as a fixed-width text table."""
-    header = f"{'n':>4}  {'random µs':>10}  {'optimal µs':>11}  {'fair µs':>9}  {'fair/opt':>8}"
+    header = (f"{'n':>4}  {'random µs':>10}  {'optimal µs':>11}  {'fair µs':>9}  "
+              f"{'fair/opt':>8}  {'batch(1) µs':>11}  {f'batch({BATCH}) µs/problem':>22}")
     lines = [header, "-" * len(header)]
     for row in results:
         lines.append(
             f"{row['n']:>4}  {row['random_us']:>10.1f}  {row['optimal_us']:>11.1f}  "
-            f"{row['fair_us']:>9.1f}  {row['fair_over_optimal']:>8.1f}"
+            f"{row['fair_us']:>9.1f}  {row['fair_over_optimal']:>8.1f}  "
+            f"{row['batch1_us']:>11.1f}  {row['batch_us']:>22.2f}"
         )
+    kernel = results and results[0]["kernel"]
+    lines.append("batch: pymunk_fair.core.fair_assignment_batch, "
+                 + ("compiled kernel (numba)" if kernel else "without numba"))
     return "\n".join(lines)
 
 

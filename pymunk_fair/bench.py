@@ -167,7 +167,8 @@ def env_speed_report(
     seed: int = 0,
     echo: Callable[[str], None] = print,
 ) -> dict[str, Any]:
-    """Measure nav<N> (FA every step) and MPE2 simple_spread<N>; best of ``repeats``."""
+    """Measure nav<N> (FA every step), MPE2 simple_spread<N> and the bare pymunk step of the
+    same bodies, alternately; best of ``repeats`` each."""
     _, anchor_about = mpe2_anchor()
     rows = []
     for n in agent_counts:
@@ -175,10 +176,15 @@ def env_speed_report(
         extra = {} if name in bundled_scenarios() else {"agents.count": n, "goals.count": n}
         if extra:
             name = "nav3"
-        ours = max(env_speed(name, steps, seed, **extra) for _ in range(repeats))
-        anchors = [mpe2_speed(n, steps, seed) for _ in range(repeats)]
+        # The three measurements alternate in every repeat, so that a slow moment of the
+        # machine falls on all of them rather than on one.
+        ours_runs, anchors, bare_runs = [], [], []
+        for _ in range(repeats):
+            ours_runs.append(env_speed(name, steps, seed, **extra))
+            anchors.append(mpe2_speed(n, steps, seed))
+            bare_runs.append(pymunk_step_speed(name, steps, seed, **extra))
+        ours, bare = max(ours_runs), max(bare_runs)
         anchor = None if anchors[0] is None else max(anchors)
-        bare = max(pymunk_step_speed(name, steps, seed, **extra) for _ in range(repeats))
         rows.append(
             {
                 "agents": n,
@@ -293,7 +299,7 @@ def vector_speed_report(
     echo: Callable[[str], None] = print,
 ) -> dict[str, Any]:
     """Batched env vs the loop over single envs vs VMAS navigation (same agent count), at each
-    env count; agent-steps/s, best of ``repeats``."""
+    env count, alternately; agent-steps/s, best of ``repeats`` each."""
     from .scenario import load_scenario
 
     _, anchor_about = vmas_anchor()
@@ -301,10 +307,13 @@ def vector_speed_report(
     for name in scenarios:
         n_agents = load_scenario(name).n_agents
         for b in env_counts:
-            batched = max(vector_speed(name, b, env_steps, seed) for _ in range(repeats))
-            loop = max(vector_speed(name, b, env_steps, seed, batched=False)
-                       for _ in range(repeats))
-            anchors = [vmas_speed(n_agents, b, env_steps, seed) for _ in range(repeats)]
+            batched_runs, loop_runs, anchors, bare_runs = [], [], [], []
+            for _ in range(repeats):  # alternating, as in env_speed_report
+                batched_runs.append(vector_speed(name, b, env_steps, seed))
+                loop_runs.append(vector_speed(name, b, env_steps, seed, batched=False))
+                anchors.append(vmas_speed(n_agents, b, env_steps, seed))
+                bare_runs.append(pymunk_step_speed(name, 2000, seed))
+            batched, loop, bare = max(batched_runs), max(loop_runs), max(bare_runs)
             anchor = None if anchors[0] is None else max(anchors)
             rows.append({
                 "scenario": name, "agents": n_agents, "envs": b,
@@ -312,11 +321,15 @@ def vector_speed_report(
                 "vmas_navigation_agent_steps_per_s": anchor,
                 "batched_over_loop": batched / loop,
                 "batched_over_vmas": None if anchor is None else batched / anchor,
+                "bare_pymunk_steps_per_s": bare,
+                # Time of one env step in the batch (B envs step together) over one bare
+                # pymunk env step of the same bodies.
+                "env_step_vs_bare_pymunk": bare / (batched / n_agents),
             })
     echo(f"agent-steps/s, random actions, resets included, ~{env_steps} env steps per "
          f"measurement, best of {repeats} ({platform.processor() or platform.machine()})")
     echo(f"{'scenario':>10} {'envs':>5} {'batched':>9} {'loop':>9} {'vmas nav':>9} "
-         f"{'/loop':>6} {'/vmas':>6}")
+         f"{'/loop':>6} {'/vmas':>6} {'env/pymunk':>10}")
     for r in rows:
         anchor = r["vmas_navigation_agent_steps_per_s"]
         anchor_text = "n/a" if anchor is None else f"{anchor:.0f}"
@@ -324,8 +337,10 @@ def vector_speed_report(
         echo(
             f"{r['scenario']:>10} {r['envs']:>5} {r['batched_agent_steps_per_s']:>9.0f} "
             f"{r['loop_agent_steps_per_s']:>9.0f} {anchor_text:>9} "
-            f"{r['batched_over_loop']:>5.2f}x {vs_vmas:>6}"
+            f"{r['batched_over_loop']:>5.2f}x {vs_vmas:>6} {r['env_step_vs_bare_pymunk']:>9.1f}x"
         )
+    echo("env/pymunk: an env step of the batch (B envs per vector step) against the bare "
+         "pymunk step of one env's bodies")
     if rows and rows[0]["vmas_navigation_agent_steps_per_s"] is None:
         echo(anchor_about)
     else:

@@ -169,6 +169,14 @@ def claim_free_goals(
         taken.add(int(j))
 
 
+@lru_cache(maxsize=64)
+def _all_true(*shape: int) -> np.ndarray:
+    """An all-True bool array of ``shape`` (the masks of an unmasked problem), shared: no
+    caller writes it (it stays writeable because numba compiles a second version of a kernel
+    for read-only arrays)."""
+    return np.ones(shape, dtype=bool)
+
+
 @lru_cache(maxsize=32)
 def _injective_maps(n_agents: int, n_goals: int) -> tuple[np.ndarray, np.ndarray]:
     """Every injective map agents -> goals, (P, N) int64, in lexicographic order, and the same
@@ -219,8 +227,7 @@ def fair_goals(
     b, n, g = cost.shape
     if fair_kernel.AVAILABLE and g <= fair_kernel.MAX_GOALS:
         if active is None:
-            active = np.ones((b, n), dtype=bool)
-            free = np.ones((b, g), dtype=bool)
+            active, free = _all_true(b, n), _all_true(b, g)
         unsolved = ~fair_kernel.fair_assignment_distinct(cost, active, free, goals)
     elif math.perm(g, n) * n <= MAX_ENUMERATION:
         unsolved = _enumerated_fair(cost, active, free, goals)

@@ -19,9 +19,10 @@ perfect matching needs the edge, so its agent and goal are fixed. When every age
 matching is the fair assignment. Allowed edges are bit masks, one int64 per row, so a problem
 may have at most 62 goals (larger ones go to the reference solver).
 
-numba is optional (``pip install 'pymunk-fair[fast]'``, about 210 MB with llvmlite). Without
-it, or with the environment variable ``PYMUNK_FAIR_NUMBA=0``, :data:`AVAILABLE` is False and
-the callers use the reference solver for every problem. The first call in a process compiles
+numba is a dependency of the package (about 210 MB installed, with llvmlite). Where it cannot
+be installed, or with the environment variable ``PYMUNK_FAIR_NUMBA=0``, :data:`AVAILABLE` is
+False and the callers use the Python path (the reference solver, or an enumeration of every
+injective map up to 6 agents), with the same results. The first call in a process compiles
 the kernel (a few seconds) and caches the machine code next to this file, so later processes
 load it in a fraction of a second.
 """
@@ -192,7 +193,7 @@ def fair_assignment_distinct(
         If numba is not available (check :data:`AVAILABLE` first).
     """
     if not AVAILABLE:
-        raise RuntimeError("fair_kernel: numba is not installed (pip install 'pymunk-fair[fast]')")
+        raise RuntimeError("fair_kernel: numba is not installed or PYMUNK_FAIR_NUMBA=0 is set")
     solved = np.empty(cost.shape[0], dtype=np.bool_)
     _kernel()(
         np.ascontiguousarray(cost, dtype=np.float64),

@@ -134,6 +134,13 @@ class RecordBank:
         self.agent_rec = np.zeros((num_worlds, n_agents), dtype=np.int64)
         # Per world: (C space, then array / C data / float count for set, force and get).
         self.handles: list[tuple | None] = [None] * num_worlds
+        # The agents' records as one slice shared by every world (the usual case: the same
+        # bodies added in the same order, none frozen), else None. A count of the worlds whose
+        # records are that slice keeps each update O(1).
+        self.agent_slice: slice | None = None
+        self._common: slice | None = None
+        self._regular = [False] * num_worlds
+        self._n_regular = 0
         self.worlds: list[World] | None = None  # the batch's list, set by its owner
 
     def storage(self, k: int, n_records: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -155,6 +162,20 @@ class RecordBank:
     def ready(self) -> bool:
         """Every world has bound its records (each has been built once)."""
         return all(h is not None for h in self.handles)
+
+    def update(self, k: int, agent_rec: np.ndarray, agent_sel: slice | np.ndarray,
+               handles: tuple) -> None:
+        """World ``k``'s agent records (index array and slice-or-index) and C handles."""
+        self.agent_rec[k] = agent_rec
+        self.handles[k] = handles
+        sel = agent_sel if isinstance(agent_sel, slice) else None
+        if self._common is None:
+            self._common = sel
+        regular = sel is not None and sel == self._common
+        if regular != self._regular[k]:
+            self._regular[k] = regular
+            self._n_regular += 1 if regular else -1
+        self.agent_slice = self._common if self._n_regular == self.num_worlds else None
 
     def flat_agents(self) -> np.ndarray:
         """(B, N) row of every agent in the arrays flattened to (B * (R + 1), stride)."""
@@ -410,14 +431,13 @@ class World:
         bank = self._bank
         if bank is None or not _DIRECT:
             return
-        bank.agent_rec[self._bank_index] = self._agent_rec
         set_io, force_io, get_io = self._ios
-        bank.handles[self._bank_index] = (
+        bank.update(self._bank_index, self._agent_rec, self._agent_sel, (
             set_io._c_space,
             set_io._buf._float_arr, set_io._data, set_io._n_floats,
             force_io._buf._float_arr, force_io._data, force_io._n_floats,
             get_io._buf._float_arr, get_io._data,
-        )
+        ))
 
     # -----------------------------------------------------------------------------------------
     def _motion_positions(self, t: float) -> np.ndarray:
@@ -556,13 +576,19 @@ def step_worlds(
     banked = (_DIRECT and not moving and bank is not None and bank.worlds is worlds
               and bank.ready)
     if banked:
-        flat = bank.flat_agents()  # (B, N)
-        flat_all = flat.ravel()
-        set_rows = bank.set.reshape(-1, bank.set.shape[2])
-        get_rows = bank.get.reshape(-1, bank.get.shape[2])
-        flat_applied = applied.reshape(b * n, 2)
-        set_rows[flat_all, 2:4] = flat_applied
-        bank.force.reshape(-1, 2)[flat_all] = flat_applied
+        common = bank.agent_slice
+        if common is not None:  # views (B, N, stride) of every world's agent records
+            set_view, get_view = bank.set[:, common], bank.get[:, common]
+            set_view[:, :, 2:4] = applied
+            bank.force[:, common] = applied
+        else:  # some world's agents are not one run of records: gather by index
+            flat = bank.flat_agents()  # (B, N)
+            flat_all = flat.ravel()
+            set_rows = bank.set.reshape(-1, bank.set.shape[2])
+            get_rows = bank.get.reshape(-1, bank.get.shape[2])
+            flat_applied = applied.reshape(b * n, 2)
+            set_rows[flat_all, 2:4] = flat_applied
+            bank.force.reshape(-1, 2)[flat_all] = flat_applied
         handles = bank.handles
         each_body, c_step = _lib.cpSpaceEachBody, _lib.cpSpaceStep
     else:
@@ -584,7 +610,12 @@ def step_worlds(
         now = hist[s]
         if banked:
             if any_push:
-                if push_mask is None:
+                if common is not None:
+                    if push_mask is None:
+                        set_view[:, :, 0:2] = vel
+                    else:
+                        set_view[push_mask, :, 0:2] = vel[push_mask]
+                elif push_mask is None:
                     set_rows[flat_all, 0:2] = vel.reshape(b * n, 2)
                 else:
                     set_rows[flat[push_mask].ravel(), 0:2] = vel[push_mask].reshape(-1, 2)
@@ -602,7 +633,10 @@ def step_worlds(
                 c_step(c_space, h)
                 get_arr.num = 0
                 each_body(c_space, _GET_FN, get_data)
-            now[:] = get_rows[flat_all].reshape(b, n, 4)
+            if common is not None:
+                now[:] = get_view
+            else:
+                now[:] = get_rows[flat_all].reshape(b, n, 4)
         else:
             for k, (w, sel, rec, set_all, set_force, space_step, get, data) in enumerate(
                     handles):

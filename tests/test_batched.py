@@ -273,5 +273,40 @@ def test_the_batch_steps_through_its_shared_record_bank(monkeypatch):
         frozen_seen |= bool(batch.core.finished.any())
         for k, w in enumerate(batch.core.worlds):
             np.testing.assert_array_equal(bank.agent_rec[k], w._agent_rec)
-    assert frozen_seen  # record orders changed on the way
+        # One slice for all worlds exactly when every world's agents are that run of records.
+        sels = [w._agent_sel for w in batch.core.worlds]
+        common = all(isinstance(x, slice) and x == sels[0] for x in sels)
+        assert (bank.agent_slice is not None) == common
+    assert frozen_seen
     assert not calls
+
+
+def test_the_bank_gathers_by_index_when_the_records_are_not_one_slice(monkeypatch):
+    """The bank's index path (some world's agents out of record order) gives what its slice
+    path gives."""
+    from pymunk_fair.world import RecordBank
+
+    runs = []
+    for gather in (False, True):
+        if gather:
+            update = RecordBank.update
+
+            def update_without_slice(self, *args, update=update):
+                update(self, *args)
+                self.agent_slice = None
+
+            monkeypatch.setattr(RecordBank, "update", update_without_slice)
+        batch = BatchedVectorEnv("nav3", 3, seed=5)
+        obs = batch.reset()
+        rng = np.random.default_rng(1)
+        steps = []
+        for _ in range(40):
+            res = batch.step(_actions(obs, rng))
+            obs = res.obs
+            steps.append((res.reward, obs["ego"], obs["nodes"]))
+        assert (batch.core.worlds[0]._bank.agent_slice is None) == gather
+        runs.append(steps)
+    for (r0, e0, n0), (r1, e1, n1) in zip(*runs, strict=True):
+        np.testing.assert_array_equal(r1, r0)
+        np.testing.assert_array_equal(e1, e0)
+        np.testing.assert_array_equal(n1, n0)

@@ -110,6 +110,8 @@ def test_bench_vector_runs_and_writes_json(tmp_path):
         assert r["batched_agent_steps_per_s"] > 0 and r["loop_agent_steps_per_s"] > 0
         assert r["batched_over_loop"] == pytest.approx(
             r["batched_agent_steps_per_s"] / r["loop_agent_steps_per_s"])
+        assert r["env_step_vs_bare_pymunk"] == pytest.approx(
+            r["bare_pymunk_steps_per_s"] * r["agents"] / r["batched_agent_steps_per_s"])
         try:
             import vmas  # noqa: F401
         except ImportError:
