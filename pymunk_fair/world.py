@@ -141,6 +141,7 @@ class RecordBank:
         self._common: slice | None = None
         self._regular = [False] * num_worlds
         self._n_regular = 0
+        self._n_bound = 0  # worlds whose handles are set
         self.worlds: list[World] | None = None  # the batch's list, set by its owner
 
     def storage(self, k: int, n_records: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -161,12 +162,14 @@ class RecordBank:
     @property
     def ready(self) -> bool:
         """Every world has bound its records (each has been built once)."""
-        return all(h is not None for h in self.handles)
+        return self._n_bound == self.num_worlds
 
     def update(self, k: int, agent_rec: np.ndarray, agent_sel: slice | np.ndarray,
                handles: tuple) -> None:
         """World ``k``'s agent records (index array and slice-or-index) and C handles."""
         self.agent_rec[k] = agent_rec
+        if self.handles[k] is None:
+            self._n_bound += 1
         self.handles[k] = handles
         sel = agent_sel if isinstance(agent_sel, slice) else None
         if self._common is None:
