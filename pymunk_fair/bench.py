@@ -15,6 +15,7 @@ from __future__ import annotations
 import importlib
 import importlib.metadata
 import importlib.util
+import os
 import platform
 import time
 from collections.abc import Callable
@@ -98,6 +99,18 @@ def pymunk_step_speed(scenario: str, steps: int = 2000, seed: int = 0, **overrid
     elapsed = time.perf_counter() - start
     env.close()
     return steps / elapsed
+
+
+def fair_assignment_engine() -> str:
+    """Which fair assignment the env runs: the compiled kernel (with numba's version) or the
+    Python path (and why)."""
+    from . import fair_kernel
+
+    if fair_kernel.AVAILABLE:
+        return f"compiled kernel (numba {_installed_version('numba')})"
+    if os.environ.get("PYMUNK_FAIR_NUMBA", "1") == "0":
+        return "Python path (PYMUNK_FAIR_NUMBA=0)"
+    return "Python path (numba is not installed)"
 
 
 def _installed_version(package: str, module: ModuleType | None = None) -> str:
@@ -213,8 +226,9 @@ def env_speed_report(
         echo(anchor_about)
     else:
         echo(f"anchor: {anchor_about}")
+    echo(f"fair assignment: {fair_assignment_engine()}")
     return {"steps": steps, "repeats": repeats, "seed": seed, "anchor": anchor_about,
-            "rows": rows}
+            "fair_assignment": fair_assignment_engine(), "rows": rows}
 
 
 # ----------------------------------------------------------------------------- vector envs
@@ -345,5 +359,6 @@ def vector_speed_report(
         echo(anchor_about)
     else:
         echo(f"anchor: {anchor_about} navigation")
+    echo(f"fair assignment: {fair_assignment_engine()}")
     return {"env_steps": env_steps, "repeats": repeats, "seed": seed, "anchor": anchor_about,
-            "rows": rows}
+            "fair_assignment": fair_assignment_engine(), "rows": rows}

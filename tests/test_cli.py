@@ -95,6 +95,11 @@ def test_bench_runs_and_writes_json(tmp_path):
     data = json.loads(path.read_text())
     row = data["rows"][0]
     assert row["agents"] == 3 and row["pymunk_fair_steps_per_s"] > 0
+    from pymunk_fair import fair_kernel
+
+    engine = "compiled kernel (numba" if fair_kernel.AVAILABLE else "Python path"
+    assert data["fair_assignment"].startswith(engine)
+    assert f"fair assignment: {data['fair_assignment']}" in out.stdout
     out = run("bench", "--agents", "three")
     assert out.returncode == 2 and "--agents three" in out.stderr
 
