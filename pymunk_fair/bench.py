@@ -222,11 +222,11 @@ def env_speed_report(
         )
     echo("pymunk/s: the same bodies' bare pymunk space, substeps per env step; env/pymunk: "
          "how many times longer an env step takes")
+    echo(f"fair assignment: {fair_assignment_engine()}")
     if rows and rows[0]["mpe2_simple_spread_steps_per_s"] is None:
         echo(anchor_about)
     else:
         echo(f"anchor: {anchor_about}")
-    echo(f"fair assignment: {fair_assignment_engine()}")
     return {"steps": steps, "repeats": repeats, "seed": seed, "anchor": anchor_about,
             "fair_assignment": fair_assignment_engine(), "rows": rows}
 
@@ -355,10 +355,10 @@ def vector_speed_report(
         )
     echo("env/pymunk: an env step of the batch (B envs per vector step) against the bare "
          "pymunk step of one env's bodies")
+    echo(f"fair assignment: {fair_assignment_engine()}")
     if rows and rows[0]["vmas_navigation_agent_steps_per_s"] is None:
         echo(anchor_about)
     else:
         echo(f"anchor: {anchor_about} navigation")
-    echo(f"fair assignment: {fair_assignment_engine()}")
     return {"env_steps": env_steps, "repeats": repeats, "seed": seed, "anchor": anchor_about,
             "fair_assignment": fair_assignment_engine(), "rows": rows}
