@@ -97,32 +97,33 @@ def test_kernel_refuses_to_run_without_numba(monkeypatch):
 
 
 _RUN = """
-import json, sys, numpy as np
+import json, numpy as np
 from pymunk_fair import fair_kernel
 from pymunk_fair.vector import make_vector_env
 out = {"numba": fair_kernel.AVAILABLE}
-env = make_vector_env(sys.argv[1], 3, seed=11)
-obs = env.reset()
-rng = np.random.default_rng(0)
-total = 0.0
-for _ in range(60):
-    actions = rng.integers(0, 5, (3, env.n_agents))
-    actions = np.where(obs["action_mask"][..., 1] == 1, actions, 0)
-    step = env.step(actions)
-    obs = step.obs
-    total += float(np.abs(step.reward).sum()) + float(np.abs(obs["ego"]).sum())
-out["checksum"] = repr(total)
+for scenario in ("nav3", "nav10"):  # without numba: the enumeration, then the Python solver
+    env = make_vector_env(scenario, 3, seed=11)
+    obs = env.reset()
+    rng = np.random.default_rng(0)
+    total = 0.0
+    for _ in range(60):
+        actions = rng.integers(0, 5, (3, env.n_agents))
+        actions = np.where(obs["action_mask"][..., 1] == 1, actions, 0)
+        step = env.step(actions)
+        obs = step.obs
+        total += float(np.abs(step.reward).sum()) + float(np.abs(obs["ego"]).sum())
+    out[scenario] = repr(total)
 print(json.dumps(out))
 """
 
 
-@pytest.mark.parametrize("scenario", ["nav3", "nav10"])  # without numba: enumeration, solver
-def test_env_results_do_not_depend_on_numba(scenario):
+def test_env_results_do_not_depend_on_numba():
     runs = []
     for flag in ("1", "0"):
         env = {**os.environ, "PYMUNK_FAIR_NUMBA": flag}
-        done = subprocess.run([sys.executable, "-c", _RUN, scenario], env=env,
-                              capture_output=True, text=True, check=True)
+        done = subprocess.run([sys.executable, "-c", _RUN], env=env, capture_output=True,
+                              text=True, check=True)
         runs.append(json.loads(done.stdout.strip().splitlines()[-1]))
     assert [r["numba"] for r in runs] == [True, False]
-    assert runs[0]["checksum"] == runs[1]["checksum"]
+    assert runs[0]["nav3"] == runs[1]["nav3"]
+    assert runs[0]["nav10"] == runs[1]["nav10"]
