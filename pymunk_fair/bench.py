@@ -15,7 +15,6 @@ from __future__ import annotations
 import importlib
 import importlib.metadata
 import importlib.util
-import os
 import platform
 import time
 from collections.abc import Callable
@@ -108,7 +107,7 @@ def fair_assignment_engine() -> str:
 
     if fair_kernel.AVAILABLE:
         return f"compiled kernel (numba {_installed_version('numba')})"
-    if os.environ.get("PYMUNK_FAIR_NUMBA", "1") == "0":
+    if fair_kernel.DISABLED:
         return "Python path (PYMUNK_FAIR_NUMBA=0)"
     return "Python path (numba is not installed)"
 
@@ -222,13 +221,14 @@ def env_speed_report(
         )
     echo("pymunk/s: the same bodies' bare pymunk space, substeps per env step; env/pymunk: "
          "how many times longer an env step takes")
-    echo(f"fair assignment: {fair_assignment_engine()}")
+    engine = fair_assignment_engine()
+    echo(f"fair assignment: {engine}")
     if rows and rows[0]["mpe2_simple_spread_steps_per_s"] is None:
         echo(anchor_about)
     else:
         echo(f"anchor: {anchor_about}")
     return {"steps": steps, "repeats": repeats, "seed": seed, "anchor": anchor_about,
-            "fair_assignment": fair_assignment_engine(), "rows": rows}
+            "fair_assignment": engine, "rows": rows}
 
 
 # ----------------------------------------------------------------------------- vector envs
@@ -355,10 +355,11 @@ def vector_speed_report(
         )
     echo("env/pymunk: an env step of the batch (B envs per vector step) against the bare "
          "pymunk step of one env's bodies")
-    echo(f"fair assignment: {fair_assignment_engine()}")
+    engine = fair_assignment_engine()
+    echo(f"fair assignment: {engine}")
     if rows and rows[0]["vmas_navigation_agent_steps_per_s"] is None:
         echo(anchor_about)
     else:
         echo(f"anchor: {anchor_about} navigation")
     return {"env_steps": env_steps, "repeats": repeats, "seed": seed, "anchor": anchor_about,
-            "fair_assignment": fair_assignment_engine(), "rows": rows}
+            "fair_assignment": engine, "rows": rows}

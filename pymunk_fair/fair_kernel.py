@@ -35,16 +35,16 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["AVAILABLE", "MAX_GOALS", "fair_assignment_distinct"]
+__all__ = ["AVAILABLE", "DISABLED", "MAX_GOALS", "fair_assignment_distinct"]
 
 # Bit masks are int64 and bit 63 is the sign: 62 goals keep every mask positive.
 MAX_GOALS = 62
 
-#: Whether the kernel runs: numba is installed and not disabled by ``PYMUNK_FAIR_NUMBA=0``.
+#: The environment variable ``PYMUNK_FAIR_NUMBA=0`` turns the kernel off.
+DISABLED = os.environ.get("PYMUNK_FAIR_NUMBA", "1") == "0"
+#: Whether the kernel runs: numba is installed and the kernel is not :data:`DISABLED`.
 #: numba itself is imported at the first call (importing it costs about 0.3 s).
-AVAILABLE = (
-    os.environ.get("PYMUNK_FAIR_NUMBA", "1") != "0" and importlib.util.find_spec("numba") is not None
-)
+AVAILABLE = not DISABLED and importlib.util.find_spec("numba") is not None
 _compiled: Any = None
 
 

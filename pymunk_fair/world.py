@@ -607,7 +607,8 @@ def step_worlds(
     # the forces (which pymunk resets after every step) are set. Writing the same values
     # again would change nothing.
     push = [True] * b
-    push_mask: np.ndarray | None = None  # (B,) bool of push; None: every world pushes
+    # The same as a (B,) mask for the bank's writes; None: every world (the first substep).
+    push_mask: np.ndarray | None = None
     any_push = True
     for s in range(1, substeps + 1):
         now = hist[s]
@@ -677,14 +678,13 @@ def step_worlds(
         if any_frozen:
             vel[frozen] = 0.0
             push_mask = (clamped | frozen_env) if fast else frozen_env
-            push = push_mask.tolist()
         elif fast:
             push_mask = clamped
-            push = push_mask.tolist()
-        else:
-            push_mask = None
-            push = no_push
-        any_push = push_mask is not None and bool(push_mask.any())
+        else:  # nothing clamped, nothing frozen: no world pushes
+            push, any_push = no_push, False
+            continue
+        push = push_mask.tolist()
+        any_push = bool(push_mask.any())
     if banked:
         for w in worlds:  # the same additions as once per substep in the loop
             t = w.time
