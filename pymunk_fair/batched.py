@@ -25,7 +25,35 @@ from .core import (
 )
 from .scenario import Scenario, load_scenario
 
-__all__ = ["BatchedVectorEnv", "batch_supported", "fair_assignment_batch"]
+__all__ = ["BatchedVectorEnv", "batch_supported", "check_action_values", "fair_assignment_batch"]
+
+
+def check_action_values(actions: Any, num_envs: int, n_agents: int) -> np.ndarray:
+    """``actions`` as a (num_envs, n_agents) integer array with every entry in 0..4, or
+    ValueError naming the first entry at fault. The whole array is checked before any env
+    steps, so a bad action leaves every env as it was. Bools, floats and strings are refused,
+    also inside a list (numpy would turn ``[0, True]`` into ints)."""
+    if not isinstance(actions, np.ndarray):
+        try:
+            items = np.asarray(actions, dtype=object)
+        except ValueError:  # ragged nesting
+            items = None
+        if items is not None and items.shape == (num_envs, n_agents):
+            for idx, item in np.ndenumerate(items):
+                if isinstance(item, (bool, np.bool_)) or not isinstance(item, (int, np.integer)):
+                    raise ValueError(
+                        f"actions[{idx[0]}, {idx[1]}]: {item!r} ({type(item).__name__}) is not "
+                        f"an int in 0..{N_ACTIONS - 1} (env {idx[0]}, agent_{idx[1]})")
+    actions = check_actions(actions, num_envs, n_agents)
+    if actions.dtype.kind not in "iu":
+        raise ValueError(f"actions: expected integers 0..{N_ACTIONS - 1}, got dtype {actions.dtype}")
+    if actions.min() < 0 or actions.max() >= N_ACTIONS:
+        bad = np.argwhere((actions < 0) | (actions >= N_ACTIONS))[0]
+        raise ValueError(
+            f"actions[{bad[0]}, {bad[1]}]: {actions[tuple(bad)]} is out of range "
+            f"0..{N_ACTIONS - 1} (env {bad[0]}, agent_{bad[1]})"
+        )
+    return actions
 
 
 def batch_supported(scenario: Scenario) -> str | None:
@@ -89,16 +117,8 @@ class BatchedVectorEnv:
 
     def step(self, actions: np.ndarray) -> VectorStep:
         """Step every env with ``actions`` (B, N) ints; ended envs are reset automatically."""
-        actions = check_actions(actions, self.num_envs, self.n_agents)
+        actions = check_action_values(actions, self.num_envs, self.n_agents)
         core = self.core
-        if actions.dtype.kind not in "iu":
-            raise ValueError(f"actions: expected integers 0..{N_ACTIONS - 1}, got dtype {actions.dtype}")
-        if actions.min() < 0 or actions.max() >= N_ACTIONS:
-            bad = np.argwhere((actions < 0) | (actions >= N_ACTIONS))[0]
-            raise ValueError(
-                f"actions[{bad[0]}, {bad[1]}]: {actions[tuple(bad)]} is out of range "
-                f"0..{N_ACTIONS - 1} (env {bad[0]}, agent_{bad[1]})"
-            )
         # Finished agents are sent no-op, their only legal action.
         forces = core.force_table[np.where(core.finished, 0, actions)]
         out = core.step(forces)

@@ -23,7 +23,8 @@ import gymnasium
 import numpy as np
 from gymnasium import spaces
 from pettingzoo import ParallelEnv
-from pettingzoo.utils.conversions import parallel_to_aec
+from pettingzoo.utils.conversions import parallel_to_aec_wrapper
+from pettingzoo.utils.wrappers import OrderEnforcingWrapper
 
 from .core import DIRECTIONS, MASKS, N_ACTIONS, Core, CoreField, claim_free_goals
 from .observation import NODE_DIM, ObservationBatch, ego_size
@@ -59,7 +60,10 @@ INFO_KEYS = (
 
 #: Keys formation scenarios add to every info dict (and to the episode metrics), at reset and
 #: at every step; navigation scenarios do not have them. See docs/formations.md.
-FORMATION_INFO_KEYS = ("shape_success", "shape_time_fraction")
+FORMATION_INFO_KEYS = (
+    "shape_success", "shape_time_fraction",
+    "first_pass_distance", "first_pass_time_fraction", "first_pass_fairness",
+)
 
 
 class FairNavEnv(ParallelEnv):
@@ -570,6 +574,22 @@ def parallel_env(
     return FairNavEnv(scenario, render_mode=render_mode, **overrides)
 
 
+class _CheckedAEC(parallel_to_aec_wrapper):
+    """PettingZoo's AEC conversion of :class:`FairNavEnv`, checking each action in the call
+    that passes it: the conversion stores actions until the last agent of a cycle moves, so a
+    bad one would otherwise surface on another agent's turn, after the others had moved."""
+
+    def step(self, action: Any) -> None:
+        agent = self.agent_selection
+        if not (self.terminations.get(agent) or self.truncations.get(agent)):
+            if agent not in self.env.agent_name_mapping:
+                raise ValueError(f"step: {agent!r} is not an agent of this env")
+            self.env._parse_one(agent, action)  # ValueError naming the agent; nothing changed
+        super().step(action)
+
+
 def env(scenario: str | Scenario = "nav3", render_mode: str | None = None, **overrides: Any):
-    """The AEC (turn-based) PettingZoo env, wrapping :func:`parallel_env`."""
-    return parallel_to_aec(parallel_env(scenario, render_mode=render_mode, **overrides))
+    """The AEC (turn-based) PettingZoo env, wrapping :func:`parallel_env`. ``step(action)``
+    refuses a bad action of the agent to move (ValueError) and leaves the env as it was."""
+    par = parallel_env(scenario, render_mode=render_mode, **overrides)
+    return OrderEnforcingWrapper(_CheckedAEC(par))

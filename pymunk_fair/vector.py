@@ -16,9 +16,8 @@ from typing import Any
 
 import numpy as np
 
-from .batched import BatchedVectorEnv, batch_supported
+from .batched import BatchedVectorEnv, batch_supported, check_action_values
 from .core import OBS_KEYS, VectorStep
-from .core import check_actions as _check_actions
 from .env import FairNavEnv
 from .scenario import Scenario, load_scenario
 
@@ -76,8 +75,10 @@ class VectorEnv:
         return stack_observations(self.envs)
 
     def step(self, actions: np.ndarray) -> VectorStep:
-        """Step every env with ``actions`` (B, N) ints; ended envs are reset automatically."""
-        actions = _check_actions(actions, self.num_envs, self.n_agents)
+        """Step every env with ``actions`` (B, N) ints in 0..4; ended envs are reset
+        automatically. The whole array is checked first: a bad entry raises ValueError naming
+        it and no env steps."""
+        actions = check_action_values(actions, self.num_envs, self.n_agents)
         b, n = actions.shape
         reward = np.zeros((b, n), dtype=np.float32)
         active = np.zeros((b, n), dtype=bool)
@@ -180,7 +181,7 @@ class SubprocVectorEnv:
         return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
 
     def step(self, actions: np.ndarray) -> VectorStep:
-        actions = _check_actions(actions, self.num_envs, self.n_agents)
+        actions = check_action_values(actions, self.num_envs, self.n_agents)
         for c, lo, hi in zip(self._conns, self._bounds[:-1], self._bounds[1:], strict=True):
             c.send(("step", actions[lo:hi]))
         parts: list[VectorStep] = [c.recv() for c in self._conns]
