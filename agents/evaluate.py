@@ -21,7 +21,10 @@ __all__ = ["eval_scenario", "evaluate_policy", "summarise"]
 
 METRICS = ("fairness", "success_rate", "time_fraction", "total_distance")
 #: Episode metrics aggregated when every episode has them (formations: the shape tests).
-OPTIONAL_METRICS = {"shape_success": "shape_success", "shape_time_fraction": "shape_time"}
+OPTIONAL_METRICS = {"shape_success": "shape_success", "shape_time_fraction": "shape_time",
+                    "first_pass_distance": "pass_distance",
+                    "first_pass_time_fraction": "pass_time",
+                    "first_pass_fairness": "pass_fairness"}
 
 
 def eval_scenario(

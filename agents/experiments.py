@@ -49,6 +49,8 @@ class RunSpec:
     """Training seed (envs, network initialisation, sampling)."""
     algorithm: str = "mappo"
     """mappo (agents.train) or fen (agents.fen)."""
+    overrides: tuple[tuple[str, object], ...] = ()
+    """Dotted scenario overrides of the experiment (beside the variant's)."""
 
     @property
     def folder(self) -> PurePosixPath:
@@ -58,8 +60,9 @@ class RunSpec:
     def scenario_overrides(self) -> dict[str, object]:
         """Dotted scenario overrides that select the variant."""
         if self.algorithm == "fen":
-            return {"reward.variant": "FA"}  # FEN ignores the assignment's fairness; see fen.md
-        return {"reward.variant": self.variant}
+            # FEN ignores the assignment's fairness; see fen.md
+            return {"reward.variant": "FA", **dict(self.overrides)}
+        return {"reward.variant": self.variant, **dict(self.overrides)}
 
 
 @dataclass(frozen=True)
@@ -121,12 +124,14 @@ class Experiment:
     paper_table: str | None = None
     """Key of :data:`agents.paper_results.PAPER_TABLES` this experiment reproduces."""
     notes: tuple[str, ...] = field(default_factory=tuple)
+    overrides: tuple[tuple[str, object], ...] = ()
+    """Dotted scenario overrides every run of the experiment trains with."""
 
     def runs(self, seeds: int, variants: tuple[str, ...] | None = None) -> list[RunSpec]:
         """The runs of seeds 0 .. seeds-1 (or the fixed seeds), optionally only ``variants``."""
         chosen = self.seeds_override if self.seeds_override is not None else tuple(range(seeds))
         group = self.group or self.name
-        return [RunSpec(group, self.scenario, v, s, self.algorithm)
+        return [RunSpec(group, self.scenario, v, s, self.algorithm, self.overrides)
                 for s in chosen for v in self.variants if variants is None or v in variants]
 
 
@@ -170,6 +175,23 @@ EXPERIMENTS: dict[str, Experiment] = {
                   for shape in ("circle", "line", "arrow", "infinity")),
                 # The training arena with 50-step episodes: at m = 3 its T and D match the
                 # paper's circle table (T 0.28, D about 2), which the 3 x 3 arena does not.
+                EvalSpec("paper-2x2", NAV_COUNTS, world_size=2.0, episode_length=50),
+            ),
+            paper_table="formation",
+        ),
+        Experiment(
+            name="formation-assigned",
+            description="Formation as the reference code: each agent observes its entry in a "
+                        "central min-sum assignment of the expected positions",
+            scenario="formation-circle",
+            variants=("OA", "FA", "FA+FR"),
+            group="formation-assigned",
+            overrides=(("observation.formation_target", "assigned"),),
+            evals=(
+                EvalSpec("paper", NAV_COUNTS, **PAPER),
+                EvalSpec("training", NAV_COUNTS),
+                *(EvalSpec(f"{shape}-paper", (5,), scenario=f"formation-{shape}", **PAPER)
+                  for shape in ("circle", "line", "arrow", "infinity")),
                 EvalSpec("paper-2x2", NAV_COUNTS, world_size=2.0, episode_length=50),
             ),
             paper_table="formation",

@@ -28,11 +28,31 @@ def results_table(runs: list[dict[str, Any]]) -> str:
             "per row, no assignment (an agent finishes on any free goal), greedy actions. "
             "Median [10th, 90th percentile]; S is the mean."
         )
+    # Formations: S, T and D both ways (at finishing, and by shape test / at the first pass
+    # of the shape test, as the reference code measures them).
+    shape = all("pass_distance_median" in r["summary"] for r in runs)
+    if shape:
+        lines.append("Formation: S, T and D at finishing; S (shape) passes the shape test at the "
+                     "end; T and D (first pass) stop at each agent's first pass of the shape "
+                     "test.")
     lines.append("")
-    lines.append("| m | model | F (higher better) | S % | T (lower better) | D (lower better) |")
-    lines.append("|---|---|---|---|---|---|")
+    if shape:
+        lines.append("| m | model | F (higher better) | S % | S % (shape) | T (lower better) | "
+                     "T (first pass) | D (lower better) | D (first pass) |")
+        lines.append("|---|---|---|---|---|---|---|---|---|")
+    else:
+        lines.append("| m | model | F (higher better) | S % | T (lower better) | D (lower better) |")
+        lines.append("|---|---|---|---|---|---|")
     for r in sorted(runs, key=lambda r: (r["protocol"]["agents"], r["model"])):
         s = r["summary"]
+        if shape:
+            lines.append(
+                f"| {r['protocol']['agents']} | {r['model']} | {_cell(s, 'fairness')} | "
+                f"{100 * s['success_mean']:.1f} | {100 * s['shape_success_mean']:.1f} | "
+                f"{_cell(s, 'time')} | {_cell(s, 'pass_time')} | {_cell(s, 'distance')} | "
+                f"{_cell(s, 'pass_distance')} |"
+            )
+            continue
         lines.append(
             f"| {r['protocol']['agents']} | {r['model']} | {_cell(s, 'fairness')} | "
             f"{100 * s['success_mean']:.1f} | {_cell(s, 'time')} | {_cell(s, 'distance')} |"

@@ -32,7 +32,8 @@ __all__ = ["ReproduceError", "RunPlan", "plan_runs", "run_sweep", "evaluate_run"
 
 #: Per-episode metrics kept in the eval JSON (for violins and intervals); the rest is summary.
 EPISODE_KEYS = ("fairness", "success_rate", "time_fraction", "total_distance",
-                "collisions_total", "shape_success", "shape_time_fraction")
+                "collisions_total", "shape_success", "shape_time_fraction",
+                "first_pass_distance", "first_pass_time_fraction", "first_pass_fairness")
 
 #: glibc settings that make torch-geometric on CPU up to 3.5x faster (fewer page faults).
 MALLOC_ENV = {"MALLOC_MMAP_THRESHOLD_": "1000000000", "MALLOC_TRIM_THRESHOLD_": "1000000000"}

@@ -340,6 +340,10 @@ class Core:
             np.arange(b * n, dtype=np.int64).reshape(b, n) * bd.n_columns + bd.target_cols.start
         )
         self._finish_needs_shape = self.is_formation and sc.formation.finish_requires_shape
+        # observation.formation_target: assigned: slot 1 is a central min-sum assignment.
+        self._assigned_target = (
+            self.is_formation and sc.observation.formation_target == "assigned"
+        )
         self.pos = np.zeros((b, n, 2))
         self.vel = np.zeros((b, n, 2))
         self.path_length = np.zeros((b, n))
@@ -355,6 +359,10 @@ class Core:
         self.wall_half = np.zeros((b, sc.n_walls))
         self.shape_ok = np.ones((b, n), dtype=bool)
         self.shape_since = np.full(b, -1, dtype=np.int64)
+        # The reference's formation metrics: each agent's first step on the shape (-1: not
+        # yet) and its path length then.
+        self.shape_first_step = np.full((b, n), -1, dtype=np.int64)
+        self.shape_path_length = np.zeros((b, n))
         self.fairness: np.ndarray | None = None  # F of the last step's path lengths (B,)
         # Whether any agent of any env has finished: until then (most steps of most episodes)
         # every mask below is all-true or all-false, and the step skips the work they select.
@@ -418,6 +426,8 @@ class Core:
             ok = test.passes(world.agent_pos)
             self.shape_ok[k] = ok
             self.shape_since[k] = 0 if ok.all() else -1
+            self.shape_first_step[k] = np.where(ok, 0, -1)
+            self.shape_path_length[k] = 0.0
         target_dist = dist[:, :, self.builder.target_cols]
         self.any_finished = bool(self.n_finished.any())
         self.assigned[k] = self._assign(target_dist, ~self.finished[rows], rows, False)[0]
@@ -457,6 +467,14 @@ class Core:
                 np.where(self.shape_since < 0, self.step_count, self.shape_since),
                 -1,
             )
+            first_pass = ok & (self.shape_first_step < 0)
+            if first_pass.any():
+                self.shape_first_step = np.where(
+                    first_pass, self.step_count[:, None], self.shape_first_step
+                )
+                self.shape_path_length = np.where(
+                    first_pass, self.path_length, self.shape_path_length
+                )
         collisions = self._collisions(dist)
         target_dist = dist[:, :, self.builder.target_cols]
         assigned = self._assign(target_dist, active, slice(None), any_finished)
@@ -539,13 +557,14 @@ class Core:
         return counts
 
     def _assign(
-        self, target_dist: np.ndarray, active: np.ndarray, rows: slice, any_finished: bool
+        self, target_dist: np.ndarray, active: np.ndarray, rows: slice, any_finished: bool,
+        kind: str | None = None,
     ) -> np.ndarray:
-        """Every agent's target under the scenario's assignment (the held one if finished),
-        for envs ``rows``; ``target_dist`` (B', N, G), ``active`` (B', N); ``any_finished``:
-        some agent of these envs has finished (otherwise every agent is active and every
-        target free, and the masks are skipped). Returns a fresh array."""
-        kind = self.scenario.reward.assignment
+        """Every agent's target under the scenario's assignment (or ``kind``; the held one if
+        finished), for envs ``rows``; ``target_dist`` (B', N, G), ``active`` (B', N);
+        ``any_finished``: some agent of these envs has finished (otherwise every agent is
+        active and every target free, and the masks are skipped). Returns a fresh array."""
+        kind = kind or self.scenario.reward.assignment
         if not any_finished:
             if kind == "random":
                 return self.fixed_assignment[rows].copy()
@@ -597,7 +616,17 @@ class Core:
     # ------------------------------------------------------------------------------ outputs
     def observe(self, rows: slice = slice(None)) -> ObservationBatch:
         """Observations of envs ``rows`` in their current state (leading env axis)."""
-        return self.builder.build(self.pos[rows], self.vel[rows], self.held[rows], rows)
+        first = self.observed_targets(rows) if self._assigned_target else None
+        return self.builder.build(self.pos[rows], self.vel[rows], self.held[rows], rows, first)
+
+    def observed_targets(self, rows: slice = slice(None)) -> np.ndarray:
+        """Each agent's target under a central min-sum (Hungarian) assignment of the active
+        agents to the free targets in the current state, the held one for a finished agent
+        (B', N): the first goal slot of ``observation.formation_target: assigned``, whatever
+        the reward's assignment."""
+        finished = self.finished[rows]
+        target_dist = self.builder.dist[rows][:, :, self.builder.target_cols]
+        return self._assign(target_dist, ~finished, rows, bool(finished.any()), "optimal")
 
     def action_masks(self, rows: slice = slice(None)) -> np.ndarray:
         """Legal discrete actions (B', N, 5) int8: a finished agent may only no-op."""
@@ -643,4 +672,17 @@ class Core:
             metrics["shape_success"] = self.shape_ok[k].tolist().count(True) / n
             since = int(self.shape_since[k])
             metrics["shape_time_fraction"] = 1.0 if since < 0 else since / length
+            # At the first pass (the reference code's D and T): an agent's path length and
+            # time stop at the first step its position passes the shape test; one that never
+            # passed counts its whole path and makes T 1.
+            first = self.shape_first_step[k]
+            passed = first >= 0
+            d_pass = np.where(passed, self.shape_path_length[k], d)
+            metrics["first_pass_distance"] = float(_sum(d_pass))
+            metrics["first_pass_time_fraction"] = (
+                float(first.max()) / length if passed.all() else 1.0
+            )
+            metrics["first_pass_fairness"] = float(
+                fairness_indices(d_pass[None], self.scenario.reward.fairness_epsilon)[0]
+            )
         return metrics

@@ -48,6 +48,7 @@ __all__ = [
     "close_slots",
     "compile_expression",
     "expected_positions",
+    "first_pass_metrics",
     "infinity_lobes",
     "landmark_count",
     "parse_formation",
@@ -879,6 +880,32 @@ def shape_time_fraction(passes: Any, episode_length: int) -> float:
     failing = np.flatnonzero(~all_pass)
     since = 0 if failing.size == 0 else int(failing[-1]) + 1
     return since / episode_length
+
+
+def first_pass_metrics(
+    passes: Any, path_lengths: Any, episode_length: int
+) -> tuple[np.ndarray, float]:
+    """Per-agent distance and the episode fraction T at the first pass of the shape test
+    (the reference code's formation D and T), from a whole record.
+
+    ``passes`` (S + 1, N) bool as in :func:`shape_time_fraction`; ``path_lengths`` (S + 1, N):
+    every agent's path length after step t. An agent's distance is its path length at the
+    first step its shape test passes (its current one if it never passed); T is the latest
+    first-pass step over ``episode_length``, or 1.0 if some agent never passed. The env
+    keeps the same numbers step by step (``first_pass_distance`` is the sum of the
+    distances, ``first_pass_time_fraction`` is T).
+    """
+    passes = np.asarray(passes, dtype=bool)
+    lengths = np.asarray(path_lengths, dtype=np.float64)
+    if passes.ndim != 2 or passes.shape[0] < 1 or lengths.shape != passes.shape:
+        raise ValueError(f"passes and path_lengths must both have shape (steps + 1, n_agents), "
+                         f"got {passes.shape} and {lengths.shape}")
+    passed = passes.any(axis=0)
+    first = passes.argmax(axis=0)  # first True row (0 where none: masked below)
+    columns = np.arange(passes.shape[1])
+    distances = np.where(passed, lengths[first, columns], lengths[-1])
+    t = float(first.max()) / episode_length if passed.all() else 1.0
+    return distances, t
 
 
 def _require_rng(rng: np.random.Generator | None, what: str) -> np.random.Generator:

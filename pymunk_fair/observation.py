@@ -317,10 +317,14 @@ class ObservationBuilder:
         return dist
 
     def build(
-        self, pos: np.ndarray, vel: np.ndarray, held: np.ndarray, rows: Rows = _ALL
+        self, pos: np.ndarray, vel: np.ndarray, held: np.ndarray, rows: Rows = _ALL,
+        first_target: np.ndarray | None = None,
     ) -> ObservationBatch:
         """Observations of envs ``rows`` for agents at ``pos``/``vel`` (B', N, 2) holding
-        ``held`` (B', N) (-1: none), from the distances of the last :meth:`update`."""
+        ``held`` (B', N) (-1: none), from the distances of the last :meth:`update`.
+        ``first_target`` (B', N): the target each agent's first goal slot shows (a central
+        assignment, ``observation.formation_target: assigned``); the other slots are the
+        nearest remaining targets. None: the first-goal rule of the constructor."""
         n, k, radius = self.n_agents, self.k, self.radius
         m, e, g = self.max_nodes, self.n_entities, self.n_targets
         dist = self.dist[rows]
@@ -342,7 +346,13 @@ class ObservationBuilder:
         # Goal slots (_goal_slots over the batch): the nearest targets; when no unoccupied
         # target is within the sensing radius (with nearest_free: always), the nearest
         # unoccupied one goes first; a finished agent's first slot is the target it holds.
-        if g and not any_held:
+        if g and first_target is not None:
+            # The given target first (a finished agent's is the one it holds), then the
+            # nearest others (ties by target index).
+            key = dist_at.copy()
+            np.put_along_axis(key, first_target[..., None], -1.0, axis=2)
+            order_g = key.argsort(axis=2, kind="stable")
+        elif g and not any_held:
             # Nothing occupied: the nearest target is the nearest unoccupied one, already
             # first in the stable order (argmin and a stable sort agree on ties), so a
             # request would not move it.

@@ -326,6 +326,11 @@ class ObservationConfig(_Strict):
         "nearest_free",
         description="Slot 1: nearest target (request if none free in range) or nearest free one.",
     )
+    formation_target: Literal["nearest_free", "assigned"] = Field(
+        "nearest_free",
+        description="Formations, slot 1: the nearest free expected position, or the agent's "
+        "entry in a central min-sum assignment of the expected positions (every step).",
+    )
     mode: Literal["dict", "flat"] = Field(
         "dict", description="dict: padded graph arrays + ego + action_mask; flat: one Box."
     )
@@ -521,7 +526,10 @@ class Scenario(_Strict):
                     f"{self.n_goals} is smaller than agents.count {n_agents}"
                     " (each agent needs its own goal)"
                 )
-        else:
+        if self.formation is None and self.observation.formation_target != "nearest_free":
+            raise FieldError("observation.formation_target",
+                             f"{self.observation.formation_target!r} needs a formation block")
+        if self.formation is not None:
             if self.goals.count is not None or self.goals.points is not None:
                 raise ValueError(
                     "goals.count/points cannot be set with a formation: expected positions"

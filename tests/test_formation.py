@@ -739,17 +739,27 @@ def test_env_shape_metrics_equal_the_definition_on_its_trajectory(scenario, requ
     length = env.scenario.episode.length
     rng = np.random.default_rng(3)
     below_one = 0
+    first_pass_seen = False
     for episode in range(8):
         obs, infos = env.reset(seed=100 + episode)
         sc = env.scenario.formation
         history = []
+        lengths = []
         while True:
             ok = shape_success(sc, env.landmarks, env.world.agent_pos, expected=env.targets)
             history.append(ok)
+            lengths.append(env._core.path_length[0].copy())
             passes = np.stack(history)
             info = infos[next(iter(infos))]
             assert info["shape_success"] == pytest.approx(ok.mean(), abs=0)
             assert info["shape_time_fraction"] == formation.shape_time_fraction(passes, length)
+            # The reference's D and T: path length and time frozen at the first pass.
+            d_pass, t_pass = formation.first_pass_metrics(passes, np.stack(lengths), length)
+            assert info["first_pass_time_fraction"] == t_pass
+            assert info["first_pass_distance"] == pytest.approx(d_pass.sum(), rel=1e-12)
+            assert info["first_pass_distance"] <= info["total_distance"] + 1e-12
+            if ok.all() or t_pass < 1.0:
+                first_pass_seen = True
             metrics = env.episode_metrics()
             assert metrics["shape_time_fraction"] == info["shape_time_fraction"]
             assert metrics["shape_success"] == info["shape_success"]
@@ -760,6 +770,7 @@ def test_env_shape_metrics_equal_the_definition_on_its_trajectory(scenario, requ
                 break
             obs, _, _, _, infos = env.step({a: _greedy(obs[a]["ego"], rng) for a in env.agents})
         below_one += info["shape_time_fraction"] < 1.0
+    assert first_pass_seen  # some episode has every agent pass, so T < 1 at first pass
     if requires or scenario != "formation-circle":
         assert below_one > 0  # the runs reach the shape, so T < 1 is exercised
     else:  # agents freeze within 0.05 of a slot, most of them off the band: T stays 1
@@ -806,3 +817,68 @@ def test_shape_time_fraction_restarts_when_an_agent_leaves_the_shape():
     assert res_b.episode_metrics == res_l.episode_metrics
     assert [m["shape_time_fraction"] for m in res_b.episode_metrics] == [7 / 25] * 2
     assert [m["shape_success"] for m in res_b.episode_metrics] == [1.0] * 2
+
+
+def _hungarian_targets(pos: np.ndarray, targets: np.ndarray, finished: np.ndarray,
+                       held: np.ndarray) -> np.ndarray:
+    """The definition of formation_target: assigned, per env: min-sum matching of the active
+    agents to the targets no finished agent holds; a finished agent keeps its target."""
+    from scipy.optimize import linear_sum_assignment
+
+    out = held.copy()
+    act = np.flatnonzero(~finished)
+    free = np.setdiff1d(np.arange(len(targets)), held[finished])
+    cost = np.linalg.norm(pos[act, None] - targets[None, free], axis=2)
+    rows, cols = linear_sum_assignment(cost)
+    out[act[rows]] = free[cols]
+    return out
+
+
+@pytest.mark.parametrize("finish_on", ["assigned", "any_free_goal"])
+def test_assigned_formation_target_is_the_central_min_sum_assignment(finish_on):
+    """observation.formation_target: assigned: slot 1 of the ego vector and the goal feature
+    of every agent node is the agent's target in a min-sum assignment over the expected
+    positions, recomputed from every agent's position at every step (finished agents keep
+    theirs), whatever the reward's assignment."""
+    sc = load_scenario("formation-circle", **{
+        "observation.formation_target": "assigned", "reward.variant": "FA+FR",
+        "episode.finish_on": finish_on, "agents.count": 5})
+    envs = BatchedVectorEnv(sc, 4, seed=11)
+    obs = envs.reset()
+    core = envs.core
+    rng = np.random.default_rng(0)
+    checked = finished_seen = differs = 0
+    for _ in range(60):
+        for k in range(4):
+            pos, targets = core.pos[k], core.builder.targets[k]
+            want = _hungarian_targets(pos, targets, core.finished[k], core.held[k])
+            first = obs["ego"][k, :, 4:6].astype(np.float64) + pos
+            assert np.allclose(first, targets[want], atol=1e-5)
+            # The agent's own node in another agent's graph carries the same target.
+            nodes = obs["nodes"][k]
+            assert np.allclose(nodes[:, 0, 4:6] + pos, targets[want], atol=1e-5)
+            nearest = np.linalg.norm(pos[:, None] - targets[None], axis=2).argmin(axis=1)
+            differs += int((nearest != want).any())
+            finished_seen += int(core.finished[k].any())
+            checked += 1
+        actions = np.stack([[_greedy(obs["ego"][k, i], rng) for i in range(5)]
+                            for k in range(4)])
+        obs = envs.step(actions).obs
+    assert checked == 240 and finished_seen and differs  # both cases and a real difference
+
+
+def test_assigned_formation_target_batch_equals_single_env():
+    """Env k of a batch gives the observations of the PettingZoo env seeded alike."""
+    over = {"observation.formation_target": "assigned"}
+    envs = BatchedVectorEnv(load_scenario("formation-circle", **over), 3, seed=5)
+    obs = envs.reset()
+    single = pymunk_fair.parallel_env("formation-circle", **over)
+    s_obs, _ = single.reset(seed=5 + 1000 * 2)
+    for a, agent in enumerate(single.agents):
+        assert np.array_equal(obs["ego"][2, a], s_obs[agent]["ego"])
+        assert np.array_equal(obs["nodes"][2, a], s_obs[agent]["nodes"])
+
+
+def test_assigned_formation_target_needs_a_formation():
+    with pytest.raises(ValueError, match="observation.formation_target"):
+        load_scenario("nav3", **{"observation.formation_target": "assigned"})
