@@ -10,7 +10,7 @@ import errno
 import json
 import sys
 from pathlib import Path
-from typing import Annotated, Optional
+from typing import Annotated, Any, Optional
 
 import typer
 from typer.core import TyperArgument, TyperCommand, TyperGroup, TyperOption
@@ -591,6 +591,13 @@ def eval_(
     agents: Annotated[str, typer.Option(help="Agent counts, comma separated.")] = "3,5,7,10",
     episodes: Annotated[int, typer.Option(help="Episodes per agent count.")] = 100,
     seed: Annotated[int, typer.Option(help="Seed of the evaluation episodes.")] = 0,
+    protocol: Annotated[
+        str,
+        typer.Option(help="scenario: the scenario's arena and episode length; paper: the "
+                     "paper's protocol for the scenario (navigation and walls 3 x 3, 50 steps; "
+                     "formations 2 x 2, 50 steps; above 10 agents the arena grows to keep the "
+                     "density of 10). --world-size and --episode-length override either."),
+    ] = "scenario",
     world_size: Annotated[
         Optional[float], typer.Option(help="Arena side (default: the scenario's).")  # noqa: UP045
     ] = None,
@@ -634,6 +641,8 @@ def eval_(
     from pymunk_fair.scenario import ScenarioError, load_scenario
 
     counts = _agent_counts(agents)
+    if protocol not in ("scenario", "paper"):
+        _fail(f"--protocol {protocol}: expected scenario or paper")
     if episodes < 1:
         _fail(f"--episodes {episodes}: expected at least 1")
     _check_seed(seed)
@@ -661,7 +670,8 @@ def eval_(
             _fail(str(exc))
         for m in counts:
             try:
-                eval_scenario(base, m, world_size, episode_length)
+                eval_scenario(base, m, *_eval_protocol(protocol, base, m, world_size,
+                                                       episode_length))
             except ScenarioError as exc:
                 _fail(f"--agents {m}: {exc}")
         loaded.append((ck, policy, payload, base))
@@ -675,13 +685,15 @@ def eval_(
         for name, (ck, policy, payload, base) in zip(labels, loaded, strict=True):
             for m in counts:
                 bar.update(task, description=escape(f"eval {name}, {m} agents"))
+                size_m, length_m = _eval_protocol(protocol, base, m, world_size, episode_length)
                 try:
                     res = evaluate_policy(policy.model, base, episodes=episodes, seed=seed,
-                                          n_agents=m, world_size=world_size,
-                                          episode_length=episode_length,
+                                          n_agents=m, world_size=size_m,
+                                          episode_length=length_m,
                                           progress=lambda n: bar.advance(task, n))
                 except ScenarioError as exc:
                     _fail(f"--agents {m}: {exc}")
+                res["protocol"]["name"] = protocol
                 res["label"] = name
                 res["model"] = _variant(payload, ck)
                 res["checkpoint"] = payload["path"]
@@ -691,7 +703,7 @@ def eval_(
                     from pymunk_fair.video import record_video
 
                     video.mkdir(parents=True, exist_ok=True)
-                    sc = eval_scenario(base, m, world_size, episode_length)
+                    sc = eval_scenario(base, m, size_m, length_m)
                     env = pymunk_fair.parallel_env(sc, render_mode="rgb_array")
                     record_video(env, policy, video / f"{_file_part(name)}-{m}agents.mp4",
                                  episodes=1, seed=seed)
@@ -705,6 +717,20 @@ def eval_(
     if plot is not None:
         violin_plot(rows, plot)
         typer.echo(f"wrote {plot}")
+
+
+def _eval_protocol(
+    protocol: str, base: Any, m: int, world_size: float | None, episode_length: int | None
+) -> tuple[float | None, int | None]:
+    """eval's (arena side, episode length) for m agents: --world-size/--episode-length where
+    given, else the paper protocol's (``--protocol paper``) or the scenario's (None)."""
+    if protocol != "paper":
+        return world_size, episode_length
+    from .experiments import paper_protocol
+
+    size, length = paper_protocol(base.formation is not None, m)
+    return (world_size if world_size is not None else size,
+            episode_length if episode_length is not None else length)
 
 
 def _row_labels(checkpoints: list[Path], given: str | None) -> list[str]:

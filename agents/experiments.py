@@ -21,6 +21,7 @@ __all__ = [
     "Experiment",
     "RunSpec",
     "experiment_names",
+    "paper_protocol",
     "variant_slug",
 ]
 
@@ -136,6 +137,21 @@ class Experiment:
 
 
 PAPER = dict(world_size=3.0, episode_length=50)  # the protocol the paper's numbers need
+#: The formation protocol the paper's circle table needs (found by agents.protocol_search on
+#: the OA models; docs/results.md shows the search).
+PAPER_FORMATION = dict(world_size=2.0, episode_length=50)
+#: Above this many agents the paper protocols grow the arena to keep its agent density.
+PAPER_DENSITY_FROM = 10
+
+
+def paper_protocol(is_formation: bool, n_agents: int) -> tuple[float, int]:
+    """The paper protocol's (arena side, episode length) for ``n_agents`` agents: navigation
+    and walls 3 x 3 and 50 steps, formations :data:`PAPER_FORMATION`; above
+    :data:`PAPER_DENSITY_FROM` agents the side grows by sqrt(m / 10)."""
+    base = PAPER_FORMATION if is_formation else PAPER
+    spec = EvalSpec("paper", (n_agents,), density_from=PAPER_DENSITY_FROM, **base)
+    return spec.world_size_for(n_agents, float(base["world_size"])), int(base["episode_length"])
+
 NAV_COUNTS = (3, 5, 7, 10)
 NAV_VARIANTS = ("RA", "OA", "FA", "FA+FR")
 

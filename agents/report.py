@@ -22,9 +22,12 @@ def results_table(runs: list[dict[str, Any]]) -> str:
     protocols = {(r["protocol"]["world_size"], r["protocol"]["episode_length"],
                   r["protocol"]["episodes"]) for r in runs}
     lines = []
+    named = {r["protocol"].get("name") for r in runs}
+    paper = " the paper's protocol:" if named == {"paper"} else ""
     for size, length, episodes in sorted(protocols):
         lines.append(
-            f"Protocol: {size:g} x {size:g} arena, {length}-step episodes, {episodes} episodes "
+            f"Protocol:{paper} {size:g} x {size:g} arena, {length}-step episodes, {episodes} "
+            "episodes "
             "per row, no assignment (an agent finishes on any free goal), greedy actions. "
             "Median [10th, 90th percentile]; S is the mean."
         )
