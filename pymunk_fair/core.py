@@ -340,6 +340,11 @@ class Core:
             np.arange(b * n, dtype=np.int64).reshape(b, n) * bd.n_columns + bd.target_cols.start
         )
         self._finish_needs_shape = self.is_formation and sc.formation.finish_requires_shape
+        # formation.phase: turning: the ring's expected positions follow the agents' smallest
+        # polar angle at every step.
+        form = sc.formation
+        self._turning = self.is_formation and getattr(form, "phase", None) == "turning"
+        self._ring_centre = np.zeros((b, 2))
         # observation.formation_target: assigned: slot 1 is a central min-sum assignment.
         self._assigned_target = (
             self.is_formation and sc.observation.formation_target == "assigned"
@@ -421,6 +426,7 @@ class Core:
                 self._shape_starts = np.zeros((self.num_envs, *test.starts.shape))
                 self._shape_ends = np.zeros((self.num_envs, *test.ends.shape))
                 self._shape_rule = (test.band, test.low, test.high)
+            self._ring_centre[k] = layout.landmarks[0]
             self._shape_starts[k] = test.starts
             self._shape_ends[k] = test.ends
             ok = test.passes(world.agent_pos)
@@ -456,6 +462,9 @@ class Core:
                 np.stack([w.obstacle_pos for w in self.worlds]),
                 np.stack([w.obstacle_vel for w in self.worlds]),
             )
+        if self._turning:
+            self.builder.set_targets(slice(None), formation_mod.ring_positions(
+                self._ring_centre, sc.formation.radius, self.pos))
         dist = self.builder.update(self.pos)
         if self.is_formation:
             band, low, high = self._shape_rule

@@ -157,7 +157,8 @@ class FairNavEnv(ParallelEnv):
 
     @property
     def targets(self) -> np.ndarray:
-        return self._core.layouts[0].targets
+        # The current ones (a turning ring's move at every step; others keep the layout's).
+        return self._core.builder.targets[0]
 
     @property
     def landmarks(self) -> np.ndarray:

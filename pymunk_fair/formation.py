@@ -51,7 +51,9 @@ __all__ = [
     "first_pass_metrics",
     "infinity_lobes",
     "landmark_count",
+    "line_length",
     "parse_formation",
+    "ring_positions",
     "second_landmark",
     "shape_success",
     "shape_test",
@@ -256,10 +258,11 @@ class CircleFormation(_FormationBase):
     radius: float = Field(
         default=0.5, gt=0.0, le=MAX_COORDINATE, description="Ring radius (world units)."
     )
-    phase: Literal["agents", "random"] | float = Field(
+    phase: Literal["agents", "random", "turning"] | float = Field(
         default="agents",
         description=(
             "Angle of expected position 0: 'agents' = smallest agent polar angle at reset, "
+            "'turning' = the same recomputed at every step (the reference's ring), "
             "'random' = U(0, 2pi), or a fixed angle in radians."
         ),
     )
@@ -275,8 +278,9 @@ class LineFormation(_FormationBase):
     """Evenly spaced points on the segment from landmark 0 to landmark 1."""
 
     shape: Literal["line"] = Field(default="line", description="Shape tag.")
-    length: float = Field(
-        default=1.6, gt=0.0, le=MAX_COORDINATE, description="Segment length (world units)."
+    length: float | Literal["arena"] = Field(
+        default=1.6, description="Segment length (world units), or 'arena': 0.8 x world.size "
+        "(the reference's rule: the line grows with the arena)."
     )
     start: Point | None = Field(
         default=(-0.9, 0.9),
@@ -291,6 +295,13 @@ class LineFormation(_FormationBase):
     tolerance: float = Field(
         default=0.1, gt=0.0, le=MAX_COORDINATE, description="Success iff distance to the segment <= tolerance."
     )
+
+    @field_validator("length")
+    @classmethod
+    def _check_length(cls, value: float | str) -> float | str:
+        if isinstance(value, float) and not 0.0 < value <= MAX_COORDINATE:
+            raise ValueError(f"{value:g}: expected a length in (0, {MAX_COORDINATE:g}] or 'arena'")
+        return value
 
     @model_validator(mode="after")
     def _check_fixed_ends(self) -> LineFormation:
@@ -548,6 +559,23 @@ def check_agent_count(cfg: FormationConfig, n_agents: int) -> None:
         )
 
 
+def line_length(cfg: LineFormation, half_size: float) -> float:
+    """The line's length in an arena of half-size ``half_size``: ``cfg.length``, or with
+    ``length: arena`` 0.8 x the arena side (the reference's 0.8 x world size)."""
+    return 1.6 * half_size if cfg.length == "arena" else float(cfg.length)
+
+
+def ring_positions(centres: np.ndarray, radius: float, agent_pos: np.ndarray) -> np.ndarray:
+    """Circle expected positions (B, N, 2) of B envs whose ring starts at the agents' smallest
+    polar angle about ``centres`` (B, 2) (in [0, 2pi)), ``agent_pos`` (B, N, 2): the rule of
+    ``phase: agents`` at reset, and of ``phase: turning`` at every step."""
+    rel = agent_pos - centres[:, None, :]
+    phase = np.mod(np.arctan2(rel[..., 1], rel[..., 0]), 2.0 * math.pi).min(axis=1)
+    n = agent_pos.shape[1]
+    theta = phase[:, None] + 2.0 * math.pi * np.arange(n) / n
+    return centres[:, None, :] + radius * np.stack([np.cos(theta), np.sin(theta)], axis=-1)
+
+
 def second_landmark(
     cfg: LineFormation, start: Any, rng: np.random.Generator, half_size: float
 ) -> np.ndarray:
@@ -563,15 +591,16 @@ def second_landmark(
     """
     start = np.asarray(start, dtype=float).reshape(2)
     limit = half_size - cfg.end_margin
+    length = line_length(cfg, half_size)
     theta0 = rng.uniform(0.0, 2.0 * math.pi)
     step = math.radians(5.0)
     for k in range(72):
         theta = theta0 + k * step
-        end = start + cfg.length * np.array([math.cos(theta), math.sin(theta)])
+        end = start + length * np.array([math.cos(theta), math.sin(theta)])
         if np.all(np.abs(end) <= limit):
             return end
     raise ValueError(
-        f"no direction fits a line of length {cfg.length} from {tuple(start)} inside "
+        f"no direction fits a line of length {length:g} from {tuple(start)} inside "
         f"[-{limit}, {limit}]^2; choose another start or a shorter line"
     )
 
@@ -597,7 +626,7 @@ def expected_positions(
     k = np.arange(n_agents)
 
     if isinstance(cfg, CircleFormation):
-        if cfg.phase == "agents":
+        if cfg.phase in ("agents", "turning"):
             if agent_positions is None:
                 raise ValueError("circle phase 'agents' needs agent_positions")
             rel = _as_points(agent_positions, "agent_positions") - centre

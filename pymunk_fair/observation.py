@@ -273,6 +273,14 @@ class ObservationBuilder:
             self.seg[k] = seg
             self.length_sq[k] = length_sq
 
+    def set_targets(self, rows: Rows, targets: np.ndarray) -> None:
+        """Target positions (B', G, 2) of envs ``rows`` (a formation whose expected positions
+        move: the turning ring); the next :meth:`update` measures distances to them."""
+        self.targets[rows] = targets
+        self._targets_eta[rows, :, 0:2] = targets
+        if not self.goal_nodes_are_targets:
+            self.points[rows, self.seg_end :] = targets
+
     def set_obstacles(self, rows: Rows, obstacle_pos: np.ndarray, obstacle_vel: np.ndarray) -> None:
         """Obstacle positions and velocities (B', O, 2) of envs ``rows`` (moving obstacles)."""
         if self.w0 > self.o0:

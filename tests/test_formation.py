@@ -882,3 +882,42 @@ def test_assigned_formation_target_batch_equals_single_env():
 def test_assigned_formation_target_needs_a_formation():
     with pytest.raises(ValueError, match="observation.formation_target"):
         load_scenario("nav3", **{"observation.formation_target": "assigned"})
+
+
+def test_turning_ring_follows_the_agents_smallest_polar_angle():
+    """phase: turning recomputes the ring at every step (the reference's rule); phase: agents
+    keeps the ring of the reset; both start from the same ring."""
+    turning = pymunk_fair.parallel_env("formation-circle", **{"formation.phase": "turning"})
+    fixed = pymunk_fair.parallel_env("formation-circle")
+    obs, _ = turning.reset(seed=4)
+    fixed.reset(seed=4)
+    assert np.array_equal(turning.targets, fixed.targets)
+    start = fixed.targets.copy()
+    rng = np.random.default_rng(1)
+    moved = 0
+    for _ in range(15):
+        actions = {a: int(rng.integers(5)) for a in turning.agents}
+        obs, *_ = turning.step(actions)
+        fixed.step(actions)
+        pos = turning.world.agent_pos
+        centre = turning.landmarks[0]
+        want = formation.ring_positions(centre[None], 0.5, pos[None])[0]
+        assert np.allclose(turning.targets, want, atol=1e-12)
+        angles = np.mod(np.arctan2(*(pos - centre).T[::-1]), 2 * np.pi)
+        assert np.isclose(np.mod(np.arctan2(*(want[0] - centre)[::-1]), 2 * np.pi), angles.min())
+        first = obs[turning.agents[0]]["ego"][4:6] + pos[0]
+        assert np.min(np.linalg.norm(want - first, axis=1)) < 1e-5  # slot 1 is a ring point
+        moved += not np.allclose(turning.targets, start)
+        assert np.array_equal(fixed.targets, start)
+    assert moved
+
+
+def test_line_length_arena_is_the_reference_rule():
+    for size in (2.0, 3.0):
+        sc = load_scenario("formation-line", **{"formation.length": "arena", "world.size": size})
+        env = pymunk_fair.parallel_env(sc)
+        env.reset(seed=2)
+        ends = env.landmarks
+        assert np.linalg.norm(ends[1] - ends[0]) == pytest.approx(0.8 * size)
+    with pytest.raises(ValueError, match="formation"):
+        load_scenario("formation-line", **{"formation.length": -1.0})
