@@ -6,7 +6,10 @@ from __future__ import annotations
 
 import os
 import pickle
+import re
 import tempfile
+import warnings
+import zipfile
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -68,8 +71,10 @@ def load_checkpoint(path: str | Path) -> dict[str, Any]:
     Raises
     ------
     CheckpointError
-        ``FILE: no such checkpoint`` / ``is truncated or not a checkpoint`` /
-        ``format version X, expected Y`` / ``missing field F``.
+        ``FILE: no such checkpoint`` / ``is not a checkpoint`` / ``is truncated or not a
+        checkpoint`` / ``refused: it holds the Python object X`` / ``format version X,
+        expected 1`` / ``missing field F`` / a field or weight of the wrong type, dtype or
+        value; always one line naming the file.
     """
     path = Path(path)
     if path.is_dir():
@@ -79,30 +84,76 @@ def load_checkpoint(path: str | Path) -> dict[str, Any]:
         path = newest
     if not path.is_file():
         raise CheckpointError(f"{path}: no such checkpoint")
-    try:
-        # A checkpoint is a file from a stranger: torch's safe loader rebuilds tensors and
-        # plain containers only and refuses anything that would run code when unpickled.
-        payload = torch.load(path, map_location="cpu", weights_only=True)
-    except pickle.UnpicklingError as exc:
-        what = str(exc).split("Unsupported global: ")[-1].split(" was not")[0].strip()
-        what = what.splitlines()[0][:120] if what else "a non-tensor object"
-        raise CheckpointError(
-            f"{path}: refused: it holds {what}, not only tensors and plain data "
-            "(loading it could run code)") from None
-    except Exception as exc:  # noqa: BLE001 - any other failure means a broken file
-        reason = str(exc).splitlines()[0].split(". ")[0] if str(exc) else type(exc).__name__
-        raise CheckpointError(f"{path}: is truncated or not a checkpoint ({reason})") from None
+    payload = _read(path)
     if not isinstance(payload, dict):
-        raise CheckpointError(f"{path}: is not a pymunk-fair checkpoint")
-    version = payload.get("format_version")
-    if version != FORMAT_VERSION:
-        raise CheckpointError(f"{path}: format version {version}, expected {FORMAT_VERSION}")
+        raise CheckpointError(f"{path}: is not a pymunk-fair checkpoint (it holds a "
+                              f"{type(payload).__name__}, not a mapping of fields)")
+    if "format_version" not in payload:
+        raise CheckpointError(f"{path}: is not a pymunk-fair checkpoint (no format_version field)")
+    version = payload["format_version"]
+    if type(version) is not int or version != FORMAT_VERSION:
+        shown = repr(version)[:40] if type(version) is not int else str(version)
+        kind = "" if type(version) is int else f" (a {type(version).__name__})"
+        raise CheckpointError(
+            f"{path}: format version {shown}{kind}, expected the integer {FORMAT_VERSION}")
     for key in _REQUIRED:
         if key not in payload:
             raise CheckpointError(f"{path}: missing field {key!r}")
     _check_fields(payload, path)
     payload["path"] = str(path)
     return payload
+
+
+#: What every torch.save file starts with: the zip archive torch writes since 1.6. Anything
+#: else is refused before torch reads it (the legacy format is a bare pickle stream).
+_ZIP_MAGIC = b"PK\x03\x04"
+
+
+def _read(path: Path) -> Any:
+    """The payload of a torch file, read by torch's safe loader only; CheckpointError (one
+    line) for anything that is not a readable torch file of tensors and plain data."""
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(4)
+    except OSError as exc:
+        raise CheckpointError(f"{path}: cannot be read ({exc.strerror})") from None
+    if head != _ZIP_MAGIC:
+        what = "it is empty" if not head else "not a file written by torch.save"
+        raise CheckpointError(f"{path}: is not a checkpoint ({what})")
+    try:
+        zipfile.ZipFile(path).close()  # the archive's directory only: cut-short files end here
+    except (zipfile.BadZipFile, OSError, ValueError):
+        raise CheckpointError(f"{path}: is truncated or not a checkpoint (its zip archive is "
+                              "incomplete or damaged)") from None
+    try:
+        # A checkpoint is a file from a stranger: torch's safe loader rebuilds tensors and
+        # plain containers only and refuses anything that would run code when unpickled.
+        # Its warnings (pickle protocols and the like) would print before our one line.
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            return torch.load(path, map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError as exc:
+        raise CheckpointError(f"{path}: {_refusal(str(exc))}") from None
+    except Exception as exc:  # noqa: BLE001 - any other failure means a broken file
+        raise CheckpointError(f"{path}: is truncated or not a checkpoint ({_short(exc)})") from None
+
+
+def _refusal(text: str) -> str:
+    """torch's multi-paragraph refusal of an unpickling as one clause of our own."""
+    found = re.search(r"(?:[Uu]nsupported global|GLOBAL) ([\w.]+)", text)
+    if found:
+        return (f"refused: it holds the Python object {found.group(1)}, not only tensors and "
+                "plain data (loading it could run code)")
+    return "is truncated or not a checkpoint (data torch's safe loader cannot read)"
+
+
+def _short(exc: BaseException) -> str:
+    """An exception as a short clause: its first line, without torch's C++ source markers."""
+    text = re.sub(r"\[enforce fail at [^\]]*\]\s*\.?\s*", "", str(exc)).strip()
+    first = (text.splitlines() or [""])[0][:120].rstrip(". ")
+    if isinstance(exc, (KeyError, EOFError)) or not first:
+        return f"{type(exc).__name__}: {first}" if first else type(exc).__name__
+    return first
 
 
 def _field_error(path: Path, field: str, expected: str, value: Any) -> CheckpointError:
@@ -120,6 +171,8 @@ def _check_fields(payload: dict[str, Any], path: Path) -> None:
     if not isinstance(model, dict) or not all(
             isinstance(k, str) and isinstance(v, torch.Tensor) for k, v in model.items()):
         raise CheckpointError(f"{path}: field 'model' is not a mapping of names to tensors")
+    for name, tensor in model.items():
+        _check_weight(path, name, tensor)
     counters = payload["counters"]
     for key in ("updates", "env_steps"):
         value = counters.get(key)
@@ -129,6 +182,20 @@ def _check_fields(payload: dict[str, Any], path: Path) -> None:
     history = payload.get("history", [])
     if not isinstance(history, list) or not all(isinstance(h, dict) for h in history):
         raise CheckpointError(f"{path}: field 'history' is not a list of evaluation records")
+
+
+def _check_weight(path: Path, name: str, tensor: torch.Tensor) -> None:
+    """A weight as every trainer here writes it: a dense float32 tensor of finite values."""
+    where = f"{path}: weight {name[:80]!r}"
+    if tensor.layout != torch.strided or tensor.is_quantized:
+        raise CheckpointError(f"{where} is a {tensor.layout} tensor; expected a dense one")
+    if tensor.dtype != torch.float32:
+        raise CheckpointError(f"{where} has dtype {str(tensor.dtype).removeprefix('torch.')}; "
+                              "expected float32")
+    if tensor.numel() and not bool(torch.isfinite(tensor).all()):
+        bad = tensor[~torch.isfinite(tensor)].flatten()[0].item()
+        raise CheckpointError(f"{where} holds a non-finite value ({bad}); expected finite "
+                              "weights")
 
 
 @contextmanager

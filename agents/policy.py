@@ -11,12 +11,12 @@ import torch
 from pymunk_fair.observation import NODE_DIM, ego_size
 from pymunk_fair.scenario import Scenario
 
-from .checkpoint import CheckpointError, load_checkpoint
+from .checkpoint import CheckpointError, checkpoint_scenario, load_checkpoint
 from .modeling import build_model, flat_agents_to_torch, obs_to_torch
 from .networks import ActorCritic, NetworkConfig
 
-__all__ = ["TrainedPolicy", "build_model", "check_policy_fits", "flat_agents_to_torch",
-           "load_policy", "obs_to_torch"]
+__all__ = ["TrainedPolicy", "build_model", "check_network", "check_policy_fits",
+           "flat_agents_to_torch", "load_policy", "obs_to_torch"]
 
 
 class TrainedPolicy:
@@ -84,15 +84,23 @@ def load_policy(path: str | Path, deterministic: bool = True) -> tuple[Any, dict
     A MAPPO checkpoint gives a :class:`TrainedPolicy`; a FEN checkpoint (``algorithm: fen``)
     gives an :class:`agents.fen.FenPolicy`. Both map a PettingZoo observation dict to actions
     and expose ``.model`` for :func:`agents.evaluate.evaluate_policy`.
+
+    Before anything is built, the recorded scenario is validated like a scenario file and the
+    recorded network is checked (:func:`check_network`): known fields within limits, and
+    weights whose names and shapes are exactly those the network has. A CheckpointError (one
+    line naming the file and the field) says what is wrong.
     """
     ckpt = load_checkpoint(path)
     algorithm = ckpt.get("algorithm", "mappo")
+    if algorithm not in ("mappo", "fen"):
+        raise CheckpointError(
+            f"{ckpt['path']}: algorithm {str(algorithm)[:40]!r}, expected mappo or fen")
+    checkpoint_scenario(ckpt)
+    check_network(ckpt)
     if algorithm == "fen":
         from .fen import load_fen_policy
 
         return load_fen_policy(ckpt["path"])
-    if algorithm != "mappo":
-        raise CheckpointError(f"{ckpt['path']}: algorithm {algorithm!r}, expected mappo or fen")
     try:
         model = ActorCritic(NetworkConfig(**ckpt["network"]))
         model.load_state_dict(ckpt["model"])
@@ -100,6 +108,90 @@ def load_policy(path: str | Path, deterministic: bool = True) -> tuple[Any, dict
         first = (str(exc).splitlines() or [type(exc).__name__])[0]
         raise CheckpointError(f"{ckpt['path']}: incompatible weights ({first})") from None
     return TrainedPolicy(model, deterministic=deterministic), ckpt
+
+
+#: Bounds of a recorded network's sizes: far above any network trained here (the recipe's
+#: widths are 16 and 64), low enough that the shape check below stays cheap.
+NETWORK_LIMITS: dict[str, tuple[int, int]] = {
+    "node_dim": (1, 1024), "ego_dim": (1, 4096), "n_actions": (1, 64), "embed_dim": (1, 1024),
+    "heads": (1, 64), "attention_layers": (0, 32), "hidden": (1, 4096),
+}
+_FEN_LIMITS: dict[str, tuple[int, int]] = {"k": (1, 64), "discriminator_hidden": (1, 4096)}
+_NETWORK_CHOICES: dict[str, tuple] = {
+    "share_encoder": (True, False), "recurrent": (True, False), "critic": ("ego", "team")}
+
+
+def _network_config(path: Any, field: str, data: Any) -> NetworkConfig:
+    """A recorded :class:`NetworkConfig` checked field by field (CheckpointError naming it)."""
+    if not isinstance(data, dict):
+        raise CheckpointError(f"{path}: field {field!r} is a {type(data).__name__}; expected a "
+                              "mapping")
+    known = set(NetworkConfig.__dataclass_fields__)
+    unknown = sorted(str(k) for k in data if k not in known)
+    if unknown:
+        raise CheckpointError(f"{path}: incompatible weights ({field}.{unknown[0][:40]} is not "
+                              f"a field of the network; expected {', '.join(sorted(known))})")
+    for key, (lo, hi) in NETWORK_LIMITS.items():
+        if key in data:
+            value = data[key]
+            if type(value) is not int or not lo <= value <= hi:
+                raise CheckpointError(f"{path}: field '{field}.{key}' is {repr(value)[:40]}; "
+                                      f"expected an integer in {lo}..{hi}")
+    for key, allowed in _NETWORK_CHOICES.items():
+        if key in data and not any(data[key] is a or (type(a) is str and data[key] == a)
+                                   for a in allowed):
+            raise CheckpointError(f"{path}: field '{field}.{key}' is {repr(data[key])[:40]}; "
+                                  f"expected one of {', '.join(map(str, allowed))}")
+    return NetworkConfig(**data)
+
+
+def check_network(payload: dict[str, Any]) -> None:
+    """Refuse a checkpoint whose recorded network is out of bounds or does not match its
+    weights, before any network is built: the network is laid out on torch's ``meta`` device
+    (shapes only, no memory), and its weight names and shapes must equal the file's. So a
+    network of width 8,000 recorded beside small weights costs nothing to refuse."""
+    path = payload.get("path", "checkpoint")
+    network = payload["network"]
+    if payload.get("algorithm", "mappo") == "fen":
+        for key, (lo, hi) in _FEN_LIMITS.items():
+            value = network.get(key)
+            if type(value) is not int or not lo <= value <= hi:
+                raise CheckpointError(f"{path}: field 'network.{key}' is {repr(value)[:40]}; "
+                                      f"expected an integer in {lo}..{hi}")
+        sub = _network_config(path, "network.subpolicy", network.get("subpolicy"))
+        extra = sorted(set(network) - {"subpolicy", *_FEN_LIMITS})
+        if extra:
+            raise CheckpointError(f"{path}: field 'network.{str(extra[0])[:40]}' is not a "
+                                  "field of the FEN networks")
+        from .fen import FenNetworks
+
+        def build() -> torch.nn.Module:
+            return FenNetworks(sub, network["k"], network["discriminator_hidden"])
+    else:
+        cfg = _network_config(path, "network", network)
+
+        def build() -> torch.nn.Module:
+            return ActorCritic(cfg)
+    try:
+        with torch.device("meta"):
+            expected = {k: tuple(v.shape) for k, v in build().state_dict().items()}
+    except (TypeError, ValueError, RuntimeError) as exc:
+        first = (str(exc).splitlines() or [type(exc).__name__])[0][:120]
+        raise CheckpointError(f"{path}: field 'network' describes no network ({first})") from None
+    weights = payload["model"]
+    missing = [k for k in expected if k not in weights]
+    if missing:
+        raise CheckpointError(f"{path}: incompatible weights (weight {missing[0][:80]!r} of "
+                              "the recorded network is missing from 'model')")
+    extra = [k for k in weights if k not in expected]
+    if extra:
+        raise CheckpointError(f"{path}: incompatible weights (weight {extra[0][:80]!r} in "
+                              "'model' is not part of the recorded network)")
+    for key, shape in expected.items():
+        got = tuple(weights[key].shape)
+        if got != shape:
+            raise CheckpointError(f"{path}: incompatible weights (weight {key[:80]!r} has shape "
+                                  f"{got}; the recorded network needs {shape})")
 
 
 def check_policy_fits(payload: dict[str, Any], scenario: Scenario) -> None:
