@@ -127,6 +127,8 @@ class Experiment:
     notes: tuple[str, ...] = field(default_factory=tuple)
     overrides: tuple[tuple[str, object], ...] = ()
     """Dotted scenario overrides every run of the experiment trains with."""
+    ships_models: bool = True
+    """Whether its seed-0 models are the ones shipped under ``models/``."""
 
     def runs(self, seeds: int, variants: tuple[str, ...] | None = None) -> list[RunSpec]:
         """The runs of seeds 0 .. seeds-1 (or the fixed seeds), optionally only ``variants``."""
@@ -154,6 +156,19 @@ def paper_protocol(is_formation: bool, n_agents: int) -> tuple[float, int]:
 
 NAV_COUNTS = (3, 5, 7, 10)
 NAV_VARIANTS = ("RA", "OA", "FA", "FA+FR")
+FORMATION_VARIANTS = ("OA", "FA", "FA+FR")
+FORMATION_SHAPES = ("circle", "line", "arrow", "infinity")
+#: The second episode set: the paper protocol's counts on episodes seeded CHECK_SEED +
+#: 1000 k, to measure how often a cell of it falls inside the first set's interval.
+CHECK_SEED = 500_000
+CHECK = EvalSpec("check", NAV_COUNTS, seed=CHECK_SEED, **PAPER)
+FORMATION_EVALS = (
+    EvalSpec("paper", NAV_COUNTS, **PAPER_FORMATION),
+    EvalSpec("training", NAV_COUNTS),
+    *(EvalSpec(f"{shape}-paper", (5,), scenario=f"formation-{shape}", **PAPER_FORMATION)
+      for shape in FORMATION_SHAPES),
+    EvalSpec("check", NAV_COUNTS, seed=CHECK_SEED, **PAPER_FORMATION),
+)
 
 EXPERIMENTS: dict[str, Experiment] = {
     e.name: e
@@ -167,6 +182,7 @@ EXPERIMENTS: dict[str, Experiment] = {
             evals=(
                 EvalSpec("paper", NAV_COUNTS + (20, 50), density_from=10, **PAPER),
                 EvalSpec("training", NAV_COUNTS),
+                CHECK,
             ),
             paper_table="nav",
         ),
@@ -176,41 +192,30 @@ EXPERIMENTS: dict[str, Experiment] = {
                         "evaluated with 3 to 10 agents",
             scenario="nav3-walls",
             variants=NAV_VARIANTS,
-            evals=(EvalSpec("paper", NAV_COUNTS, **PAPER), EvalSpec("training", NAV_COUNTS)),
+            evals=(EvalSpec("paper", NAV_COUNTS, **PAPER), EvalSpec("training", NAV_COUNTS),
+                   CHECK),
         ),
         Experiment(
             name="formation",
-            description="Formation: OA, FA and FA+FR trained on a circle with 3 agents, evaluated "
-                        "on the circle with 3 to 10 agents and on line, arrow and infinity with 5",
+            description="Formation: OA, FA and FA+FR trained on a circle with 3 agents, each "
+                        "observing its position in a central min-sum assignment (the "
+                        "reference's target), evaluated on the circle with 3 to 10 agents and "
+                        "on line, arrow and infinity with 5",
             scenario="formation-circle",
-            variants=("OA", "FA", "FA+FR"),
-            evals=(
-                EvalSpec("paper", NAV_COUNTS, **PAPER),
-                EvalSpec("training", NAV_COUNTS),
-                *(EvalSpec(f"{shape}-paper", (5,), scenario=f"formation-{shape}", **PAPER)
-                  for shape in ("circle", "line", "arrow", "infinity")),
-                # The training arena with 50-step episodes: at m = 3 its T and D match the
-                # paper's circle table (T 0.28, D about 2), which the 3 x 3 arena does not.
-                EvalSpec("paper-2x2", NAV_COUNTS, world_size=2.0, episode_length=50),
-            ),
+            variants=FORMATION_VARIANTS,
+            evals=FORMATION_EVALS,
             paper_table="formation",
         ),
         Experiment(
-            name="formation-assigned",
-            description="Formation as the reference code: each agent observes its entry in a "
-                        "central min-sum assignment of the expected positions",
+            name="formation-nearest",
+            description="Formation as the paper's text says: each agent observes the nearest "
+                        "free expected position (no central assignment)",
             scenario="formation-circle",
-            variants=("OA", "FA", "FA+FR"),
-            group="formation-assigned",
-            overrides=(("observation.formation_target", "assigned"),),
-            evals=(
-                EvalSpec("paper", NAV_COUNTS, **PAPER),
-                EvalSpec("training", NAV_COUNTS),
-                *(EvalSpec(f"{shape}-paper", (5,), scenario=f"formation-{shape}", **PAPER)
-                  for shape in ("circle", "line", "arrow", "infinity")),
-                EvalSpec("paper-2x2", NAV_COUNTS, world_size=2.0, episode_length=50),
-            ),
+            variants=FORMATION_VARIANTS,
+            overrides=(("observation.formation_target", "nearest_free"),),
+            evals=FORMATION_EVALS,
             paper_table="formation",
+            ships_models=False,
         ),
         Experiment(
             name="fen",
@@ -219,7 +224,8 @@ EXPERIMENTS: dict[str, Experiment] = {
             scenario="nav3",
             variants=("FEN",),
             algorithm="fen",
-            evals=(EvalSpec("paper", NAV_COUNTS, **PAPER), EvalSpec("training", NAV_COUNTS)),
+            evals=(EvalSpec("paper", NAV_COUNTS, **PAPER), EvalSpec("training", NAV_COUNTS),
+                   CHECK),
             paper_table="fen",
         ),
         Experiment(

@@ -25,6 +25,24 @@ STATS = (("fairness_median", "F", 1.0), ("success_mean", "S %", 100.0),
          ("time_median", "T", 1.0), ("distance_median", "D", 1.0))
 SHAPE_STATS = (("shape_success_mean", "S % (shape)", 100.0),
                ("shape_time_median", "T (shape)", 1.0))
+#: Formations, D and T at the first pass of the shape test (the reference code's measures).
+PASS_STATS = (("pass_time_median", "T (first pass)", 1.0),
+              ("pass_distance_median", "D (first pass)", 1.0))
+#: Summary statistic -> (per-episode metric, reducer over episodes): what the bootstrap
+#: recomputes from the episodes.
+EPISODE_STAT = {
+    "fairness_median": ("fairness", "median"),
+    "success_mean": ("success_rate", "mean"),
+    "time_median": ("time_fraction", "median"),
+    "distance_median": ("total_distance", "median"),
+    "shape_success_mean": ("shape_success", "mean"),
+    "shape_time_median": ("shape_time_fraction", "median"),
+    "pass_time_median": ("first_pass_time_fraction", "median"),
+    "pass_distance_median": ("first_pass_distance", "median"),
+}
+#: Resamples of the bootstrap intervals; their generator's seed (the page is deterministic).
+BOOTSTRAP_RESAMPLES = 2000
+BOOTSTRAP_SEED = 0
 
 
 # ------------------------------------------------------------------------------- loading
@@ -79,6 +97,59 @@ def seed_interval(values: list[float]) -> tuple[float, float | None]:
     return mean, float(t.ppf(0.975, n - 1) * sd / math.sqrt(n))
 
 
+def bootstrap_interval(per_seed: list[list[float]], reducer: str,
+                       resamples: int = BOOTSTRAP_RESAMPLES,
+                       seed: int = BOOTSTRAP_SEED) -> tuple[float, float, float]:
+    """The cell's value and a 95 % interval from a two-level bootstrap over seeds x episodes.
+
+    ``per_seed``: each training seed's per-episode values (equal counts); ``reducer``:
+    ``median`` or ``mean``, the statistic taken per seed. The value is the mean over seeds of
+    each seed's statistic. Each resample draws the seeds with replacement, then each drawn
+    seed's episodes with replacement, and takes the same mean of statistics; the interval is
+    the 2.5th and 97.5th percentile of the resamples. It spans both what another set of
+    training seeds and what another set of episodes would give (with one seed, episodes only).
+    """
+    import numpy as np
+
+    values = np.asarray(per_seed, dtype=np.float64)  # (S, E)
+    reduce = np.median if reducer == "median" else np.mean
+    value = float(reduce(values, axis=1).mean())
+    rng = np.random.default_rng(seed)
+    n_seeds, n_episodes = values.shape
+    seeds = rng.integers(n_seeds, size=(resamples, n_seeds))
+    episodes = rng.integers(n_episodes, size=(resamples, n_seeds, n_episodes))
+    stats = reduce(values[seeds[..., None], episodes], axis=2).mean(axis=1)
+    lo, hi = np.percentile(stats, [2.5, 97.5])
+    return value, float(lo), float(hi)
+
+
+def _fmt_interval(value: float, lo: float, hi: float, digits: int) -> str:
+    return f"{value:.{digits}f} [{lo:.{digits}f}, {hi:.{digits}f}]"
+
+
+def _episode_values(entries: list[dict[str, Any]], eval_name: str, m: int,
+                    metric: str) -> list[list[float]]:
+    """Each seed's per-episode values of ``metric`` (seeds without them are left out)."""
+    out = []
+    for e in entries:
+        res = e["evals"].get(eval_name, {}).get("by_m", {}).get(m)
+        if res is not None and res.get("episodes") and all(metric in x for x in res["episodes"]):
+            out.append([x[metric] for x in res["episodes"]])
+    return out
+
+
+def cell_interval(entries: list[dict[str, Any]], eval_name: str, m: int, key: str,
+                  scale: float) -> tuple[float, float, float] | None:
+    """A table cell: the mean over seeds of ``key`` and its bootstrap interval, scaled; None
+    when no seed has the episodes (or their counts differ)."""
+    metric, reducer = EPISODE_STAT[key]
+    per_seed = _episode_values(entries, eval_name, m, metric)
+    if not per_seed or len({len(v) for v in per_seed}) != 1:
+        return None
+    value, lo, hi = bootstrap_interval(per_seed, reducer)
+    return value * scale, lo * scale, hi * scale
+
+
 def _fmt(mean: float, half: float | None, digits: int) -> str:
     if half is None:
         return f"{mean:.{digits}f}"
@@ -114,25 +185,61 @@ def _table(exp: Experiment, by_variant: dict[str, list[dict]], eval_name: str,
                 continue
             line = f"| {row_key} | {variant} | {len(vals0)} |"
             for key, _, scale in stats:
-                vals = _cell_values(entries, eval_name, m, key, scale)
                 digits = 1 if scale == 100.0 else 2
-                if vals:
-                    mean, half = seed_interval(vals)
-                    means[(row_key, variant, key)] = mean
-                    line += f" {_fmt(mean, half, digits)} |"
+                cell = cell_interval(entries, eval_name, m, key, scale)
+                if cell is not None:
+                    means[(row_key, variant, key)] = cell[0]
+                    line += f" {_fmt_interval(*cell, digits)} |"
                 else:
-                    line += " – |"
+                    vals = _cell_values(entries, eval_name, m, key, scale)
+                    if vals:  # (summaries without their episodes: the t-interval over seeds)
+                        mean, half = seed_interval(vals)
+                        means[(row_key, variant, key)] = mean
+                        line += f" {_fmt(mean, half, digits)} |"
+                    else:
+                        line += " – |"
                 if paper is not None:
                     ref = paper.get((row_key, variant))
-                    idx = [s[0] for s in STATS].index(key) if key in [s[0] for s in STATS] else None
+                    idx = _paper_index(key)
                     line += f" {ref[idx]:.{digits}f} |" if ref is not None and idx is not None \
                         else " – |"
             lines.append(line)
     return "\n".join(lines), means
 
 
-def _pct(a: float, b: float) -> float:
-    return 100.0 * (a - b) / b
+def _paper_index(key: str) -> int | None:
+    """Which column of a paper row (F, S, T, D) a statistic is compared with: T and D
+    measured either way are compared with the paper's T and D."""
+    names = [s[0] for s in STATS]
+    key = {"pass_time_median": "time_median", "pass_distance_median": "distance_median",
+           "shape_success_mean": "success_mean"}.get(key, key)
+    return names.index(key) if key in names else None
+
+
+def coverage(by_variant: dict[str, list[dict]], eval_name: str, check_name: str,
+             counts: tuple[int, ...], stats: tuple = STATS) -> tuple[int, int, int]:
+    """How often the second episode set's cell (``check_name``: the same models on other
+    episodes) lies inside the interval of ``eval_name``'s cell: (inside the bootstrap
+    interval, inside the t-interval over seeds, cells compared)."""
+    inside = inside_t = total = 0
+    for entries in by_variant.values():
+        for m in counts:
+            for key, _, scale in stats:
+                cell = cell_interval(entries, eval_name, m, key, scale)
+                check = cell_interval(entries, check_name, m, key, scale)
+                if cell is None or check is None:
+                    continue
+                total += 1
+                inside += cell[1] <= check[0] <= cell[2]
+                mean, half = seed_interval(_cell_values(entries, eval_name, m, key, scale))
+                inside_t += half is not None and abs(check[0] - mean) <= half
+    return inside, inside_t, total
+
+
+def _pct(a: float, b: float) -> float | None:
+    """``a`` relative to ``b`` in percent; None when ``b`` is 0 (a median F or D of 0, as a
+    quick sweep of a few hundred steps can give), so that no ratio is made up."""
+    return None if b == 0 else 100.0 * (a - b) / b
 
 
 def _vs_paper(means: dict[tuple, float], paper: dict[tuple, tuple]) -> str | None:
@@ -143,8 +250,10 @@ def _vs_paper(means: dict[tuple, float], paper: dict[tuple, tuple]) -> str | Non
         diffs = []
         for (row, variant), ref in paper.items():
             ours = means.get((row, variant, key))
-            if ours is not None:
-                diffs.append(ours - ref[idx] if scale == 100.0 else _pct(ours, ref[idx]))
+            diff = None if ours is None else (
+                ours - ref[idx] if scale == 100.0 else _pct(ours, ref[idx]))
+            if diff is not None:
+                diffs.append(diff)
         if diffs:
             mean = sum(diffs) / len(diffs)
             unit = " points" if scale == 100.0 else " %"
@@ -379,22 +488,6 @@ def _nav_goals(means: dict[tuple, float], counts: tuple[int, ...],
     return lines if len(lines) > 2 else []
 
 
-def _shape_goals(means: dict[tuple, float], shapes: list[tuple[str, int]]) -> list[str]:
-    """FA+FR's S >= 98 % on every formation at m = 5, by expected position and by the
-    shape's own test."""
-    lines = ["| goal | shape | m | by expected position | by the shape's test | met |",
-             "|---|---|---|---|---|---|"]
-    for shape, m in shapes:
-        s = means.get((shape, "FA+FR", "success_mean"))
-        s_shape = means.get((shape, "FA+FR", "shape_success_mean"))
-        if s is None or s_shape is None:
-            continue
-        met = ("both" if min(s, s_shape) >= 98.0 else "by expected position" if s >= 98.0
-               else "by the shape's test" if s_shape >= 98.0 else "no")
-        lines.append(f"| S(FA+FR) ≥ 98 % | {shape} | {m} | {s:.1f} % | {s_shape:.1f} % | {met} |")
-    return lines if len(lines) > 2 else []
-
-
 def _headlines(means: dict[tuple, float], counts: tuple[int, ...], a: str, b: str) -> str | None:
     """Relative change of F and D of model a against model b, per m and averaged over m (the
     ± is the 95 % t-interval over agent counts, as the paper's headline numbers)."""
@@ -402,7 +495,7 @@ def _headlines(means: dict[tuple, float], counts: tuple[int, ...], a: str, b: st
     for m in counts:
         fa, fb = means.get((m, a, "fairness_median")), means.get((m, b, "fairness_median"))
         da, db = means.get((m, a, "distance_median")), means.get((m, b, "distance_median"))
-        if None not in (fa, fb, da, db):
+        if None not in (fa, fb, da, db) and fb != 0 and db != 0:  # no ratio to a zero median
             used.append(m)
             df.append(_pct(fa, fb))
             dd.append(_pct(da, db))
@@ -451,7 +544,7 @@ def _seed0_model(exp: Experiment, by_variant: dict[str, list[dict]], variant: st
     """Where a variant's seed-0 model is: the shipped file under ``models/`` when there is one,
     else the run folder's ``final.pt``."""
     shipped = model_file(exp, variant)
-    if Path(shipped).is_file():
+    if exp.ships_models and Path(shipped).is_file():
         return shipped
     from .experiments import variant_slug
 
@@ -497,13 +590,26 @@ def write_results_page(out: Path, page: Path, media: Path) -> Path:
         "k seeded `100000 + 1000 k`; no training choice was ever made on these episodes). For "
         "each seed we take the statistic the paper reports: the median F, the mean S, the "
         "median T and the median D over the episodes. A cell shows the mean of that statistic "
-        "over the training seeds ± the half-width of its 95 % t-interval over seeds (no "
-        "interval with one seed). Evaluation follows the paper: no assignment, an agent "
-        "finishes and is frozen on reaching any free goal, greedy actions. *Paper protocol*: a "
-        "3 × 3 arena with 50-step episodes, which is what the paper's numbers need (the "
-        "authors' evaluation script takes both from its command line; their shipped weights "
-        "reproduce the paper's navigation table only there). *Training protocol*: the 2 × 2 "
-        "arena and 25-step episodes the models were trained in.",
+        "over the training seeds and, in brackets, its 95 % bootstrap interval over seeds × "
+        "episodes: each of 2,000 resamples draws the training seeds with replacement, then "
+        "each drawn seed's 100 episodes with replacement, and takes the same mean of "
+        "statistics. The interval therefore covers both another set of training seeds and "
+        "another set of evaluation episodes. Each experiment also evaluates every model on a "
+        "second episode set (episodes seeded `500000 + 1000 k`, m = 3 to 10), and says how "
+        "often that set's cell falls inside the first set's interval. Evaluation follows the "
+        "paper: no assignment, an agent finishes and is frozen on reaching any free goal, "
+        "greedy actions.",
+        "",
+        "**Protocols.** The paper states neither the arena nor the episode length of its "
+        "evaluations. *Paper protocol, navigation and walls*: a 3 × 3 arena with 50-step "
+        "episodes. It was found by running the authors' evaluation script (which takes both "
+        "from its command line) with their shipped weights: only there do they reproduce the "
+        "paper's navigation table. *Paper protocol, formations*: a 2 × 2 arena with 50-step "
+        "episodes. No formation weights ship, so it was found by a search over arenas, episode "
+        "lengths and D/T rules with our OA models, on episodes of their own (the formation "
+        "section shows it). Above 10 agents both grow the arena to keep the density of 10 "
+        "agents. `pymunk-fair eval --protocol paper` applies them. *Training protocol*: the "
+        "2 × 2 arena and 25-step episodes the models were trained in.",
         "",
         "**Why ours can differ from the paper.** Our world is pymunk rigid bodies with "
         "physical contacts, where the authors used MPE's soft contact forces; our "
@@ -537,20 +643,18 @@ def write_results_page(out: Path, page: Path, media: Path) -> Path:
             parts += ["No finished runs yet for: " + ", ".join(absent) + ".", ""]
         paper = PAPER_TABLES.get(exp.paper_table) if exp.paper_table else None
         nav_means = None
+        is_formation = exp.scenario.startswith("formation")
+        if is_formation:
+            parts += _formation_notes(exp, out)
         for ev in exp.evals:
             counts = ev.agents
-            if ev.scenario is not None:
-                continue  # the shapes table below gathers these
+            if ev.scenario is not None or ev.name == "check":
+                continue  # the shapes table below gathers these; check: the coverage line
             rows = [(m, m) for m in counts]
             use_paper = paper if ev.name.startswith("paper") else None
-            stats = STATS + (SHAPE_STATS if exp.scenario.startswith("formation") else ())
+            stats = STATS + (SHAPE_STATS + PASS_STATS if is_formation else ())
             table, means = _table(exp, by_variant, ev.name, use_paper, rows, stats)
             parts += [f"### {ev.name.capitalize()} protocol: {ev.caption}", ""]
-            if ev.name == "paper-2x2":
-                parts += ["The paper does not state the arena or the episode length of its "
-                          "formation tables, so they are shown beside this protocol (the "
-                          "training arena, 50-step episodes) as well as beside the 3 x 3 one.",
-                          ""]
             parts += [table, ""]
             if use_paper is not None:
                 line = _vs_paper(means, use_paper)
@@ -558,18 +662,23 @@ def write_results_page(out: Path, page: Path, media: Path) -> Path:
                     parts += [line, ""]
             if ev.name == "paper":
                 nav_means = means
+                check = next((e for e in exp.evals if e.name == "check"), None)
+                if check is not None:
+                    cov = _coverage_line(by_variant, check.agents, stats)
+                    if cov:
+                        parts += [cov, ""]
         shape_means: dict[tuple, float] = {}
         shape_keys: list[tuple[str, int]] = []
-        if exp.name == "formation":
+        if is_formation:
             shape_rows = [(e.scenario.split("-", 1)[1], e) for e in exp.evals if e.scenario]
             if shape_rows:
                 section, shape_means = _shapes_section(exp, by_variant, shape_rows)
                 parts += section
                 shape_keys = [(shape, e.agents[0]) for shape, e in shape_rows]
-        if nav_means and exp.name in ("nav", "walls", "formation"):
+        if nav_means and (exp.name in ("nav", "walls") or is_formation):
             counts = tuple(m for m in exp.evals[0].agents if m <= 10)
             heads = []
-            if exp.name == "formation":
+            if is_formation:
                 h = _headlines(nav_means, counts, "FA+FR", "OA")
                 if h:
                     heads += [f"- {h}. Paper: {PAPER_HEADLINES['circle_fafr_vs_oa']}."]
@@ -583,8 +692,8 @@ def write_results_page(out: Path, page: Path, media: Path) -> Path:
             goals = []
             if exp.name in ("nav", "walls"):
                 goals = _nav_goals(nav_means, counts, success_targets=exp.name == "nav")
-            elif shape_means:
-                goals = _shape_goals(shape_means, shape_keys)
+            elif is_formation:
+                goals = _formation_goals(nav_means, shape_means, shape_keys, counts)
             if goals:
                 parts += ["### Goals (paper protocol, mean over seeds)", "", *goals, ""]
         curve = media / f"curves-{name}.png"
@@ -597,7 +706,7 @@ def write_results_page(out: Path, page: Path, media: Path) -> Path:
             if _violins(exp, by_variant, "paper", exp.evals[0].agents, vio):
                 parts += [f"![violins of walls]({rel_media / vio.name})", "",
                           "Per-episode F, D and S of every seed pooled, paper protocol.", ""]
-        if exp.name in ("nav", "walls", "formation", "fen") and exp.evals:
+        if exp.name in ("nav", "walls", "fen") or is_formation:
             shipped = _shipped(by_variant, exp, "paper",
                                tuple(m for m in exp.evals[0].agents if m <= 10))
             if shipped:
@@ -605,15 +714,133 @@ def write_results_page(out: Path, page: Path, media: Path) -> Path:
                                   for v in exp.variants if by_variant.get(v))
                 parts += [
                     "### The seed-0 models", "",
-                    f"{files}. Each row is reproduced exactly by `pymunk-fair eval MODEL "
-                    "--agents 3,5,7,10 --episodes 100 --seed 100000 --world-size 3 "
-                    "--episode-length 50`.", "", *shipped, ""]
+                    f"{files}. Each row is reproduced exactly, on the machine that made "
+                    "this page, by `pymunk-fair eval MODEL --agents 3,5,7,10 --episodes 100 "
+                    "--seed 100000 --protocol paper`.", "", *shipped, ""]
     if missing:
         parts += ["## Not run yet", "",
                   "No finished runs for: " + ", ".join(f"`{m}`" for m in missing)
                   + ". `pymunk-fair reproduce NAME` trains and evaluates them.", ""]
     page.write_text("\n".join(parts).rstrip() + "\n")
     return page
+
+
+def _coverage_line(by_variant: dict[str, list[dict]], counts: tuple[int, ...],
+                   stats: tuple) -> str | None:
+    """How often the second episode set's cells lie inside the paper table's intervals."""
+    inside, inside_t, total = coverage(by_variant, "paper", "check", counts, stats)
+    if not total:
+        return None
+    return (f"**Intervals against a second episode set** (the same models on episodes seeded "
+            f"`500000 + 1000 k`, m = {', '.join(map(str, counts))}): {inside} of {total} cells "
+            f"({100 * inside / total:.0f} %) of the second set lie inside the bootstrap "
+            f"intervals above; {inside_t} of {total} ({100 * inside_t / total:.0f} %) would "
+            "lie inside a 95 % t-interval over the training seeds on the first set alone.")
+
+
+def _formation_notes(exp: Experiment, out: Path) -> list[str]:
+    """The formation section's notes: which target the agents observe, the D/T rules, and how
+    the formation protocol was found (the search's table, when its JSON is in ``out``)."""
+    overrides = dict(exp.overrides)
+    target = overrides.get("observation.formation_target", "assigned")
+    lines = []
+    if target == "assigned":
+        lines.append(
+            "**Target observed**: `observation.formation_target: assigned` (the scenario "
+            "files' default). Each agent's first goal slot is its expected position in a "
+            "central min-sum assignment recomputed every step, as in the authors' code. This "
+            "is a centralised signal at deployment. `formation-nearest` below trains the same "
+            "models with the nearest free expected position, as the paper's text describes.")
+    else:
+        lines.append(
+            "**Target observed**: `observation.formation_target: nearest_free`, the nearest "
+            "free expected position, as the paper's text describes; no central assignment at "
+            "deployment. Everything else is as in `formation` above.")
+    lines += ["",
+              "**S, T and D two ways.** *S %*, *T* and *D* are measured at finishing (an "
+              "agent finishes and is frozen within 0.05 of a free expected position that "
+              "passes the shape test). *S % (shape)* counts the agents whose position passes "
+              "the shape's own test at the end; *T (shape)* is the start of the final run of "
+              "steps on which every agent passes it. *T (first pass)* and *D (first pass)* stop "
+              "each agent's clock and path length at its first pass of the shape test, as the "
+              "authors' code measures them. The paper's T and D are shown beside both.", ""]
+    search_file = Path(out) / "protocol-search-formation.json"
+    if target == "assigned" and search_file.is_file():
+        from .protocol_search import format_search
+
+        search = json.loads(search_file.read_text())
+        best = search["best"]
+        lines += [
+            "**How the formation protocol was found.** "
+            f"`python -m agents.protocol_search` evaluated the {len(search['runs'])} OA models "
+            f"of this experiment at m = {', '.join(map(str, search['counts']))} on "
+            f"{search['episodes']} episodes seeded `{search['seed']} + 1000 k` (used for "
+            "nothing else), in every arena and episode length below, and scored each by the "
+            "mean relative error of its median T and D (mean over the models) against the "
+            "paper's OA rows. F is not scored: it is what a model learns, not a property of "
+            f"the protocol. Chosen: a {best['world_size']:g} × {best['world_size']:g} arena, "
+            f"{best['episode_length']}-step episodes, with T and D "
+            f"{'at the first pass' if best['rule'] == 'first_pass' else 'at finishing'} "
+            f"(mean error {100 * best['error']:.1f} %).", "",
+            format_search(search), ""]
+    return lines
+
+
+def _formation_goals(circle: dict[tuple, float], shapes: dict[tuple, float],
+                     shape_keys: list[tuple[str, int]], counts: tuple[int, ...]) -> list[str]:
+    """The formation goals: FA+FR S >= 98 % on the circle at every m and on each shape at
+    m = 5 by both success measures; F(FA+FR) >= 1.05 F(OA) on the circle at m = 5; D within
+    10 % of the paper's (both D measures)."""
+    paper = PAPER_TABLES["formation"]
+    paper_shapes = PAPER_TABLES["formation-shapes"]
+    lines = ["| goal | where | ours | met |", "|---|---|---|---|"]
+
+    def success(means: dict[tuple, float], row: Any, where: str) -> None:
+        s = means.get((row, "FA+FR", "success_mean"))
+        s_shape = means.get((row, "FA+FR", "shape_success_mean"))
+        if s is None or s_shape is None:
+            return
+        ok = min(s, s_shape) >= 98.0
+        lines.append(f"| S(FA+FR) ≥ 98 % by both measures | {where} | {s:.1f} % / "
+                     f"{s_shape:.1f} % | {'yes' if ok else 'no'} |")
+
+    for m in counts:
+        success(circle, m, f"circle, m = {m}")
+    for shape, m in shape_keys:
+        success(shapes, shape, f"{shape}, m = {m}")
+    f_fr, f_oa = circle.get((5, "FA+FR", "fairness_median")), circle.get((5, "OA",
+                                                                          "fairness_median"))
+    if f_fr is not None and f_oa is not None:
+        r = f_fr / f_oa
+        lines.append(f"| F(FA+FR) ≥ 1.05·F(OA) | circle, m = 5 | {r:.3f}× | "
+                     f"{'yes' if r >= 1.05 else 'no'} |")
+    for key, name in (("distance_median", "D at finishing"),
+                      ("pass_distance_median", "D at first pass")):
+        within = total = 0
+        worst = 0.0
+        for (m, variant), ref in paper.items():
+            ours = circle.get((m, variant, key))
+            if ours is None:
+                continue
+            total += 1
+            err = abs(ours / ref[3] - 1.0)
+            within += err <= 0.10
+            worst = max(worst, err)
+        if total:
+            lines.append(f"| {name} within 10 % of the paper's | circle, every m and model | "
+                         f"{within} of {total} cells (largest gap {100 * worst:.0f} %) | "
+                         f"{'yes' if within == total else 'no'} |")
+        within = total = 0
+        for (shape, variant), ref in paper_shapes.items():
+            ours = shapes.get((shape, variant, key))
+            if ours is None:
+                continue
+            total += 1
+            within += abs(ours / ref[3] - 1.0) <= 0.10
+        if total:
+            lines.append(f"| {name} within 10 % of the paper's | shapes, m = 5, every model | "
+                         f"{within} of {total} cells | {'yes' if within == total else 'no'} |")
+    return lines if len(lines) > 2 else []
 
 
 def _shapes_section(exp: Experiment, by_variant: dict[str, list[dict]],
@@ -626,7 +853,7 @@ def _shapes_section(exp: Experiment, by_variant: dict[str, list[dict]],
     for shape, ev in shape_rows:
         m = ev.agents[0]
         table, shape_means = _table(exp, by_variant, ev.name, paper, [(shape, m)],
-                                    STATS + SHAPE_STATS, row_label="shape")
+                                    STATS + SHAPE_STATS + PASS_STATS, row_label="shape")
         means.update(shape_means)
         rows = table.splitlines()
         lines_all += rows if first else rows[2:]
@@ -634,7 +861,8 @@ def _shapes_section(exp: Experiment, by_variant: dict[str, list[dict]],
     return ["### Circle-trained models on every shape (5 agents, paper protocol)", "",
             "S % and T by expected position (an agent within 0.05 of a unique expected "
             "position, what the authors' evaluation computed) and by each shape's own test "
-            "(S % (shape), T (shape); the paper's definitions).", "", *lines_all, ""], means
+            "(S % (shape), T (shape); the paper's definitions); T and D also at the first "
+            "pass of the shape test.", "", *lines_all, ""], means
 
 
 def _example_section(exp: Experiment, by_variant: dict[str, list[dict]], out: Path,

@@ -13,6 +13,7 @@ import pytest
 from agents.experiments import EXPERIMENTS, EvalSpec, variant_slug
 from agents.reproduce import ReproduceError, plan_runs
 from agents.results_page import load_sweep, seed_interval, write_results_page
+from pymunk_fair.scenario import load_scenario
 
 CLI = [sys.executable, "-c", "from agents.cli import main; main()"]
 
@@ -25,7 +26,8 @@ def _cli(*args: str, cwd: Path) -> subprocess.CompletedProcess:
 
 
 def test_experiments_cover_the_paper() -> None:
-    assert set(EXPERIMENTS) == {"nav", "walls", "formation", "fen", "example"}
+    assert set(EXPERIMENTS) == {"nav", "walls", "formation", "formation-nearest", "fen",
+                                "example"}
     nav = EXPERIMENTS["nav"]
     runs = nav.runs(3)
     assert len(runs) == 12 and {r.variant for r in runs} == {"RA", "OA", "FA", "FA+FR"}
@@ -42,6 +44,19 @@ def test_experiments_cover_the_paper() -> None:
     assert EXPERIMENTS["nav"].evals[1].agents == (3, 5, 7, 10)
     shapes = {e.scenario for e in EXPERIMENTS["formation"].evals if e.scenario}
     assert shapes == {f"formation-{s}" for s in ("circle", "line", "arrow", "infinity")}
+    # Formations: the paper protocol is the 2 x 2 arena with 50-step episodes; every
+    # experiment has a second episode set for the intervals' coverage.
+    for name in ("formation", "formation-nearest"):
+        paper = EXPERIMENTS[name].evals[0]
+        assert (paper.name, paper.world_size, paper.episode_length) == ("paper", 2.0, 50)
+    for name in ("nav", "walls", "formation", "formation-nearest", "fen"):
+        check = [e for e in EXPERIMENTS[name].evals if e.name == "check"]
+        assert len(check) == 1 and check[0].seed == 500_000 and check[0].agents == (3, 5, 7, 10)
+    # The two formation experiments differ in the target the agents observe.
+    targets = {name: load_scenario("formation-circle", **dict(EXPERIMENTS[name].runs(1)[0]
+                                                              .scenario_overrides))
+               .observation.formation_target for name in ("formation", "formation-nearest")}
+    assert targets == {"formation": "assigned", "formation-nearest": "nearest_free"}
 
 
 def test_plan_refuses_an_unknown_experiment_and_a_foreign_folder(tmp_path: Path) -> None:
@@ -202,7 +217,7 @@ def test_results_page_from_a_fixture(tmp_path: Path) -> None:
 
 
 def test_goals_of_walls_and_formations() -> None:
-    from agents.results_page import _nav_goals, _shape_goals
+    from agents.results_page import _formation_goals, _nav_goals
 
     means = {(3, "FA+FR", "fairness_median"): 1.9, (3, "OA", "fairness_median"): 1.7,
              (3, "FA+FR", "distance_median"): 4.0, (3, "OA", "distance_median"): 3.9,
@@ -220,9 +235,21 @@ def test_goals_of_walls_and_formations() -> None:
               ("line", "FA+FR", "success_mean"): 99.0,
               ("line", "FA+FR", "shape_success_mean"): 60.0,
               ("arrow", "FA+FR", "success_mean"): 50.0}  # no shape test: no row
-    rows = _shape_goals(shapes, [("circle", 5), ("line", 5), ("arrow", 5)])
-    assert rows[2:] == ["| S(FA+FR) ≥ 98 % | circle | 5 | 99.0 % | 98.5 % | both |",
-                        "| S(FA+FR) ≥ 98 % | line | 5 | 99.0 % | 60.0 % | by expected position |"]
+    circle = {(5, "FA+FR", "success_mean"): 99.5, (5, "FA+FR", "shape_success_mean"): 99.0,
+              (5, "FA+FR", "fairness_median"): 1.40, (5, "OA", "fairness_median"): 1.30,
+              (5, "OA", "distance_median"): 3.03 * 1.2, (5, "FA+FR", "distance_median"): 3.10,
+              (5, "OA", "pass_distance_median"): 3.03, (5, "FA+FR", "pass_distance_median"): 3.0}
+    rows = _formation_goals(circle, shapes, [("circle", 5), ("line", 5), ("arrow", 5)], (5,))
+    assert rows[2:] == [
+        "| S(FA+FR) ≥ 98 % by both measures | circle, m = 5 | 99.5 % / 99.0 % | yes |",
+        "| S(FA+FR) ≥ 98 % by both measures | circle, m = 5 | 99.0 % / 98.5 % | yes |",
+        "| S(FA+FR) ≥ 98 % by both measures | line, m = 5 | 99.0 % / 60.0 % | no |",
+        "| F(FA+FR) ≥ 1.05·F(OA) | circle, m = 5 | 1.077× | yes |",
+        "| D at finishing within 10 % of the paper's | circle, every m and model | 1 of 2 cells "
+        "(largest gap 20 %) | no |",
+        "| D at first pass within 10 % of the paper's | circle, every m and model | 2 of 2 cells "
+        "(largest gap 3 %) | yes |",
+    ]
 
 
 def test_readme_table_between_markers(tmp_path: Path) -> None:

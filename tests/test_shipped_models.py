@@ -24,7 +24,7 @@ KEYS = ("fairness", "success_rate", "time_fraction", "total_distance")
 def _shipped() -> list[tuple[str, str, Path, Path]]:
     found = []
     for exp in EXPERIMENTS.values():
-        if exp.name == "example":
+        if exp.name == "example" or not exp.ships_models:
             continue
         for variant in exp.variants:
             model = ROOT / "models" / f"{exp.scenario}-{variant_slug(variant)}.pt"

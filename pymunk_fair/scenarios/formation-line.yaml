@@ -8,6 +8,7 @@ agents: {count: 3, radius: 0.05, mass: 1.0, min_spacing: 0.105, obstacle_clearan
 goals: {threshold: 0.05}
 obstacles: {count: 0}
 formation: {shape: line, length: 1.6, start: [-0.9, 0.9], tolerance: 0.1}
-observation: {sensing_radius: 1.0, ego_goals: 2, mode: dict}
+# formation_target: assigned is the reference code's target (a central assignment; docs/observations.md).
+observation: {sensing_radius: 1.0, ego_goals: 2, mode: dict, formation_target: assigned}
 reward: {variant: FA+FR, fairness_lambda: 1.0, fairness_shift: 5.0, goal_reward: 30.0, collision_penalty: 30.0}
 episode: {length: 25, finish_on: assigned}
