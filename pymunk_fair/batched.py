@@ -106,7 +106,13 @@ class BatchedVectorEnv:
         rng = self._rngs[k]
         if rng is None:
             rng = self._rngs[k] = np.random.default_rng(self.seed + 1000 * k)
-        self.core.reset_env(k, rng)
+        self.core.reset_env(k, rng)  # retries a placement that gives up (counted)
+
+    @property
+    def placement_retries(self) -> int:
+        """Placements that gave up and were retried with the next draws, over every env and
+        episode so far (each is also logged as a warning)."""
+        return sum(w.placement_retries for w in self.core.worlds)
 
     def reset(self) -> dict[str, np.ndarray]:
         """Reset every env (env k with seed ``seed + 1000 k``); stacked observations."""

@@ -35,7 +35,7 @@ from . import formation as formation_mod
 from .assignment import fair_assignment, optimal_assignment, random_assignment
 from .fairness import fairness_indices, fairness_reward, gini, jain_index
 from .observation import GraphSizes, ObservationBatch, ObservationBuilder
-from .placement import Layout, place
+from .placement import Layout, place_episode
 from .scenario import Scenario
 from .world import RecordBank, World, step_worlds
 
@@ -382,10 +382,12 @@ class Core:
     # ------------------------------------------------------------------------------ reset
     def reset_env(self, k: int, rng: np.random.Generator) -> None:
         """A new episode for env ``k``, drawn from ``rng`` (placement, the world's random
-        obstacle phases, then a random assignment)."""
+        obstacle phases, then a random assignment). A placement that gives up is retried with
+        the generator's next draws (:func:`~pymunk_fair.placement.place_episode`); the
+        layout's ``retries`` and the world's ``placement_retries`` count them."""
         sc = self.scenario
         n = self.n_agents
-        layout = place(sc, rng)
+        layout = place_episode(sc, rng)
         world = self.worlds[k]
         world.build(layout, rng)
         self.layouts[k] = layout

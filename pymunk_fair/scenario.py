@@ -458,6 +458,46 @@ class RenderConfig(_Strict):
         return self
 
 
+def _spawn_overlap(sc: Scenario) -> tuple[str, str] | None:
+    """(field, message) when agents could start overlapping each other or outside a walled
+    arena, else None. Overlapping bodies are pushed apart by the solver at any speed, which
+    can carry an agent through a wall; so random agents keep at least two radii between
+    centres, and listed ones must be at least that far apart and, with walls, inside."""
+    agents = sc.agents
+    r = agents.radius
+    least = 2.0 * r
+    if agents.points is None:
+        if agents.min_spacing < least:
+            return ("agents.min_spacing",
+                    f"{agents.min_spacing:g} is less than 2 x agents.radius = {least:g}, so "
+                    f"agents could start overlapping (and push each other through walls); "
+                    f"use at least {least:g}")
+        return None
+    pts = [(float(x), float(y)) for x, y in agents.points]
+    if sc.world.bounds == "walls":
+        h = sc.half_size
+        for i, (x, y) in enumerate(pts):
+            if not (abs(x) < h and abs(y) < h):
+                return ("agents.points", f"point {i} ({x:g}, {y:g}) lies outside the walled "
+                        f"arena [-{h:g}, {h:g}]^2")
+    # Sweep along x: only points within 2r in x can be closer than 2r.
+    order = sorted(range(len(pts)), key=lambda i: pts[i])
+    close = least * (1.0 - 1e-9)  # touching is not overlapping
+    for a, i in enumerate(order):
+        xi, yi = pts[i]
+        for j in order[a + 1:]:
+            xj, yj = pts[j]
+            if xj - xi >= close:
+                break
+            dist = math.hypot(xj - xi, yj - yi)
+            if dist < close:
+                i0, j0 = sorted((i, j))
+                return ("agents.points", f"points {i0} and {j0} are {dist:.3g} apart, closer "
+                        f"than 2 x agents.radius = {least:g} (the agents would start "
+                        f"overlapping)")
+    return None
+
+
 class Scenario(_Strict):
     """A complete scenario. Build with :func:`load_scenario`; every field has a default."""
 
@@ -509,6 +549,9 @@ class Scenario(_Strict):
             if radius > quarter:
                 raise FieldError(f"{path}.radius", f"{radius:g} is more than a quarter of "
                                  f"world.size {self.world.size:g} ({quarter:g})")
+        problem = _spawn_overlap(self)
+        if problem is not None:
+            raise FieldError(*problem)
         accel = self.world.force * (math.sqrt(2.0) if self.agents.action == "continuous" else 1.0)
         # Several groups: the fastest motion against the smallest obstacle (the worst case).
         placed = [g for g in groups if g.resolved_count(3)]

@@ -244,6 +244,8 @@ class World:
         self.moving_obstacles = any(g.motion.kind != "static" for g in groups)
         self.space: pymunk.Space | None = None
         self.time = 0.0
+        #: Failed placements retried before the episodes built so far (Layout.retries summed).
+        self.placement_retries = 0
 
     # -----------------------------------------------------------------------------------------
     def build(self, layout: Layout, rng: np.random.Generator) -> None:
@@ -291,6 +293,7 @@ class World:
         self.wall_starts = np.asarray(layout.wall_starts, dtype=np.float64).reshape(-1, 2)
         self.wall_ends = np.asarray(layout.wall_ends, dtype=np.float64).reshape(-1, 2)
         self.wall_thickness = np.asarray(layout.wall_thickness, dtype=np.float64).reshape(-1)
+        self.placement_retries += layout.retries
         if not reuse:
             self._create_bodies(len(start_pos), len(self.wall_starts))
         self._place_bodies(layout.agents, start_pos, moved=reuse)

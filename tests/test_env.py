@@ -132,8 +132,9 @@ def test_training_vs_evaluation_finishing():
 
 
 def test_two_agents_on_one_free_goal_the_closer_takes_it():
-    env = _fixed_env([(0.0, 0.03), (0.0, -0.02)], [(0.0, 0.0), (0.9, 0.9)],
-                     **{"episode.finish_on": "any_free_goal", "agents.min_spacing": 0.0})
+    # Smaller agents, so that both start within the goal's threshold without overlapping.
+    env = _fixed_env([(0.0, 0.035), (0.0, -0.03)], [(0.0, 0.0), (0.9, 0.9)],
+                     **{"episode.finish_on": "any_free_goal", "agents.radius": 0.03})
     env.reset(seed=0)
     _, _, _, _, infos = env.step({a: 0 for a in env.agents})
     assert infos["agent_1"]["held_goal"] == 0 and infos["agent_0"]["finished"] == 0

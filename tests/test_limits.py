@@ -111,13 +111,15 @@ def _random_scenario(rng: np.random.Generator) -> dict:
         return values[int(rng.integers(len(values)))]
 
     n = int(pick(1, 2, 5))
+    radius = pick(1e-3, 0.05, 0.2)
     return {
         "world": {"size": pick(0.5, 2.0, 50.0, 1000.0), "dt": pick(1e-3, 0.1, 1.0),
                   "substeps": pick(1, 4, 64), "max_speed": pick(0.1, 2.0, 1000.0),
                   "force": pick(1e-3, 5.0, 1e4), "damping": pick(0.0, 0.25, 0.99),
                   "bounds": pick("none", "walls"), "bound_thickness": pick(0.01, 0.1, 100.0)},
-        "agents": {"count": n, "radius": pick(1e-3, 0.05, 0.2), "mass": pick(1e-3, 1.0, 1e3),
-                   "min_spacing": 0.0, "obstacle_clearance": 0.0,
+        # Agents never start overlapping: min_spacing is at least two radii.
+        "agents": {"count": n, "radius": radius, "mass": pick(1e-3, 1.0, 1e3),
+                   "min_spacing": 2.0 * radius * pick(1.0, 1.5), "obstacle_clearance": 0.0,
                    "action": pick("discrete", "continuous")},
         "goals": {"count": n, "min_spacing": 0.0, "obstacle_clearance": 0.0,
                   "threshold": pick(1e-3, 0.05, 100.0)},
