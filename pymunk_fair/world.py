@@ -246,6 +246,8 @@ class World:
         self.time = 0.0
         #: Failed placements retried before the episodes built so far (Layout.retries summed).
         self.placement_retries = 0
+        #: Agents put back on their side of a wall (see :meth:`_keep_wall_sides`).
+        self.wall_guard_count = 0
 
     # -----------------------------------------------------------------------------------------
     def build(self, layout: Layout, rng: np.random.Generator) -> None:
@@ -294,6 +296,18 @@ class World:
         self.wall_ends = np.asarray(layout.wall_ends, dtype=np.float64).reshape(-1, 2)
         self.wall_thickness = np.asarray(layout.wall_thickness, dtype=np.float64).reshape(-1)
         self.placement_retries += layout.retries
+        # Moving obstacles are kinematic: nothing stops them, and one that meets a wall would
+        # carry an agent caught in front of it through the wall. With both, every substep
+        # keeps each agent's centre on its side of every wall.
+        self._wall_guard = (self.moving_obstacles and len(self.obstacle_anchor) > 0
+                            and len(self.wall_starts) > 0)
+        if self._wall_guard:
+            seg = self.wall_ends - self.wall_starts
+            self._wall_dir = seg
+            length = np.hypot(seg[:, 0], seg[:, 1])
+            self._wall_normal = (np.stack([-seg[:, 1], seg[:, 0]], axis=1)
+                                 / np.where(length > 0.0, length, 1.0)[:, None])
+            self._wall_offset = (self._wall_normal * self.wall_starts).sum(axis=1)
         if not reuse:
             self._create_bodies(len(start_pos), len(self.wall_starts))
         self._place_bodies(layout.agents, start_pos, moved=reuse)
@@ -528,6 +542,52 @@ class World:
             pos[self._moving_index] = data[self._obst_rec, 0:2]
             self.obstacle_pos = pos
 
+    def _keep_wall_sides(self, before: np.ndarray, now: np.ndarray) -> None:
+        """Undo any substep move that took an agent's centre across a wall's midline.
+
+        ``before`` (N, 4) and ``now`` (N, 4): px, py, vx, vy of every agent before and after
+        the substep (``now`` is corrected in place). A substep moves a body along a straight
+        line, so its centre crossed a wall's midline exactly when the segment from its old to
+        its new centre meets the midline segment. Such an agent goes back to where it was
+        with its velocity across that wall removed (all of it at two walls), and the solver's
+        position correction is cleared, so the obstacle that pushed it passes over it instead.
+        """
+        p = before[:, 0:2]
+        q = now[:, 0:2]
+        normal, offset = self._wall_normal, self._wall_offset
+        side_p = p @ normal.T - offset  # (N, W): signed distance of each centre to each line
+        side_q = q @ normal.T - offset
+        line = side_p * side_q <= 0.0
+        if not line.any():  # the usual case: no centre changed sides of any wall's line
+            return
+        a, e = self.wall_starts, self._wall_dir
+        d = q - p
+
+        def cross(u, v):
+            return u[..., 0] * v[..., 1] - u[..., 1] * v[..., 0]
+
+        at_a = cross(d[:, None], a[None] - p[:, None])  # the walls' ends seen from the move
+        at_b = cross(d[:, None], (a + e)[None] - p[:, None])
+        crossed = line & (side_p != 0.0) & (at_a * at_b <= 0.0)
+        if not crossed.any():
+            return
+        for i in np.flatnonzero(crossed.any(axis=1)).tolist():
+            walls = np.flatnonzero(crossed[i])
+            vel = now[i, 2:4].copy()
+            if len(walls) == 1:
+                n = self._wall_normal[walls[0]]
+                vel -= (vel @ n) * n
+            else:
+                vel[:] = 0.0
+            now[i, 0:2] = before[i, 0:2]
+            now[i, 2:4] = vel
+            body = self.agent_bodies[i]
+            body.position = (float(now[i, 0]), float(now[i, 1]))
+            body.velocity = (float(vel[0]), float(vel[1]))
+            if _REUSE:
+                _clear_bias(body)
+            self.wall_guard_count += 1
+
     def freeze(self, agent: int) -> None:
         """Death masking: stop ``agent`` where it is; others cannot push it but still hit it."""
         body = self.agent_bodies[agent]
@@ -660,6 +720,8 @@ def step_worlds(
                 now[k] = data[sel]
                 if moving:
                     w._read_obstacles()
+                    if w._wall_guard:
+                        w._keep_wall_sides(hist[s - 1, k], now[k])
         vel = now[..., 2:4]
         # Speed clamp: sqrt(vx*vx + vy*vy) is the numpy norm of each velocity, bit for bit.
         fast = True
