@@ -586,7 +586,8 @@ def eval_(
     checkpoints: Annotated[list[Path], typer.Argument(help="Checkpoint file(s) or run folder(s).")],
     scenario: Annotated[
         Optional[str],  # noqa: UP045
-        typer.Option(help="Scenario to evaluate on (default: the one it was trained on)."),
+        typer.Option(help="Scenario to evaluate on (default: the one it was trained on), "
+                     "with the observation block the model was trained with."),
     ] = None,
     agents: Annotated[str, typer.Option(help="Agent counts, comma separated.")] = "3,5,7,10",
     episodes: Annotated[int, typer.Option(help="Episodes per agent count.")] = 100,
@@ -653,7 +654,7 @@ def eval_(
     labels = _row_labels(checkpoints, label)
 
     from .checkpoint import CheckpointError  # torch: only once the options are known good
-    from .evaluate import eval_scenario, evaluate_policy
+    from .evaluate import eval_scenario, evaluate_policy, with_observation_of
     from .policy import check_policy_fits, load_policy
     from .report import violin_plot
     _one_torch_thread()
@@ -663,7 +664,9 @@ def eval_(
         try:
             policy, payload = load_policy(ck)
             trained_on = _scenario_from_payload(payload)  # validated even with --scenario
-            base = load_scenario(scenario) if scenario else trained_on
+            # Another scenario keeps the observation the model was trained with.
+            base = with_observation_of(trained_on, load_scenario(scenario)) if scenario \
+                else trained_on
             base = base.override(**_overrides(set_)) if set_ else base
             check_policy_fits(payload, base)
         except (CheckpointError, ScenarioError) as exc:

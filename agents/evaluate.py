@@ -17,7 +17,7 @@ from pymunk_fair.vector import make_vector_env
 from .modeling import flat_agents_to_torch
 from .networks import ActorCritic
 
-__all__ = ["eval_scenario", "evaluate_policy", "summarise"]
+__all__ = ["eval_scenario", "evaluate_policy", "summarise", "with_observation_of"]
 
 METRICS = ("fairness", "success_rate", "time_fraction", "total_distance")
 #: Episode metrics aggregated when every episode has them (formations: the shape tests).
@@ -47,6 +47,14 @@ def eval_scenario(
     if episode_length is not None:
         over["episode.length"] = episode_length
     return scenario.override(**over)
+
+
+def with_observation_of(trained_on: Scenario, other: Scenario) -> Scenario:
+    """``other`` (another task: a shape, an arena) with the observation block a model was
+    trained with (``trained_on``): any other setting would change what the policy sees."""
+    data = other.model_dump(mode="json")
+    data["observation"] = trained_on.observation.model_dump(mode="json")
+    return Scenario.model_validate(data)
 
 
 def summarise(episodes: list[dict[str, float]]) -> dict[str, float]:

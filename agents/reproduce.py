@@ -156,7 +156,7 @@ def evaluate_run(plan: RunPlan, evals: list[EvalSpec] | None = None) -> None:
     """Evaluate ``final.pt`` of a trained run under each protocol; writes ``eval-NAME.json``."""
     from pymunk_fair.scenario import Scenario, load_scenario
 
-    from .evaluate import evaluate_policy
+    from .evaluate import evaluate_policy, with_observation_of
     from .policy import load_policy
 
     ckpt = plan.folder / "final.pt"
@@ -177,10 +177,8 @@ def evaluate_run(plan: RunPlan, evals: list[EvalSpec] | None = None) -> None:
             base = trained_on
         else:
             # Another shape: its own world, formation and placement, with the observation the
-            # model was trained on (any other setting would change what the policy sees).
-            other = load_scenario(spec.scenario).model_dump(mode="json")
-            other["observation"] = trained_on.observation.model_dump(mode="json")
-            base = Scenario.model_validate(other)
+            # model was trained on.
+            base = with_observation_of(trained_on, load_scenario(spec.scenario))
         results = []
         for m in spec.agents:
             res = evaluate_policy(

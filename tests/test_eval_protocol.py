@@ -68,3 +68,24 @@ def test_protocol_error_is_the_mean_relative_error_of_t_and_d():
     t_key, d_key = RULES["first_pass"]
     ours = {3: {t_key: 0.28, d_key: 2.2}, 5: {t_key: 0.33, d_key: 3.0}}
     assert protocol_error(ours, paper, "first_pass") == pytest.approx((0.1 + 0.1) / 4)
+
+
+def test_another_scenario_keeps_the_observation_the_model_was_trained_with(tmp_path):
+    from agents.evaluate import evaluate_policy, with_observation_of
+    from agents.policy import load_policy
+    from pymunk_fair.scenario import Scenario, load_scenario
+
+    trained = load_scenario("formation-circle", **{"observation.formation_target":
+                                                   "nearest_free"})
+    line = load_scenario("formation-line")
+    assert line.observation.formation_target == "assigned"  # the shape file's own default
+    mixed = with_observation_of(trained, line)
+    assert mixed.observation == trained.observation and mixed.formation == line.formation
+    if not CIRCLE.is_file():
+        pytest.skip("shipped model missing")
+    policy, payload = load_policy(CIRCLE)
+    own = Scenario.model_validate(payload["scenario"])
+    rows = _eval(tmp_path, str(CIRCLE), "--scenario", "formation-line", "--agents", "5")
+    want = evaluate_policy(policy.model, with_observation_of(own, line), episodes=1, seed=0,
+                           n_agents=5)
+    assert rows[0]["episodes"] == want["episodes"]
