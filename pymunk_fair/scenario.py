@@ -218,7 +218,8 @@ class AgentsConfig(_Placed):
     count: int | None = Field(3, ge=1, description=f"Number of agents (at most {MAX_AGENTS}).")
     mass: float = Field(1.0, ge=1e-3, le=1e3, description="Agent mass.")
     min_spacing: float = Field(
-        0.105, ge=0, le=_LONG, description="Minimum spawn distance between agents."
+        0.105, ge=0, le=_LONG,
+        description="Minimum spawn distance between agents (at least 2 x radius).",
     )
     obstacle_clearance: float = Field(
         0.2, ge=0, le=_LONG,
