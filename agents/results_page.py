@@ -706,6 +706,8 @@ def write_results_page(out: Path, page: Path, media: Path) -> Path:
             if _violins(exp, by_variant, "paper", exp.evals[0].agents, vio):
                 parts += [f"![violins of walls]({rel_media / vio.name})", "",
                           "Per-episode F, D and S of every seed pooled, paper protocol.", ""]
+        if exp.name == "fen":
+            parts += _fen_readings_section(out)
         if exp.name in ("nav", "walls", "fen") or is_formation:
             shipped = _shipped(by_variant, exp, "paper",
                                tuple(m for m in exp.evals[0].agents if m <= 10))
@@ -736,6 +738,47 @@ def _coverage_line(by_variant: dict[str, list[dict]], counts: tuple[int, ...],
             f"({100 * inside / total:.0f} %) of the second set lie inside the bootstrap "
             f"intervals above; {inside_t} of {total} ({100 * inside_t / total:.0f} %) would "
             "lie inside a 95 % t-interval over the training seeds on the first set alone.")
+
+
+def _fen_readings_section(out: Path) -> list[str]:
+    """Which FEN behaviour the paper's row implies: the readings' table and what it shows."""
+    path = Path(out) / "fen-readings.json"
+    if not path.is_file():
+        return []
+    from .fen_readings import format_readings
+
+    data = json.loads(path.read_text())
+    readings = data["readings"]
+    paper = PAPER_TABLES["fen"]
+    # Per-agent path length of the paper's row (D / m) against our slowest reading's.
+    per_agent = ", ".join(f"{paper[(m, 'FEN')][3] / m:.2f}" for m in (3, 5, 7, 10))
+    slowest = min(readings, key=lambda k: readings[k]["3"]["distance_median"])
+    low = readings[slowest]["3"]
+    counts = ("3", "5", "7", "10")
+    spread = min(100 * (max(r[m]["success_mean"] for m in counts)
+                        - min(r[m]["success_mean"] for m in counts)) for r in readings.values())
+    f_low = min(r[m]["fairness_median"] for r in readings.values() for m in counts)
+    return [
+        "### What the paper's FEN row implies", "",
+        "The paper's FEN barely moves: D / m is "
+        f"{per_agent} per agent at m = 3, 5, 7, 10 over a 50-step episode. Its F of about 1.0 "
+        "to 1.1 means the spread of the agents' distances is as large as their mean (for "
+        "instance, some agents move and the rest stay where they started), and its S is "
+        "10.0 % at every m. `python -m agents.fen_readings models/nav3-fen.pt` deploys our "
+        "FEN model in every way the method allows, on episodes of their own (seeded "
+        f"`{data['seed']} + 1000 k`), beside random-action policies that move only part of "
+        "the time:", "",
+        format_readings(data, paper), "",
+        "No reading reproduces the row. The one that travels least "
+        f"(`{slowest}`) covers D {low['distance_median']:.2f} at m = 3, "
+        f"{low['distance_median'] / paper[(3, 'FEN')][3]:.1f}× the paper's, and every reading "
+        f"spreads its distances more evenly than the paper's row (the lowest median F here is "
+        f"{f_low:.2f}). In every reading S changes with m (by at least {spread:.1f} points "
+        "between the counts), so S = 10.0 % at m = 3, 5, 7 and 10 alike comes from none of "
+        "these behaviours. The paper's row fits a policy that hardly acts at all, which FEN as "
+        "published (a controller choosing among trained sub-policies) does not give here, "
+        "whichever sub-policy acts. We therefore keep FEN as published, deployed with its "
+        "greedy controller, and report the gap.", ""]
 
 
 def _formation_notes(exp: Experiment, out: Path) -> list[str]:
@@ -783,6 +826,20 @@ def _formation_notes(exp: Experiment, out: Path) -> list[str]:
             f"{'at the first pass' if best['rule'] == 'first_pass' else 'at finishing'} "
             f"(mean error {100 * best['error']:.1f} %).", "",
             format_search(search), ""]
+    options_file = Path(out) / "formation-options.json"
+    if target == "assigned" and options_file.is_file():
+        from .formation_options import format_options
+
+        data = json.loads(options_file.read_text())
+        lines += [
+            "**The reference's other two rules, as options.** `python -m "
+            "agents.formation_options` deploys this experiment's seed-0 models with the ring "
+            "turning at every step to the agents' smallest polar angle (`formation.phase: "
+            "turning`) against the ring fixed at reset (our default), and on the line of "
+            "length 0.8 × world size (`formation.length: arena`) against the fixed 1.6 (our "
+            "default; the two agree in the 2 × 2 arena, so the line is measured in a 3 × 3 "
+            f"one), {data['episodes']} episodes seeded `{data['seed']} + 1000 k`:", "",
+            format_options(data), ""]
     return lines
 
 
