@@ -12,8 +12,6 @@ Run as ``python -m agents.fen_readings MODEL --out FILE.json``.
 
 from __future__ import annotations
 
-import argparse
-import json
 from pathlib import Path
 from typing import Any
 
@@ -130,17 +128,12 @@ def format_readings(data: dict[str, Any], paper: dict[tuple, tuple]) -> str:
 
 
 def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("model", type=Path, help="a FEN checkpoint (models/nav3-fen.pt)")
-    parser.add_argument("--out", type=Path, required=True, help="JSON file to write")
-    parser.add_argument("--episodes", type=int, default=100)
-    args = parser.parse_args(argv)
-    data = fen_readings(args.model, args.episodes)
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(data, indent=1))
+    from ._measure import measurement_main
     from .paper_results import PAPER_TABLES
 
-    print(format_readings(data, PAPER_TABLES["fen"]))
+    measurement_main(__doc__, "a FEN checkpoint (models/nav3-fen.pt)",
+                     lambda inputs, episodes: fen_readings(inputs[0], episodes),
+                     lambda data: format_readings(data, PAPER_TABLES["fen"]), argv, many=False)
 
 
 if __name__ == "__main__":

@@ -14,8 +14,6 @@ Run as ``python -m agents.formation_options RUN_FOLDER ... --out FILE.json``.
 
 from __future__ import annotations
 
-import argparse
-import json
 from pathlib import Path
 from typing import Any
 
@@ -76,15 +74,10 @@ def format_options(data: dict[str, Any]) -> str:
 
 
 def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("runs", nargs="+", type=Path, help="run folders holding final.pt")
-    parser.add_argument("--out", type=Path, required=True, help="JSON file to write")
-    parser.add_argument("--episodes", type=int, default=100)
-    args = parser.parse_args(argv)
-    data = measure_options(args.runs, args.episodes)
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(data, indent=1))
-    print(format_options(data))
+    from ._measure import measurement_main
+
+    measurement_main(__doc__, "run folders holding final.pt", measure_options, format_options,
+                     argv)
 
 
 if __name__ == "__main__":

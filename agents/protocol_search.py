@@ -17,9 +17,6 @@ Run as ``python -m agents.protocol_search RUN_FOLDER ... --out FILE.json``.
 
 from __future__ import annotations
 
-import argparse
-import json
-import math
 from pathlib import Path
 from typing import Any
 
@@ -138,21 +135,15 @@ def format_search(result: dict[str, Any]) -> str:
 
 
 def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("runs", nargs="+", type=Path, help="run folders holding final.pt")
-    parser.add_argument("--out", type=Path, required=True, help="JSON file to write")
-    parser.add_argument("--episodes", type=int, default=100)
-    args = parser.parse_args(argv)
-    result = search_protocol(args.runs, episodes=args.episodes)
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(result, indent=1))
-    print(format_search(result))
+    from ._measure import measurement_main
+
+    result = measurement_main(__doc__, "run folders holding final.pt",
+                              lambda runs, episodes: search_protocol(runs, episodes=episodes),
+                              format_search, argv)
     best = result["best"]
     print(f"chosen: {best['world_size']:g} x {best['world_size']:g} arena, "
           f"{best['episode_length']}-step episodes, D/T {best['rule']}, "
           f"mean error {100 * best['error']:.1f} %")
-    if not math.isfinite(best["error"]):
-        raise SystemExit(1)
 
 
 if __name__ == "__main__":

@@ -89,3 +89,21 @@ def test_another_scenario_keeps_the_observation_the_model_was_trained_with(tmp_p
     want = evaluate_policy(policy.model, with_observation_of(own, line), episodes=1, seed=0,
                            n_agents=5)
     assert rows[0]["episodes"] == want["episodes"]
+
+
+def test_measurement_main_writes_json_prints_the_table_and_checks_episodes(tmp_path, capsys):
+    from agents._measure import measurement_main
+
+    seen = []
+
+    def run(inputs, episodes):
+        seen.append((inputs, episodes))
+        return {"rows": [str(p) for p in inputs], "episodes": episodes}
+
+    out = tmp_path / "x" / "r.json"
+    got = measurement_main("Doc.", "inputs", run, lambda d: f"TABLE {d['episodes']}",
+                           ["a", "b", "--out", str(out), "--episodes", "7"])
+    assert got == json.loads(out.read_text()) == {"rows": ["a", "b"], "episodes": 7}
+    assert "TABLE 7" in capsys.readouterr().out and seen == [([Path("a"), Path("b")], 7)]
+    with pytest.raises(SystemExit):
+        measurement_main("Doc.", "inputs", run, str, ["a", "--out", str(out), "--episodes", "0"])
