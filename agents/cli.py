@@ -485,7 +485,13 @@ def train(
                   "set train.env_workers=0")
     elif ray_address is not None:
         _fail("--ray-address: needs --workers N (Ray workers) as well")
+    if cfg.device == "cuda":  # before anything is written (the trainer checks it again)
+        import torch
+
+        if not torch.cuda.is_available():
+            _fail("--device cuda: CUDA is not available on this machine")
     run_dir = out if out is not None else Path("runs") / sc.name
+    _hold_folder(ctx, run_dir, "--out", "pymunk-fair train")  # one training per run folder
     if run_dir.exists() and not resume and any(run_dir.glob("ckpt-*.pt")):
         _fail(f"--out {run_dir}: holds checkpoints already; pass --resume or another --out")
 
@@ -510,9 +516,9 @@ def train(
             _fail(str(exc))
     logger = None
     try:
-        from torch.utils.tensorboard import SummaryWriter
+        from .train import TensorBoardLog
 
-        logger = SummaryWriter(log_dir=str(run_dir / "tb"))
+        logger = TensorBoardLog(run_dir / "tb")
     except ImportError:  # tensorboard is a dependency; keep training if it is broken
         typer.echo("tensorboard is not importable; logging to stdout only", err=True)
     columns = (
@@ -533,15 +539,25 @@ def train(
                        s="-" if s is None else f"{100 * s:.1f}%",
                        f="-" if f is None else f"{f:.2f}")
 
+        def on_start() -> None:  # the first lines, once set-up errors are ruled out
+            if ckpt is not None:
+                from .train import resumed_line
+
+                bar.console.print(resumed_line(ckpt, cfg), highlight=False, markup=False,
+                                  soft_wrap=True)  # one line, however long its path
+            bar.console.print(_steps_line(cfg), highlight=False, markup=False)
+
         try:
-            result = run_training(  # the steps line comes once set-up errors are ruled out
-                sc, cfg, run_dir, resume=resume, checkpoint=ckpt, progress=on_update, logger=logger,
-                on_start=lambda: bar.console.print(_steps_line(cfg), highlight=False,
-                                                   markup=False))
+            result = run_training(sc, cfg, run_dir, resume=resume, checkpoint=ckpt,
+                                  progress=on_update, logger=logger, on_start=on_start)
         except (CheckpointError, TrainingError) as exc:
             bar.live.transient = True  # the error line replaces the progress display
             bar.stop()
             _fail(str(exc))
+        except OSError:  # a full disk: main() prints one line naming the file
+            bar.live.transient = True
+            bar.stop()
+            raise
         finally:
             if logger is not None:
                 logger.close()
@@ -554,6 +570,17 @@ def train(
     typer.echo(json.dumps(summary, indent=2))
     if json_out is not None:
         write_json(json_out, summary)
+
+
+def _hold_folder(ctx: typer.Context, folder: Path, option: str, what: str) -> None:
+    """Lock ``folder`` (:func:`agents.files.folder_lock`) until the command ends, or exit 2
+    with one line when another live process holds it."""
+    from .files import FolderBusy, folder_lock
+
+    try:
+        ctx.with_resource(folder_lock(folder, what))
+    except FolderBusy as exc:
+        _fail(f"{option} {exc}")
 
 
 def _steps_line(cfg) -> str:
@@ -789,6 +816,7 @@ def _file_part(label: str) -> str:
 
 @app.command(cls=_Command)
 def reproduce(
+    ctx: typer.Context,
     experiments: Annotated[
         Optional[list[str]],  # noqa: UP045
         typer.Argument(help="nav, walls, formation, fen, example, or all.", show_default=False),
@@ -879,6 +907,7 @@ def reproduce(
 
             if importlib.util.find_spec("agents.fen") is None:
                 _fail("reproduce fen: the FEN baseline (agents/fen.py) is not in this install")
+        _hold_folder(ctx, out, "--out", "pymunk-fair reproduce")  # one sweep per folder
         try:
             plans = plan_runs(names, out, seeds, _overrides(set_), steps, counts, episodes,
                               chosen)

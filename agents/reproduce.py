@@ -27,6 +27,7 @@ from typing import Any
 from .checkpoint import write_json
 from .config import config_conflict
 from .experiments import EXPERIMENTS, EvalSpec, Experiment, RunSpec
+from .files import folder_lock
 
 __all__ = ["ReproduceError", "RunPlan", "plan_runs", "run_sweep", "evaluate_run"]
 
@@ -199,10 +200,6 @@ def _train_and_evaluate(folder: str, plan_data: dict[str, Any], evals: list[dict
     """Child-process entry: train (or resume) the run, then evaluate it."""
     import torch
 
-    from pymunk_fair.scenario import Scenario
-
-    from .checkpoint import latest_checkpoint
-
     torch.set_num_threads(1)
     path = Path(folder)
     plan = RunPlan(RunSpec(**plan_data["spec"]), path, plan_data, [EvalSpec(**e) for e in evals])
@@ -215,6 +212,17 @@ def _train_and_evaluate(folder: str, plan_data: dict[str, Any], evals: list[dict
             "last_eval": info.get("last_eval"),
         })
 
+    with folder_lock(path, "pymunk-fair reproduce run"):  # one process per run folder
+        _train_then_evaluate(plan, plan_data, progress)
+
+
+def _train_then_evaluate(plan: RunPlan, plan_data: dict[str, Any],
+                         progress: Callable[[dict[str, Any]], None]) -> None:
+    from pymunk_fair.scenario import Scenario
+
+    from .checkpoint import latest_checkpoint
+
+    path = plan.folder
     if not plan.trained():
         sc = Scenario.model_validate(plan_data["scenario"])
         resume = latest_checkpoint(path) is not None

@@ -29,12 +29,14 @@ from pymunk_fair.vector import make_vector_env
 from .checkpoint import load_checkpoint, restoring, save_checkpoint, write_json
 from .config import TrainConfig, config_conflict
 from .evaluate import evaluate_policy
+from .files import folder_lock, named_os_error
 from .modeling import build_model, obs_to_torch
 from .overlap import CollectorError, OverlapCollector
 from .rollout import collect_rollout
 from .running_stats import RunningMeanStd
 
-__all__ = ["RunningMeanStd", "TrainResult", "TrainingError", "compute_gae", "finish_run", "train"]
+__all__ = ["RunningMeanStd", "TensorBoardLog", "TrainResult", "TrainingError", "compute_gae",
+           "finish_run", "resumed_line", "train"]
 
 
 class TrainingError(RuntimeError):
@@ -69,6 +71,81 @@ def restore_training_state(ckpt: dict[str, Any], model: torch.nn.Module,
         value_norm.load_state_dict(ckpt["value_norm"])
     with restoring(ckpt, "torch_rng"):
         torch.set_rng_state(ckpt["torch_rng"])
+
+
+class TensorBoardLog:
+    """A TensorBoard ``SummaryWriter`` for a run's ``tb/`` folder whose write failures (a full
+    disk) are one OSError naming the event file, raised in the training thread.
+
+    TensorBoard writes from a thread of its own; a failure there would print a traceback from
+    that thread before the trainer sees it. The failure reaches us anyway (the writer raises
+    it at the next call), so that thread's OSErrors are not printed.
+    """
+
+    def __init__(self, log_dir: Path) -> None:
+        _quiet_tensorboard_threads()
+        from torch.utils.tensorboard import SummaryWriter
+
+        self.log_dir = Path(log_dir)
+        self._failed = False
+        try:
+            self._writer = SummaryWriter(log_dir=str(self.log_dir))
+        except OSError as exc:
+            raise named_os_error(exc, self.log_dir) from None
+
+    @property
+    def event_file(self) -> Path:
+        """The event file written (the log folder if TensorBoard does not say)."""
+        writer = getattr(self._writer.file_writer, "event_writer", None)
+        name = getattr(writer, "_file_name", None)
+        return Path(name) if name else self.log_dir
+
+    def _named(self, exc: OSError) -> OSError:
+        self._failed = True
+        return named_os_error(exc, self.event_file)
+
+    def add_scalar(self, tag: str, value: float, step: int) -> None:
+        try:
+            self._writer.add_scalar(tag, value, step)
+        except OSError as exc:
+            raise self._named(exc) from None
+
+    def close(self) -> None:
+        try:
+            self._writer.flush()  # raises what the writer thread met (close would not)
+            self._writer.close()
+        except OSError as exc:
+            if not self._failed:  # a failure already reported is not reported twice
+                raise self._named(exc) from None
+
+
+def _quiet_tensorboard_threads() -> None:
+    """Leave TensorBoard's writer-thread OSErrors unprinted (:class:`TensorBoardLog`); every
+    other thread's exception goes to the hook that was installed before. Idempotent."""
+    import threading
+
+    previous = threading.excepthook
+    if getattr(previous, "_pymunk_fair", False):
+        return
+
+    def hook(args: Any) -> None:
+        thread = type(args.thread).__name__ if args.thread is not None else ""
+        if thread == "_AsyncWriterThread" and isinstance(args.exc_value, OSError):
+            return
+        previous(args)
+
+    hook._pymunk_fair = True  # type: ignore[attr-defined]
+    threading.excepthook = hook
+
+
+def resumed_line(ckpt: dict[str, Any], cfg: TrainConfig) -> str:
+    """What ``train --resume`` says first: the checkpoint, its update and env steps, and what
+    is left to train."""
+    counters = ckpt["counters"]
+    total = math.ceil(cfg.total_steps / cfg.steps_per_update)
+    left = max(total - counters["updates"], 0)
+    return (f"resuming from {ckpt['path']}: update {counters['updates']:,}, "
+            f"{counters['env_steps']:,} env steps; {left:,} of {total:,} updates to go")
 
 
 @dataclass
@@ -240,6 +317,10 @@ def train(
 ) -> TrainResult:
     """Train ``scenario`` with ``cfg``, writing checkpoints to ``out_dir``.
 
+    One training at a time per folder: ``out_dir`` is locked while it runs
+    (:func:`agents.files.folder_lock`); :class:`~agents.files.FolderBusy` when another live
+    process holds it.
+
     ``resume`` continues from the newest checkpoint in ``out_dir``; ``checkpoint`` is that
     checkpoint already read and checked by :func:`resume_checkpoint` (it implies ``resume``,
     and the file is not read a second time).
@@ -249,6 +330,21 @@ def train(
     ``on_start`` is called once everything is set up (checkpoint restored, envs or Ray workers
     running), just before the first update, so that set-up errors come before any output.
     """
+    with folder_lock(Path(out_dir), "training"):
+        return _train(scenario, cfg, out_dir, resume, progress, logger, on_start, checkpoint)
+
+
+def _train(
+    scenario: Scenario,
+    cfg: TrainConfig,
+    out_dir: Path,
+    resume: bool,
+    progress: Callable[[dict[str, Any]], None] | None,
+    logger: Any,
+    on_start: Callable[[], None] | None,
+    checkpoint: dict[str, Any] | None,
+) -> TrainResult:
+    """:func:`train`, with ``out_dir`` locked."""
     out_dir = Path(out_dir)
     device = torch.device(cfg.device)
     if cfg.device == "cuda" and not torch.cuda.is_available():
