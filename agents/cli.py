@@ -406,6 +406,7 @@ def render(
 
 @app.command(cls=_Command)
 def train(
+    ctx: typer.Context,
     scenario: Annotated[str, typer.Argument(help="Scenario YAML file or bundled name.")],
     steps: Annotated[
         Optional[int],  # noqa: UP045
