@@ -851,8 +851,11 @@ def reproduce(
     report: Annotated[
         bool, typer.Option("--report", help="Regenerate the results page from --out.")
     ] = False,
-    page: Annotated[Path, typer.Option(help="Results page written by --report.")] = Path(
-        "docs/results.md"),
+    page: Annotated[
+        Optional[Path],  # noqa: UP045
+        typer.Option(help="Results page written by --report (default: OUT/results.md, its "
+                     "figures in OUT/media); the committed page is --page docs/results.md."),
+    ] = None,
     readme: Annotated[
         Optional[Path],  # noqa: UP045
         typer.Option(help="README whose marked navigation table --report refreshes."),
@@ -922,6 +925,11 @@ def reproduce(
     if report:
         from .results_page import write_results_page
 
+        if page is None:  # inside the sweep: never over the committed docs/results.md
+            page = out / "results.md"
+        if not out.is_dir():
+            _fail(f"--out {out}: no such sweep folder; train one with "
+                  "pymunk-fair reproduce EXPERIMENT --out FOLDER first")
         page.parent.mkdir(parents=True, exist_ok=True)
         write_results_page(out, page, page.parent / "media")
         typer.echo(f"wrote {page}")
@@ -942,8 +950,13 @@ def _run_sweep_with_progress(plans: list, jobs: int, run_sweep) -> list[str]:
     from rich.progress import BarColumn, TextColumn, TimeRemainingColumn
 
     pending = [p for p in plans if not p.done()]
-    typer.echo(f"{len(plans)} runs, {len(plans) - len(pending)} done already, "
-               f"{len(pending)} to train or evaluate ({jobs} at once)", err=True)
+    to_train = sum(not p.trained() for p in pending)
+    to_eval = len(pending) - to_train  # trained already, an evaluation missing
+    todo = ", ".join(part for part in (f"{to_train} to train" if to_train else "",
+                                        f"{to_eval} trained, to evaluate" if to_eval else "")
+                     if part) or "nothing to do"
+    typer.echo(f"{len(plans)} runs, {len(plans) - len(pending)} done already, {todo}"
+               f"{f' ({jobs} at once)' if pending else ''}", err=True)
     if not pending:
         return []
     columns = (TextColumn("{task.description}"), BarColumn(),

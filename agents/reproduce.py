@@ -16,6 +16,7 @@ from __future__ import annotations
 import json
 import multiprocessing as mp
 import os
+import shlex
 import shutil
 import time
 import traceback
@@ -138,12 +139,44 @@ def plan_runs(
     for plan in plans.values():
         recorded = plan.folder / "run.json"
         if recorded.is_file():
-            where = config_conflict(json.loads(recorded.read_text()), plan.config)
+            old = json.loads(recorded.read_text())
+            where = config_conflict(old, plan.config)
             if where is not None:
+                flags = _options_of(old, plan.config)
+                repeat = (f"repeat the options it was trained with ({' '.join(flags)})"
+                          if flags else "repeat the --steps and --set it was trained with")
                 raise ReproduceError(
-                    f"{recorded}: this folder trained another configuration ({where} differs: "
-                    "other --steps or --set); use another --out or delete the folder")
+                    f"{recorded}: this folder trained another configuration ({where} differs); "
+                    f"{repeat}, or use another --out")
     return list(plans.values())
+
+
+def _differences(old: Any, new: Any, path: str = "") -> list[tuple[str, Any]]:
+    """Every dotted path where a recorded config differs from a new one, with its recorded
+    value (keys on one side only are no difference, as in :func:`config_conflict`)."""
+    if isinstance(old, dict) and isinstance(new, dict):
+        return [d for key in old if key in new
+                for d in _differences(old[key], new[key], f"{path}.{key}" if path else key)]
+    return [] if old == new else [(path, old)]
+
+
+def _options_of(old: dict[str, Any], new: dict[str, Any]) -> list[str]:
+    """The ``--steps``/``--set`` options that make a sweep plan the recorded run again."""
+
+    def value(v: Any) -> str:
+        text = v if isinstance(v, str) else json.dumps(v)
+        return shlex.quote(str(text).replace(" ", ""))
+
+    flags = []
+    for path, recorded in _differences(old, new):
+        section, _, field = path.partition(".")
+        if path in ("train.total_steps", "train.budget.total_steps"):
+            flags.append(f"--steps {recorded}")
+        elif section == "train":
+            flags.append(f"--set train.{field.removeprefix('budget.')}={value(recorded)}")
+        elif section == "scenario":
+            flags.append(f"--set {field}={value(recorded)}")
+    return list(dict.fromkeys(flags))
 
 
 # ------------------------------------------------------------------------------- one run

@@ -467,13 +467,13 @@ def _nav_goals(means: dict[tuple, float], counts: tuple[int, ...],
         f_fr, f_oa = get(m, "FA+FR", "fairness_median"), get(m, "OA", "fairness_median")
         d_fr, d_oa = get(m, "FA+FR", "distance_median"), get(m, "OA", "distance_median")
         d_ra = get(m, "RA", "distance_median")
-        if f_fr is not None and f_oa is not None:
+        if f_fr is not None and f_oa:  # no ratio to a zero median (a barely trained sweep)
             r = f_fr / f_oa
             lines.append(f"| F(FA+FR) ≥ 1.15·F(OA) | {m} | {r:.3f}× | {'yes' if r >= 1.15 else 'no'} |")
-        if d_fr is not None and d_oa is not None:
+        if d_fr is not None and d_oa:
             r = d_fr / d_oa
             lines.append(f"| D(FA+FR) ≤ 1.10·D(OA) | {m} | {r:.3f}× | {'yes' if r <= 1.10 else 'no'} |")
-        if d_fr is not None and d_ra is not None:
+        if d_fr is not None and d_ra:
             r = d_fr / d_ra
             lines.append(f"| D(FA+FR) ≤ 0.90·D(RA) | {m} | {r:.3f}× | {'yes' if r <= 0.90 else 'no'} |")
         s = {v: get(m, v, "success_mean") for v in ("RA", "OA", "FA", "FA+FR")}
