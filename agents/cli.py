@@ -142,12 +142,18 @@ SetOption = Annotated[
 ]
 
 
+#: validate's --seeds at most: each trial is a reset and 20 steps (a second or so for the
+#: largest scenarios), so this bounds validate to minutes.
+MAX_TRIAL_SEEDS = 1000
+
+
 @app.command(cls=_Command)
 def validate(
     scenario: Annotated[str, typer.Argument(help="Scenario YAML file or bundled name.")],
     set_: SetOption = None,
     seeds: Annotated[int, typer.Option(
-        help="Trial episodes (reset and 20 random steps, values checked finite), seeds 0..N-1."
+        help="Trial episodes (reset and 20 random steps, values checked finite), seeds 0..N-1 "
+             "(1 to 1,000)."
     )] = 3,
 ) -> None:
     """Check a scenario file: prints "ok", or one line naming the field at fault (exit 2)."""
@@ -155,6 +161,8 @@ def validate(
 
     from .config import train_config
 
+    if not 1 <= seeds <= MAX_TRIAL_SEEDS:
+        _fail(f"--seeds {seeds}: expected 1 to {MAX_TRIAL_SEEDS:,} trial episodes")
     try:
         sc = load_scenario(scenario, **_overrides(set_))
         try:
@@ -299,6 +307,11 @@ def render(
         typer.Option(help="Steps per episode at most (default: the episode length)."),
     ] = None,
     episodes: Annotated[int, typer.Option(help="Episodes, one after the other.")] = 1,
+    agents: Annotated[
+        Optional[int],  # noqa: UP045
+        typer.Option(help="Agents (default: the scenario's count), with as many goals on "
+                     "navigation scenarios; a trained policy runs with any count."),
+    ] = None,
     seed: Annotated[int, typer.Option(help="Seeds the env and the random policy.")] = 0,
     fps: Annotated[
         Optional[float],  # noqa: UP045
@@ -307,7 +320,8 @@ def render(
     hold: Annotated[float, typer.Option(help="GIF: extra seconds on the last frame.")] = 0.0,
     training_semantics: Annotated[
         bool,
-        typer.Option(help="With --checkpoint: keep the scenario's training assignment and "
+        typer.Option("--training-semantics",  # a lone flag: a --no- twin is cut at 80 columns
+                     help="With --checkpoint: keep the scenario's training assignment and "
                      "finishing rule instead of the evaluation semantics."),
     ] = False,
     set_: SetOption = None,
@@ -331,6 +345,8 @@ def render(
         _fail(f"--steps {steps}: expected at least 1")
     if episodes < 1:
         _fail(f"--episodes {episodes}: expected at least 1")
+    if agents is not None and agents < 1:
+        _fail(f"--agents {agents}: expected at least 1")
     if fps is not None and not fps > 0:
         _fail(f"--fps {fps}: expected a positive number")
     import math
@@ -347,6 +363,14 @@ def render(
         if steps is not None and steps > sc.episode.length:
             # Asking for more steps than an episode has means a longer episode.
             sc = sc.override(**{"episode.length": steps})
+        if agents is not None:  # as eval's --agents: the count, and as many goals if navigating
+            count = {"agents.count": agents, "agents.points": None}
+            if sc.formation is None:
+                count.update({"goals.count": agents, "goals.points": None})
+            try:
+                sc = sc.override(**count)
+            except ScenarioError as exc:
+                _fail(f"--agents {agents}: {exc}")
     except ScenarioError as exc:
         _fail_scenario(scenario, exc)
 
@@ -401,7 +425,11 @@ def render(
         env.close()
     if trajectory is not None and record is not None:
         plot_trajectory(record, trajectory)
-        typer.echo(f"wrote {trajectory} ({record.steps} steps)")
+        m = record.metrics
+        typer.echo(f"wrote {trajectory} ({record.steps} steps; F {m['fairness']:.3f}, "
+                   f"S {100 * m['success_rate']:.1f} %, D {m['total_distance']:.3f})"
+                   if {"fairness", "success_rate", "total_distance"} <= set(m)
+                   else f"wrote {trajectory} ({record.steps} steps)")
 
 
 @app.command(cls=_Command)
@@ -740,7 +768,9 @@ def eval_(
                                  episodes=1, seed=seed)
                     env.close()
         bar.update(task, description="eval")
-    rows = [{**r, "model": r["label"]} for r in runs]  # the table and plots show the labels
+    # The table and plots show the labels, in the order the checkpoints were given, and the
+    # table each row's variant beside its label.
+    rows = [{**r, "model": r["label"], "variant": r["model"]} for r in runs]
     typer.echo(_eval_table(rows))
     if json_out is not None:
         write_json(json_out, runs)
@@ -798,7 +828,8 @@ def _eval_table(rows: list[dict]) -> str:
     names = list(dict.fromkeys(r["protocol"].get("scenario", "") for r in rows))
     tables = []
     for name in names:
-        table = results_table([r for r in rows if r["protocol"].get("scenario", "") == name])
+        table = results_table([r for r in rows if r["protocol"].get("scenario", "") == name],
+                              in_order=True)
         if name:
             named = f"Protocol: scenario {name}, "
             table = table.replace("Protocol: ", named)

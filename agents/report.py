@@ -15,8 +15,11 @@ def _cell(summary: dict[str, float], key: str, scale: float = 1.0, stat: str = "
     return f"{mid:.2f} [{lo:.2f}, {hi:.2f}]"
 
 
-def results_table(runs: list[dict[str, Any]]) -> str:
-    """A Markdown table, one row per (agent count, model), with the protocol stated above it."""
+def results_table(runs: list[dict[str, Any]], in_order: bool = False) -> str:
+    """A Markdown table, one row per (agent count, model), with the protocol stated above it.
+
+    Rows go by agent count, then by model name, or in the order of ``runs`` with ``in_order``.
+    Rows that carry a ``variant`` (RA, OA, FA, FA+FR, FEN) show it in a column of its own."""
     if not runs:
         return "(no results)"
     protocols = {(r["protocol"]["world_size"], r["protocol"]["episode_length"],
@@ -39,25 +42,31 @@ def results_table(runs: list[dict[str, Any]]) -> str:
                      "end; T and D (first pass) stop at each agent's first pass of the shape "
                      "test.")
     lines.append("")
+    with_variant = all("variant" in r for r in runs)
+    head = "| m | model | variant |" if with_variant else "| m | model |"
+    rule = "|---|---|---|" if with_variant else "|---|---|"
     if shape:
-        lines.append("| m | model | F (higher better) | S % | S % (shape) | T (lower better) | "
+        lines.append(f"{head} F (higher better) | S % | S % (shape) | T (lower better) | "
                      "T (first pass) | D (lower better) | D (first pass) |")
-        lines.append("|---|---|---|---|---|---|---|---|---|")
+        lines.append(f"{rule}---|---|---|---|---|---|---|")
     else:
-        lines.append("| m | model | F (higher better) | S % | T (lower better) | D (lower better) |")
-        lines.append("|---|---|---|---|---|---|")
-    for r in sorted(runs, key=lambda r: (r["protocol"]["agents"], r["model"])):
+        lines.append(f"{head} F (higher better) | S % | T (lower better) | D (lower better) |")
+        lines.append(f"{rule}---|---|---|---|")
+    order = (lambda r: r["protocol"]["agents"]) if in_order else \
+        (lambda r: (r["protocol"]["agents"], r["model"]))
+    for r in sorted(runs, key=order):
         s = r["summary"]
+        name = f"{r['model']} | {r['variant']}" if with_variant else r["model"]
         if shape:
             lines.append(
-                f"| {r['protocol']['agents']} | {r['model']} | {_cell(s, 'fairness')} | "
+                f"| {r['protocol']['agents']} | {name} | {_cell(s, 'fairness')} | "
                 f"{100 * s['success_mean']:.1f} | {100 * s['shape_success_mean']:.1f} | "
                 f"{_cell(s, 'time')} | {_cell(s, 'pass_time')} | {_cell(s, 'distance')} | "
                 f"{_cell(s, 'pass_distance')} |"
             )
             continue
         lines.append(
-            f"| {r['protocol']['agents']} | {r['model']} | {_cell(s, 'fairness')} | "
+            f"| {r['protocol']['agents']} | {name} | {_cell(s, 'fairness')} | "
             f"{100 * s['success_mean']:.1f} | {_cell(s, 'time')} | {_cell(s, 'distance')} |"
         )
     return "\n".join(lines)
@@ -70,7 +79,7 @@ def violin_plot(runs: list[dict[str, Any]], path: Path) -> Path:
     from matplotlib.figure import Figure
 
     counts = sorted({r["protocol"]["agents"] for r in runs})
-    models = sorted({r["model"] for r in runs})
+    models = list(dict.fromkeys(r["model"] for r in runs))  # in the order given
     fig = Figure(figsize=(4 * len(counts), 6.5), layout="constrained")
     FigureCanvasAgg(fig)
     axes = fig.subplots(2, len(counts), squeeze=False)
