@@ -174,8 +174,9 @@ def _write_fixture(out: Path) -> None:
             for m, scale in ((3, 1.0), (10, 0.9)):
                 summary = {"fairness_median": f * scale, "success_mean": s * scale,
                            "time_median": t, "distance_median": d * m / 3}
-                eps = [{"fairness": f, "success_rate": s, "time_fraction": t,
-                        "total_distance": d}] * 3
+                # Every episode alike: each seed's statistic is its summary's.
+                eps = [{"fairness": f * scale, "success_rate": s * scale, "time_fraction": t,
+                        "total_distance": d * m / 3}] * 3
                 results.append({"protocol": {"agents": m}, "summary": summary, "episodes": eps})
             (folder / "eval-paper.json").write_text(json.dumps(
                 {"eval": "paper", "caption": "fixture", "spec": spec, "env_steps": 1000,
@@ -188,13 +189,14 @@ def test_results_page_from_a_fixture(tmp_path: Path) -> None:
     assert len(load_sweep(out)["runs"]) == 8
     page = write_results_page(out, tmp_path / "results.md", tmp_path / "media")
     text = page.read_text()
-    # FA+FR at m=3: F seeds 2.0 and 2.2 -> mean 2.10, t(0.975, 1) * sd / sqrt(2) = 1.27.
+    # FA+FR at m=3: F seeds 2.0 and 2.2 -> mean 2.10; with episodes all alike, the bootstrap
+    # over seeds x episodes spans the seeds' own values.
     mean, half = seed_interval([2.0, 2.2])
     assert mean == pytest.approx(2.1) and half == pytest.approx(12.7062 * 0.1414214 / 1.4142136,
                                                                 rel=1e-4)
-    assert "| 3 | FA+FR | 2 | 2.10 ± 1.27 | 2.09 | 99.5 ± 6.4 | 99.7 |" in text
+    assert "| 3 | FA+FR | 2 | 2.10 [2.00, 2.20] | 2.09 | 99.5 [99.0, 100.0] | 99.7 |" in text
     # The paper's m = 10 row is beside ours.
-    assert "| 10 | OA | 2 | 1.53 ± 1.14 | 1.05 |" in text
+    assert "| 10 | OA | 2 | 1.53 [1.44, 1.62] | 1.05 |" in text
     # Goals computed from the means: F(FA+FR)/F(OA) = 2.1/1.7 = 1.235 -> met; D ratio 4.3/4.1.
     assert "| F(FA+FR) ≥ 1.15·F(OA) | 3 | 1.235× | yes |" in text
     assert "| D(FA+FR) ≤ 1.10·D(OA) | 3 | 1.049× | yes |" in text
@@ -262,7 +264,7 @@ def test_readme_table_between_markers(tmp_path: Path) -> None:
     assert update_readme(out, readme)
     text = readme.read_text()
     assert "old table" not in text and text.startswith("intro\n") and text.endswith("outro\n")
-    assert "| 3 | FA+FR | 2 | 2.10 ± 1.27 | 2.09 |" in text
+    assert "| 3 | FA+FR | 2 | 2.10 [2.00, 2.20] | 2.09 |" in text
     readme.write_text("no markers\n")
     assert not update_readme(out, readme) and readme.read_text() == "no markers\n"
 
@@ -271,3 +273,29 @@ def test_eval_spec_caption_states_the_protocol() -> None:
     spec = EvalSpec("paper", (3, 20), world_size=3.0, episode_length=50, density_from=10)
     assert spec.caption == ("3 x 3 arena, 50-step episodes; above 10 agents the arena grows "
                             "to keep the density of 10")
+
+
+def test_bootstrap_interval_over_seeds_and_episodes() -> None:
+    import numpy as np
+
+    from agents.results_page import bootstrap_interval, cell_interval
+
+    rng = np.random.default_rng(1)
+    seeds = [list(rng.normal(mu, 0.3, 100)) for mu in (1.0, 1.2, 1.4)]
+    value, lo, hi = bootstrap_interval(seeds, "median")
+    assert value == pytest.approx(np.mean([np.median(x) for x in seeds]))
+    assert lo < value < hi
+    assert bootstrap_interval(seeds, "median") == (value, lo, hi)  # deterministic
+    # Seeds that agree: only the episodes' spread is left, so the interval is narrower.
+    same = [list(rng.normal(1.2, 0.3, 100)) for _ in range(3)]
+    _, lo2, hi2 = bootstrap_interval(same, "median")
+    assert hi2 - lo2 < hi - lo
+    # One seed: an interval over its episodes alone (the t-interval has none).
+    _, lo1, hi1 = bootstrap_interval(seeds[:1], "mean")
+    assert lo1 < np.mean(seeds[0]) < hi1
+    # A cell reads the episodes of every seed's evaluation (counts must agree).
+    entries = [{"evals": {"paper": {"by_m": {3: {"summary": {}, "episodes": [
+        {"fairness": v} for v in x]}}}}} for x in seeds]
+    assert cell_interval(entries, "paper", 3, "fairness_median", 1.0) == (value, lo, hi)
+    entries[0]["evals"]["paper"]["by_m"][3]["episodes"].pop()
+    assert cell_interval(entries, "paper", 3, "fairness_median", 1.0) is None
