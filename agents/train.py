@@ -565,6 +565,10 @@ def _train(
             updates_done += 1
             elapsed = time.perf_counter() - start
             stats["env_steps_per_s"] = (env_steps - steps_at_start) / max(elapsed, 1e-9)
+            # Resets whose placement gave up and was redrawn (the batched env counts them).
+            retries = getattr(envs, "placement_retries", None)
+            if retries is not None:
+                stats["placement_retries"] = float(retries)
             if recent:
                 for key in ("success_rate", "fairness", "time_fraction", "total_distance"):
                     stats[f"episode/{key}"] = float(np.mean([m[key] for m in recent]))

@@ -234,3 +234,31 @@ def test_every_scenario_the_check_accepts_places_in_a_long_run():
             assert d[~np.eye(sc.n_agents, dtype=bool)].min() >= 2 * sc.agents.radius
             placed += 1
     assert accepted >= 8 and refused >= 3 and placed >= 500, (accepted, refused, placed)
+
+
+def test_training_reports_the_placement_retries_in_its_stats(monkeypatch, tmp_path):
+    """A placement that gives up during training costs nothing but a redraw, and the trainer
+    logs how many there were (train/placement_retries)."""
+    from agents.config import train_config
+    from agents.train import train
+
+    # 8 envs: the reset draws placements 0 to 7; 4 and 9 give up once each.
+    _FailOn(monkeypatch, [4, 9])
+    logged = []
+
+    class Logger:
+        def add_scalar(self, tag, value, step):
+            logged.append((tag, value))
+
+        def flush(self):
+            pass
+
+        def close(self):
+            pass
+
+    sc = load_scenario("nav2-open")
+    result = train(sc, train_config(sc, total_steps=400, eval_every=0, num_envs=8,
+                                    rollout_steps=25), tmp_path / "r", logger=Logger())
+    assert result.env_steps == 400
+    retries = [v for tag, v in logged if tag == "train/placement_retries"]
+    assert retries and retries[-1] == 2.0
