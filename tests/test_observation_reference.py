@@ -64,8 +64,11 @@ def reference_observations(
     sensing_radius: float,
     ego_goals: int,
     first_goal: str = "nearest_free",
+    formation_target: str = "nearest_free",
 ) -> dict[str, np.ndarray]:
-    """Every agent's observation, one agent at a time, straight from the spec."""
+    """Every agent's observation, one agent at a time, straight from the spec.
+    ``formation_target: assigned``: slot 1 is the agent's target in a min-sum matching of the
+    active agents to the free targets (a finished agent's is the one it holds)."""
     pos, vel, tgt = _pts(agent_pos), _pts(agent_vel), _pts(targets)
     gnodes, opos, ovel = _pts(goal_nodes), _pts(obstacle_pos), _pts(obstacle_vel)
     ws, we = _pts(wall_starts), _pts(wall_ends)
@@ -86,9 +89,25 @@ def reference_observations(
             d_min = min(_dist(p, tgt[j]) for p in pos)
             eta.append(min(max(1.0 - d_min, 0.0), 1.0))
 
+    assigned = list(held_l)
+    if formation_target == "assigned":
+        from scipy.optimize import linear_sum_assignment
+
+        active = [i for i in range(n) if held_l[i] < 0]
+        free_targets = [j for j in range(g) if not occupied[j]]
+        cost = np.array([[_dist(pos[i], tgt[j]) for j in free_targets] for i in active])
+        if active:
+            for a, c in zip(*linear_sum_assignment(cost), strict=True):
+                assigned[active[a]] = free_targets[c]
+
     # Ego goal slots.
     slots: list[list[int]] = []
     for i in range(n):
+        if formation_target == "assigned":
+            by_dist = sorted(range(g), key=lambda j: (_dist(pos[i], tgt[j]), j))
+            rest = [j for j in by_dist if j != assigned[i]]
+            slots.append(([assigned[i]] + rest)[:k] + [-1] * max(0, k - g))
+            continue
         by_dist = sorted(range(g), key=lambda j: (_dist(pos[i], tgt[j]), j))
         free = [j for j in by_dist if not occupied[j]]
         first: list[int] = []
@@ -208,6 +227,7 @@ def _env_reference(env) -> dict[str, np.ndarray]:
         env.landmarks if env.is_formation else env.targets, not env.is_formation,
         w.obstacle_pos, w.obstacle_vel, w.wall_starts, w.wall_ends,
         sc.observation.sensing_radius, sc.observation.ego_goals, sc.observation.first_goal,
+        sc.observation.formation_target,
     )
 
 
@@ -286,6 +306,11 @@ ENV_CASES = [
     ("nav5-walls", {"obstacles__motion__kind": "linear", "obstacles__motion__velocity": [0.4, 0.1]}),
     ("formation-arrow", {}),
     ("formation-infinity", {"agents__count": 5}),
+    # The bundled formations observe the assigned target; the nearest free one too.
+    ("formation-circle", {"observation__formation_target": "nearest_free"}),
+    ("formation-line", {"observation__formation_target": "nearest_free"}),
+    ("formation-circle", {"observation__formation_target": "nearest_free",
+                          "episode__finish_on": "any_free_goal", "agents__count": 6}),
 ]
 
 
