@@ -217,14 +217,15 @@ def _paper_index(key: str) -> int | None:
 
 
 def coverage(by_variant: dict[str, list[dict]], eval_name: str, check_name: str,
-             counts: tuple[int, ...], stats: tuple = STATS) -> tuple[int, int, int]:
+             counts: tuple[int, ...], stats: tuple = STATS) -> dict[str, tuple[int, int, int]]:
     """How often the second episode set's cell (``check_name``: the same models on other
-    episodes) lies inside the interval of ``eval_name``'s cell: (inside the bootstrap
-    interval, inside the t-interval over seeds, cells compared)."""
-    inside = inside_t = total = 0
-    for entries in by_variant.values():
-        for m in counts:
-            for key, _, scale in stats:
+    episodes) lies inside the interval of ``eval_name``'s cell, per statistic's column name:
+    (inside the bootstrap interval, inside the t-interval over seeds, cells compared)."""
+    out: dict[str, tuple[int, int, int]] = {}
+    for key, name, scale in stats:
+        inside = inside_t = total = 0
+        for entries in by_variant.values():
+            for m in counts:
                 cell = cell_interval(entries, eval_name, m, key, scale)
                 check = cell_interval(entries, check_name, m, key, scale)
                 if cell is None or check is None:
@@ -233,7 +234,9 @@ def coverage(by_variant: dict[str, list[dict]], eval_name: str, check_name: str,
                 inside += cell[1] <= check[0] <= cell[2]
                 mean, half = seed_interval(_cell_values(entries, eval_name, m, key, scale))
                 inside_t += half is not None and abs(check[0] - mean) <= half
-    return inside, inside_t, total
+        if total:
+            out[name] = (inside, inside_t, total)
+    return out
 
 
 def _pct(a: float, b: float) -> float | None:
@@ -731,14 +734,20 @@ def write_results_page(out: Path, page: Path, media: Path) -> Path:
 def _coverage_line(by_variant: dict[str, list[dict]], counts: tuple[int, ...],
                    stats: tuple) -> str | None:
     """How often the second episode set's cells lie inside the paper table's intervals."""
-    inside, inside_t, total = coverage(by_variant, "paper", "check", counts, stats)
-    if not total:
+    per = coverage(by_variant, "paper", "check", counts, stats)
+    if not per:
         return None
+    inside, inside_t, total = (sum(v[i] for v in per.values()) for i in range(3))
+    by_stat = "; ".join(f"{name} {a} of {n}" for name, (a, _, n) in per.items())
     return (f"**Intervals against a second episode set** (the same models on episodes seeded "
             f"`500000 + 1000 k`, m = {', '.join(map(str, counts))}): {inside} of {total} cells "
             f"({100 * inside / total:.0f} %) of the second set lie inside the bootstrap "
-            f"intervals above; {inside_t} of {total} ({100 * inside_t / total:.0f} %) would "
-            "lie inside a 95 % t-interval over the training seeds on the first set alone.")
+            f"intervals above ({by_stat}); {inside_t} of {total} "
+            f"({100 * inside_t / total:.0f} %) would lie inside a 95 % t-interval over the "
+            "training seeds on the first set alone. Where fewer than 95 % lie inside, the "
+            "intervals understate how much another set of episodes moves a cell; we have not "
+            "established why (the misses are not only the zero-width intervals of saturated "
+            "statistics).")
 
 
 def _fen_readings_section(out: Path) -> list[str]:
@@ -865,7 +874,8 @@ def _formation_goals(circle: dict[tuple, float], shapes: dict[tuple, float],
     for m in counts:
         success(circle, m, f"circle, m = {m}")
     for shape, m in shape_keys:
-        success(shapes, shape, f"{shape}, m = {m}")
+        if shape != "circle":  # (the circle at m = 5 is the row above: the same evaluation)
+            success(shapes, shape, f"{shape}, m = {m}")
     f_fr, f_oa = circle.get((5, "FA+FR", "fairness_median")), circle.get((5, "OA",
                                                                           "fairness_median"))
     if f_fr is not None and f_oa:  # (no ratio to a zero median)

@@ -107,3 +107,15 @@ def test_measurement_main_writes_json_prints_the_table_and_checks_episodes(tmp_p
     assert "TABLE 7" in capsys.readouterr().out and seen == [([Path("a"), Path("b")], 7)]
     with pytest.raises(SystemExit):
         measurement_main("Doc.", "inputs", run, str, ["a", "--out", str(out), "--episodes", "0"])
+
+
+SEARCH = ROOT / "results" / "reproduce" / "protocol-search-formation.json"
+
+
+@pytest.mark.skipif(not SEARCH.is_file(), reason="the committed protocol search is missing")
+def test_the_formation_protocol_is_the_committed_search_choice():
+    """The paper protocol eval uses for formations is what the committed search chose."""
+    best = json.loads(SEARCH.read_text())["best"]
+    assert (best["world_size"], best["episode_length"]) == (
+        PAPER_FORMATION["world_size"], PAPER_FORMATION["episode_length"])
+    assert best["rule"] == "finish"  # the tables compare D and T at finishing with the paper's

@@ -244,7 +244,6 @@ def test_goals_of_walls_and_formations() -> None:
     rows = _formation_goals(circle, shapes, [("circle", 5), ("line", 5), ("arrow", 5)], (5,))
     assert rows[2:] == [
         "| S(FA+FR) ≥ 98 % by both measures | circle, m = 5 | 99.5 % / 99.0 % | yes |",
-        "| S(FA+FR) ≥ 98 % by both measures | circle, m = 5 | 99.0 % / 98.5 % | yes |",
         "| S(FA+FR) ≥ 98 % by both measures | line, m = 5 | 99.0 % / 60.0 % | no |",
         "| F(FA+FR) ≥ 1.05·F(OA) | circle, m = 5 | 1.077× | yes |",
         "| D at finishing within 10 % of the paper's | circle, every m and model | 1 of 2 cells "
