@@ -8,6 +8,7 @@ from pathlib import Path
 
 import pytest
 import torch
+from conftest import save_payload
 from typer.testing import CliRunner
 
 from agents.checkpoint import CheckpointError, checkpoint_scenario, load_checkpoint
@@ -20,15 +21,8 @@ from pymunk_fair.scenario import load_scenario
 SHIPPED = Path(__file__).resolve().parents[1] / "models" / "nav3-fafr.pt"
 
 
-@pytest.fixture(scope="module")
-def good() -> dict:
-    return torch.load(SHIPPED, map_location="cpu", weights_only=True)
-
-
 def _write(tmp_path: Path, payload: dict, name: str = "ckpt-0000001.pt") -> Path:
-    path = tmp_path / name
-    torch.save(payload, path)
-    return path
+    return save_payload(tmp_path, payload, name)
 
 
 def _broken(good: dict, field: str, value) -> dict:

@@ -15,6 +15,7 @@ from pathlib import Path
 
 import pytest
 import torch
+from conftest import save_payload
 
 from agents.checkpoint import CheckpointError, load_checkpoint
 from agents.policy import load_policy
@@ -23,15 +24,8 @@ MODELS = Path(__file__).resolve().parents[1] / "models"
 SHIPPED = MODELS / "nav3-fafr.pt"
 
 
-@pytest.fixture(scope="module")
-def good() -> dict:
-    return torch.load(SHIPPED, map_location="cpu", weights_only=True)
-
-
 def _save(tmp_path: Path, payload: dict, name: str = "ckpt.pt") -> Path:
-    path = tmp_path / name
-    torch.save(payload, path)
-    return path
+    return save_payload(tmp_path, payload, name)
 
 
 def _with(good: dict, change) -> dict:
