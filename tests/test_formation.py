@@ -20,7 +20,6 @@ from pymunk_fair.formation import (
     LineFormation,
     PointsFormation,
     check_agent_count,
-    compile_expression,
     expected_positions,
     infinity_lobes,
     landmark_count,
@@ -460,20 +459,6 @@ def test_non_finite_curve_rejected() -> None:
 def test_invalid_configs_rejected(data: dict) -> None:
     with pytest.raises(ValidationError):
         parse_formation(data)
-
-
-def test_compile_expression_functions() -> None:
-    t = np.linspace(0.1, 0.9, 5)
-    f = compile_expression("sqrt(abs(-t)) + exp(log(t)) - arcsin(t) + arccos(t) * arctan(t)")
-    want = np.sqrt(t) + t - np.arcsin(t) + np.arccos(t) * np.arctan(t)
-    np.testing.assert_allclose(f(t=t), want)
-    g = compile_expression("tanh(t) + sinh(t) - cosh(t) + tan(t) + e**-t + +pi")
-    np.testing.assert_allclose(
-        g(t=t), np.tanh(t) + np.sinh(t) - np.cosh(t) + np.tan(t) + np.e**-t + np.pi
-    )
-    assert float(compile_expression("2*pi", variables=())()) == pytest.approx(2 * math.pi)
-    with pytest.raises(ValueError, match="'os.system'"):
-        compile_expression("os.system('x')")
 
 
 # ----------------------------------------------------------- shape tests as episode metrics

@@ -7,7 +7,7 @@ import pydantic
 import pytest
 import yaml
 
-from pymunk_fair.formation import _FormationBase
+from pymunk_fair.formation.shapes import _FormationBase
 from pymunk_fair.placement import place
 from pymunk_fair.scenario import (
     MotionConfig,
