@@ -10,7 +10,7 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
-from pymunk_fair.scenario import Scenario, ScenarioError, _apply_overrides
+from pymunk_fair.scenario import Scenario, ScenarioError, apply_overrides
 
 __all__ = ["TrainConfig", "config_conflict", "train_config"]
 
@@ -123,7 +123,7 @@ def train_config(scenario: Scenario, **overrides: Any) -> TrainConfig:
     Raises ScenarioError with one line ``<scenario>: train.field: what is wrong``.
     """
     data = dict(scenario.train or {})
-    _apply_overrides(data, overrides)
+    apply_overrides(data, overrides)
     try:
         return TrainConfig.model_validate(data)
     except ValidationError as exc:

@@ -70,7 +70,7 @@ class RunPlan:
 
 def _resolve(spec: RunSpec, sets: dict[str, Any], steps: int | None) -> dict[str, Any]:
     """The run's scenario and train config as plain JSON (what ``run.json`` records)."""
-    from pymunk_fair.scenario import _apply_overrides, load_scenario
+    from pymunk_fair.scenario import apply_overrides, load_scenario
 
     scenario_sets = {k: v for k, v in sets.items() if not k.startswith("train.")}
     train_sets = {k[len("train."):]: v for k, v in sets.items() if k.startswith("train.")}
@@ -87,7 +87,7 @@ def _resolve(spec: RunSpec, sets: dict[str, Any], steps: int | None) -> dict[str
         for key, value in train_sets.items():
             if key.split(".")[0] in FenBudget.model_fields:
                 key = f"budget.{key}"
-            _apply_overrides(data, {key: value})
+            apply_overrides(data, {key: value})
         cfg = FenConfig.model_validate(data)
     else:
         from .config import train_config

@@ -1,4 +1,4 @@
-"""Scenario DSL: loading by name or path, overrides, validation errors, placement limits."""
+"""Scenario DSL: loading by name or path, validation errors, the train block, placement limits."""
 
 import numpy as np
 import pytest
@@ -9,7 +9,6 @@ from pymunk_fair.scenario import (
     ScenarioError,
     bundled_scenarios,
     load_scenario,
-    parse_set_option,
 )
 
 
@@ -43,35 +42,6 @@ def test_every_bundled_scenario_places(name):
         layout = place(sc, np.random.default_rng(seed))
         assert layout.agents.shape == (sc.n_agents, 2)
         assert layout.targets.shape == (sc.n_goals, 2)
-
-
-def test_variants_are_one_override_away():
-    assert load_scenario("nav3").reward.variant_name == "FA+FR"
-    for variant, assignment, fr in [
-        ("RA", "random", False), ("OA", "optimal", False), ("FA", "fair", False),
-    ]:
-        r = load_scenario("nav3", reward__variant=variant).reward
-        assert (r.assignment, r.fairness_reward, r.variant_name) == (assignment, fr, variant)
-    r = load_scenario("nav3", **{"reward.assignment": "optimal"}).reward
-    assert r.assignment == "optimal" and r.fairness_reward is True
-
-
-def test_overrides_dotted_double_underscore_and_nested():
-    a = load_scenario("nav3", **{"reward.fairness_lambda": 2})
-    b = load_scenario("nav3", reward__fairness_lambda=2)
-    c = load_scenario("nav3", reward={"fairness_lambda": 2})
-    assert a.reward.fairness_lambda == b.reward.fairness_lambda == c.reward.fairness_lambda == 2
-    assert c.reward.goal_reward == 30.0  # a mapping merges into the block
-    sc = load_scenario("nav3").override(agents__count=5, goals__count=5)
-    assert sc.n_agents == 5
-
-
-def test_parse_set_option():
-    assert parse_set_option("reward.fairness_lambda=2") == ("reward.fairness_lambda", 2)
-    assert parse_set_option("reward.clip=[-60, 31]") == ("reward.clip", [-60, 31])
-    assert parse_set_option("reward.variant=FA+FR") == ("reward.variant", "FA+FR")
-    with pytest.raises(ScenarioError, match="expected key.path=value"):
-        parse_set_option("reward.fairness_lambda")
 
 
 @pytest.mark.parametrize(
@@ -177,3 +147,16 @@ def test_world_size_scales_default_regions():
 def test_scenario_model_is_typed():
     assert isinstance(load_scenario("formation-line"), Scenario)
     assert load_scenario("formation-line").n_goals == 3
+
+
+def test_train_block_is_stored_and_passed_on_unread(tmp_path):
+    # Keys no trainer knows are kept too: the env checks only that train is a mapping.
+    text = "train: {epochs: 4, anything: {nested: [1, 2]}}\n"
+    sc = load_scenario(_write(tmp_path, text))
+    assert sc.train == {"epochs": 4, "anything": {"nested": [1, 2]}}
+    assert Scenario.model_validate(sc.model_dump()).train == sc.train
+    assert load_scenario("nav3").train is None
+    sc = load_scenario(_write(tmp_path, text), **{"train.epochs": 8, "train.lr": 0.1})
+    assert sc.train == {"epochs": 8, "anything": {"nested": [1, 2]}, "lr": 0.1}
+    with pytest.raises(ScenarioError, match=r"s\.yaml: train: Input should be a valid dictionary"):
+        load_scenario(_write(tmp_path, "train: [1, 2]\n"))

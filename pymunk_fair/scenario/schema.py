@@ -1,37 +1,22 @@
-"""Scenario DSL: a typed YAML schema that describes one scenario completely.
+"""The scenario schema: one pydantic model per block, and :class:`Scenario`, the whole file.
 
-A scenario file has the top-level blocks ``world``, ``agents``, ``goals``, ``obstacles``,
-``walls``, ``formation``, ``observation``, ``reward``, ``collision``, ``episode`` and an
-optional ``train`` block that belongs to the trainer (``agents`` package) and is kept here
-as a plain mapping. Every block and field has a default, so ``{}`` is a valid scenario
-(three agents, three goals, three obstacles: the paper's training setting).
-
-Errors are :class:`ScenarioError` with one line ``FILE: field.path: what is wrong
-(expected ...)``; YAML syntax errors carry the line and column.
+A scenario has the top-level blocks ``world``, ``agents``, ``goals``, ``obstacles``,
+``walls``, ``formation``, ``observation``, ``reward``, ``collision``, ``episode``, ``render``
+and an optional ``train`` block. ``train`` belongs to whatever trains on the scenario: the
+environment stores it as a plain mapping, passes it on and never reads it. Every block and
+field has a default, so ``{}`` is a valid scenario (three agents, three goals, three
+obstacles: the paper's training setting). Unknown keys and non-finite numbers are refused.
 """
 
 from __future__ import annotations
 
-import copy
-import importlib.resources
 import math
-from collections.abc import Mapping
-from pathlib import Path
 from typing import Annotated, Any, ClassVar, Literal
 
-import yaml
-from pydantic import (
-    BaseModel,
-    ConfigDict,
-    Discriminator,
-    Field,
-    Tag,
-    ValidationError,
-    model_validator,
-)
+from pydantic import BaseModel, ConfigDict, Discriminator, Field, Tag, model_validator
 
-from .formation import FormationConfig, slot_clash
-from .limits import (
+from ..formation import FormationConfig, slot_clash
+from ..limits import (
     MAX_AGENTS,
     MAX_BODIES,
     MAX_COORDINATE,
@@ -42,28 +27,25 @@ from .limits import (
     Point,
     tunnelling_problem,
 )
+from .errors import FieldError
 
 __all__ = [
     "AgentsConfig",
-    "FieldError",
     "CollisionConfig",
     "EpisodeConfig",
     "GoalsConfig",
+    "MAX_REWARD",
     "MotionConfig",
+    "OBSTACLE_TAGS",
     "REWARD_VARIANTS",
     "RenderConfig",
     "ObservationConfig",
     "ObstaclesConfig",
     "RewardConfig",
     "Scenario",
-    "ScenarioError",
     "WallSegment",
     "WallsConfig",
     "WorldConfig",
-    "bundled_scenarios",
-    "load_scenario",
-    "parse_set_option",
-    "scenario_from_data",
 ]
 
 Box = tuple[Point, Point]
@@ -71,19 +53,6 @@ Box = tuple[Point, Point]
 _LONG = MAX_COORDINATE
 #: Largest magnitude of a reward term.
 MAX_REWARD = 1.0e6
-
-
-class ScenarioError(ValueError):
-    """A scenario that cannot be loaded, validated or placed; the message is one line."""
-
-
-class FieldError(ValueError):
-    """A cross-field check that fails at ``path`` (dotted, from the block that raises it);
-    the error message then names that field instead of the enclosing block."""
-
-    def __init__(self, path: str, message: str) -> None:
-        super().__init__(message)
-        self.path = path
 
 
 class _Strict(BaseModel):
@@ -267,7 +236,7 @@ def _obstacles_tag(value: Any) -> str:
 
 
 #: pydantic's tags of the two forms of ``obstacles:``; error paths leave them out.
-_OBSTACLE_TAGS = ("block", "groups")
+OBSTACLE_TAGS = ("block", "groups")
 
 #: ``obstacles:`` is one block (every obstacle alike) or a list of groups, each a block.
 Obstacles = Annotated[
@@ -522,7 +491,7 @@ class Scenario(_Strict):
     episode: EpisodeConfig = Field(default_factory=EpisodeConfig)
     render: RenderConfig = Field(default_factory=RenderConfig)
     train: dict[str, Any] | None = Field(
-        None, description="Trainer settings, validated by the agents package."
+        None, description="The trainer's settings: stored and passed on, never read here."
     )
 
     @model_validator(mode="after")
@@ -643,326 +612,10 @@ class Scenario(_Strict):
 
     def override(self, **overrides: Any) -> Scenario:
         """A copy with overrides applied (``reward__assignment='optimal'`` or dotted keys)."""
+        # Imported here: both modules import this one.
+        from .loading import scenario_from_data
+        from .overrides import apply_overrides
+
         data = self.model_dump(mode="python", exclude_unset=False)
-        _apply_overrides(data, overrides)
-        return _validate(data, f"<{self.name}>")
-
-
-# ---------------------------------------------------------------------------------------------
-# Loading
-
-
-def bundled_scenarios() -> list[str]:
-    """Names of the scenarios shipped with the package (``load_scenario(name)`` loads them)."""
-    root = importlib.resources.files("pymunk_fair.scenarios")
-    return sorted(p.name[:-5] for p in root.iterdir() if p.name.endswith(".yaml"))
-
-
-def _resolve(path_or_name: str | Path) -> tuple[str, str]:
-    """Return (label for messages, YAML text)."""
-    candidate = Path(path_or_name)
-    if candidate.suffix in (".yaml", ".yml") or candidate.exists():
-        if not candidate.is_file():
-            raise ScenarioError(f"{candidate}: no such scenario file")
-        size = candidate.stat().st_size
-        if size > MAX_FILE_BYTES:
-            raise ScenarioError(f"{candidate}: {size:,} bytes; a scenario file is at most "
-                                f"{MAX_FILE_BYTES:,} bytes")
-        raw = candidate.read_bytes()
-        try:
-            return str(candidate), raw.decode("utf-8")
-        except UnicodeDecodeError as exc:
-            raise ScenarioError(f"{candidate}: not UTF-8 text (byte {exc.start} is "
-                                f"0x{raw[exc.start]:02x}); save it as UTF-8") from None
-    name = str(path_or_name)
-    resource = importlib.resources.files("pymunk_fair.scenarios").joinpath(f"{name}.yaml")
-    if not resource.is_file():
-        known = ", ".join(bundled_scenarios())
-        raise ScenarioError(f"{name}: no such scenario file or bundled scenario (bundled: {known})")
-    return name, resource.read_text(encoding="utf-8")
-
-
-#: Limits on what a scenario file may hold: it is input from a stranger, and each limit keeps
-#: a small file from taking minutes or gigabytes (a YAML alias bomb, nesting that overflows
-#: the stack) before it fails.
-MAX_FILE_BYTES = 1_000_000
-MAX_ALIASES = 100
-MAX_DEPTH = 50
-MAX_NODES = 200_000  # YAML nodes once every alias is expanded
-
-
-class _ScenarioLoader(yaml.SafeLoader):
-    """yaml.SafeLoader that refuses duplicate keys, more than MAX_ALIASES aliases and nesting
-    deeper than MAX_DEPTH, each as a YAML error with its position."""
-
-    def __init__(self, stream: str) -> None:
-        super().__init__(stream)
-        self._aliases = 0
-        self._depth = 0
-
-    def compose_node(self, parent: Any, index: Any) -> Any:
-        if self.check_event(yaml.AliasEvent):
-            self._aliases += 1
-            if self._aliases > MAX_ALIASES:
-                raise yaml.composer.ComposerError(
-                    None, None, f"more than {MAX_ALIASES} aliases (*name)",
-                    self.peek_event().start_mark)
-        elif self.check_event(yaml.MappingStartEvent, yaml.SequenceStartEvent):
-            if self._depth >= MAX_DEPTH:
-                raise yaml.composer.ComposerError(
-                    None, None, f"nested deeper than {MAX_DEPTH} levels",
-                    self.peek_event().start_mark)
-            self._depth += 1
-            try:
-                return super().compose_node(parent, index)
-            finally:
-                self._depth -= 1
-        return super().compose_node(parent, index)
-
-    def get_single_data(self) -> Any:
-        node = self.get_single_node()
-        if node is None:
-            return None
-        sizes: dict[int, int] = {}
-
-        def expanded(n: Any) -> int:  # nodes after alias expansion, each shared node once
-            if id(n) not in sizes:
-                sizes[id(n)] = 1  # a cycle counts once instead of forever
-                if isinstance(n, yaml.MappingNode):
-                    total = 1 + sum(expanded(k) + expanded(v) for k, v in n.value)
-                elif isinstance(n, yaml.SequenceNode):
-                    total = 1 + sum(expanded(v) for v in n.value)
-                else:
-                    total = 1
-                sizes[id(n)] = min(total, MAX_NODES + 1)
-            return sizes[id(n)]
-
-        if expanded(node) > MAX_NODES:
-            raise yaml.composer.ComposerError(
-                None, None, f"more than {MAX_NODES:,} values once its aliases are expanded",
-                node.start_mark)
-        return self.construct_document(node)
-
-    def construct_mapping(self, node: Any, deep: bool = False) -> Any:
-        seen: set[Any] = set()
-        for key_node, _ in node.value:
-            key = self.construct_object(key_node, deep=deep)
-            try:
-                duplicate = key in seen
-                seen.add(key)
-            except TypeError:  # an unhashable key: the base class reports it
-                break
-            if duplicate:
-                raise yaml.constructor.ConstructorError(
-                    None, None, f"duplicate key {str(key)[:40]!r}", key_node.start_mark)
-        return super().construct_mapping(node, deep)
-
-
-def _parse_yaml(text: str, label: str) -> dict[str, Any]:
-    try:
-        data = yaml.load(text, Loader=_ScenarioLoader)  # noqa: S506 - a SafeLoader subclass
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
-        where = f"line {mark.line + 1}, column {mark.column + 1}: " if mark is not None else ""
-        kind = ("YAML syntax error" if isinstance(exc, (yaml.scanner.ScannerError,
-                                                        yaml.parser.ParserError)) else "YAML")
-        raise ScenarioError(f"{label}: {where}{kind}: {problem}") from None
-    if data is None:
-        return {}
-    if not isinstance(data, dict):
-        raise ScenarioError(
-            f"{label}: top level: expected a mapping of blocks, got {type(data).__name__}"
-        )
-    return data
-
-
-def _format_error(exc: ValidationError, label: str) -> str:
-    errors = exc.errors(include_url=False)
-    first = errors[0]
-    # Drop pydantic's union-branch tags (e.g. 'circle') only when they are not real keys.
-    loc_path = tuple(first["loc"])
-    if len(loc_path) > 1 and loc_path[0] == "obstacles" and loc_path[1] in _OBSTACLE_TAGS:
-        loc_path = loc_path[:1] + loc_path[2:]  # the union tag of obstacles: is not a key
-    parts = [str(p) for p in loc_path]
-    cause = (first.get("ctx") or {}).get("error")
-    if isinstance(cause, FieldError):
-        parts.append(cause.path)
-    loc = ".".join(parts) or "top level"
-    msg = first["msg"]
-    kind = first["type"]
-    if kind == "extra_forbidden":
-        known = _known_fields(loc_path[:-1])
-        msg = f"unknown key (expected one of: {', '.join(known)})" if known else "unknown key"
-    elif kind == "missing":
-        msg = "required field is missing"
-    elif "input" in first and kind not in ("value_error", "assertion_error"):
-        msg = f"{msg} (got {_short_repr(first['input'])})"
-    msg = msg.replace("Value error, ", "")
-    more = f" (+{len(errors) - 1} more)" if len(errors) > 1 else ""
-    return f"{label}: {loc}: {msg}{more}"
-
-
-def _short_repr(value: Any, limit: int = 40) -> str:
-    """repr of ``value`` cut to ``limit`` characters, built without rendering all of a large
-    input (reprlib stops after a few items of each container)."""
-    import reprlib
-
-    short = reprlib.Repr()  # attributes, not keywords: Python 3.11's Repr takes none
-    short.maxlevel, short.maxlist, short.maxtuple, short.maxdict = 2, 4, 4, 4
-    short.maxstring = short.maxother = limit
-    shown = short.repr(value)
-    return shown if len(shown) <= limit else shown[: limit - 3] + "..."
-
-
-def _known_fields(loc: tuple) -> list[str]:
-    """Field names of the block at ``loc`` (for 'unknown key' messages); [] if not a model."""
-    import typing
-
-    from .formation import (
-        ArrowFormation,
-        CircleFormation,
-        CurveFormation,
-        InfinityFormation,
-        LineFormation,
-        PointsFormation,
-    )
-
-    shapes = {
-        m.model_fields["shape"].default: m
-        for m in (CircleFormation, LineFormation, ArrowFormation, InfinityFormation,
-                  PointsFormation, CurveFormation)
-    }
-    model: Any = Scenario
-    for part in loc:
-        if isinstance(part, int):
-            continue
-        if model == "formation":  # pydantic names the union branch by its shape tag
-            model = shapes.get(part)
-            continue
-        if not (isinstance(model, type) and issubclass(model, BaseModel)):
-            return []
-        if part == "formation" and model is Scenario:
-            model = "formation"
-            continue
-        if part == "obstacles" and model is Scenario:  # one block or a list of them
-            model = ObstaclesConfig
-            continue
-        if part not in model.model_fields:
-            return []
-        annotation = model.model_fields[part].annotation
-        candidates = [annotation, *typing.get_args(annotation)]
-        models = [c for c in candidates if isinstance(c, type) and issubclass(c, BaseModel)]
-        model = models[0] if models else None
-    if isinstance(model, type) and issubclass(model, BaseModel):
-        return list(model.model_fields)
-    return []
-
-
-def _validate(data: dict[str, Any], label: str) -> Scenario:
-    try:
-        return Scenario.model_validate(data)
-    except ValidationError as exc:
-        raise ScenarioError(_format_error(exc, label)) from None
-
-
-def scenario_from_data(data: Mapping[str, Any], label: str = "<data>") -> Scenario:
-    """Validate a plain mapping (e.g. ``Scenario.model_dump()`` read back from a file) as a
-    scenario; raises ScenarioError ``LABEL: field.path: what is wrong``."""
-    if not isinstance(data, Mapping):
-        raise ScenarioError(f"{label}: expected a mapping of blocks, got {type(data).__name__}")
-    return _validate(dict(data), label)
-
-
-def _apply_overrides(data: dict[str, Any], overrides: Mapping[str, Any]) -> None:
-    for key, value in overrides.items():
-        path = key.replace("__", ".").split(".")
-        node: Any = data
-        for part in path[:-1]:
-            if isinstance(node, list):  # a list of blocks (obstacle groups): an index
-                node = _list_item(node, part, key)
-                continue
-            child = node.get(part) if isinstance(node, dict) else None
-            if child is None:
-                child = {}
-                node[part] = child
-            if not isinstance(child, (dict, list)):
-                raise ScenarioError(f"override {key}: {part} is not a block")
-            if isinstance(child, list) and not (child and isinstance(child[0], dict)):
-                raise ScenarioError(f"override {key}: {part} is not a block")
-            node = child
-        last = path[-1]
-        if isinstance(node, list):
-            _list_item(node, last, key)  # checks the index
-            last = int(last)
-            current = node[last]
-        else:
-            current = node.get(last)
-        if isinstance(value, Mapping) and isinstance(current, dict):
-            merged = copy.deepcopy(current)
-            _apply_overrides(merged, value)
-            node[last] = merged
-        else:
-            node[last] = copy.deepcopy(value)
-        if len(path) >= 2 and path[-2] == "reward":
-            _reconcile_variant(node, path[-1])
-
-
-def _list_item(items: list[Any], part: str, key: str) -> Any:
-    """``items[int(part)]`` for an override path, or a ScenarioError naming ``key``."""
-    if not (part.isdigit() and int(part) < len(items)):
-        raise ScenarioError(f"override {key}: {part!r} is not an index of a list of "
-                            f"{len(items)} (0..{len(items) - 1})")
-    return items[int(part)]
-
-
-def _reconcile_variant(reward: dict[str, Any], changed: str) -> None:
-    """The later word wins between ``reward.variant`` and the two fields it stands for.
-
-    Overriding ``variant`` replaces a file's ``assignment``/``fairness_reward``; overriding one
-    of those drops the file's ``variant`` (the other field keeps the value the variant meant).
-    """
-    if changed == "variant":
-        reward.pop("assignment", None)
-        reward.pop("fairness_reward", None)
-    elif changed in ("assignment", "fairness_reward") and reward.get("variant") in REWARD_VARIANTS:
-        assignment, fair_reward = REWARD_VARIANTS[reward.pop("variant")]
-        reward.setdefault("assignment", assignment)
-        reward.setdefault("fairness_reward", fair_reward)
-
-
-def parse_set_option(text: str) -> tuple[str, Any]:
-    """Parse a CLI ``--set key.path=value`` into (key, value); the value is read as YAML."""
-    if "=" not in text:
-        raise ScenarioError(f"--set {text}: expected key.path=value")
-    key, raw = text.split("=", 1)
-    key = key.strip()
-    if not key:
-        raise ScenarioError(f"--set {text}: empty key")
-    try:
-        value = yaml.safe_load(raw) if raw.strip() else ""
-    except yaml.YAMLError:
-        value = raw
-    return key, value
-
-
-def load_scenario(path_or_name: str | Path | Scenario, **overrides: Any) -> Scenario:
-    """Load a scenario by bundled name (``"nav3"``) or YAML path, applying overrides.
-
-    Overrides are keyword arguments with ``__`` or ``.`` between field names, e.g.
-    ``load_scenario("nav3", reward__assignment="optimal")`` or
-    ``load_scenario("nav3", **{"agents.count": 5})``; a mapping value merges into a block.
-
-    Raises
-    ------
-    ScenarioError
-        One line ``FILE: field.path: what is wrong``.
-    """
-    if isinstance(path_or_name, Scenario):
-        return path_or_name.override(**overrides) if overrides else path_or_name
-    label, text = _resolve(path_or_name)
-    data = _parse_yaml(text, label)
-    if overrides:
-        _apply_overrides(data, overrides)
-    scenario = _validate(data, label)
-    return scenario
+        apply_overrides(data, overrides)
+        return scenario_from_data(data, f"<{self.name}>")
