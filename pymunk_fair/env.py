@@ -26,17 +26,11 @@ from pettingzoo import ParallelEnv
 from pettingzoo.utils.conversions import parallel_to_aec_wrapper
 from pettingzoo.utils.wrappers import OrderEnforcingWrapper
 
-from .core import DIRECTIONS, MASKS, N_ACTIONS, Core, CoreField, claim_free_goals
+from .core import DIRECTIONS, MASKS, N_ACTIONS, Core, CoreField
 from .observation import NODE_DIM, ObservationBatch, ego_size
 from .scenario import Scenario, load_scenario
 
-__all__ = [
-    "FairNavEnv", "env", "parallel_env", "FORMATION_INFO_KEYS", "INFO_KEYS", "N_ACTIONS",
-    "claim_free_goals",
-]
-
-_DIRECTIONS = DIRECTIONS
-_MASKS = MASKS
+__all__ = ["FairNavEnv", "env", "parallel_env", "FORMATION_INFO_KEYS", "INFO_KEYS"]
 
 #: Keys every agent's info dict carries at reset and at every step (numeric values only).
 INFO_KEYS = (
@@ -135,7 +129,6 @@ class FairNavEnv(ParallelEnv):
         self._episode_forces: list[np.ndarray] = []
         self._copied_trail: deque[np.ndarray] | None = None
         self._force_table = core.force_table  # row a: the force of discrete action a
-        self._obs_builder = core.builder
         self._hit_threshold = core.hit_threshold
         self._live: set[str] = set()
 
@@ -293,7 +286,7 @@ class FairNavEnv(ParallelEnv):
     def _parse_one(self, name: str, action: Any) -> np.ndarray:
         """Validate one action; returns its direction (discrete) or clipped value (continuous)."""
         if not self.continuous:
-            return _DIRECTIONS[self._parse_discrete(name, action)]
+            return DIRECTIONS[self._parse_discrete(name, action)]
         try:
             arr = np.asarray(action)
         except Exception:  # noqa: BLE001 - anything unconvertible is a type error here
@@ -377,7 +370,7 @@ class FairNavEnv(ParallelEnv):
         """Observations of the current state (the core's distances are up to date: they are
         refreshed after every physics step and at reset)."""
         self.obs_batch: ObservationBatch = self._core.observe().row(0)
-        self.action_masks = _MASKS[self.finished.view(np.uint8)]
+        self.action_masks = MASKS[self.finished.view(np.uint8)]
 
     def _obs_dict(self, names: list[str]) -> dict[str, Any]:
         b = self.obs_batch

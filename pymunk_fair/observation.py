@@ -25,7 +25,6 @@ __all__ = [
     "ObservationBatch",
     "GraphSizes",
     "ObservationBuilder",
-    "build_observations",
     "ego_size",
     "goal_occupancy",
 ]
@@ -154,11 +153,11 @@ class ObservationBuilder:
     """Distances and observations of B envs of one scenario at once (leading env axis).
 
     The single place where the step's distances and observations are computed: the
-    PettingZoo env is B = 1, the batched vector env B > 1, and :func:`build_observations`
-    a one-shot B = 1. :meth:`reset_env` (once per episode of env k) lays out that env's
-    entity table and fixed distance points; :meth:`update` (once per step) computes every
-    agent's distance to every entity, which the step also uses for collisions, the
-    assignment, finishing and rewards; :meth:`build` turns them into an
+    PettingZoo env is B = 1 and the batched vector env B > 1. :meth:`reset_env` (once per
+    episode of env k) lays out that env's entity table and fixed distance points;
+    :meth:`update` (once per step) computes every agent's distance to every entity, which the
+    step also uses for collisions, the assignment, finishing and rewards; :meth:`build` turns
+    them into an
     :class:`ObservationBatch` whose arrays have a leading env axis.
 
     Distance columns (:attr:`dist` (B, N, C)): agents (N) | goal nodes (G') | obstacles (O) |
@@ -495,47 +494,3 @@ class ObservationBuilder:
             goal_slots=slots,
             eta=eta,
         )
-
-
-def build_observations(
-    *,
-    agent_pos: np.ndarray,
-    agent_vel: np.ndarray,
-    held: np.ndarray,
-    targets: np.ndarray,
-    goal_nodes: np.ndarray,
-    goal_nodes_are_targets: bool,
-    obstacle_pos: np.ndarray,
-    obstacle_vel: np.ndarray,
-    wall_starts: np.ndarray,
-    wall_ends: np.ndarray,
-    sensing_radius: float,
-    ego_goals: int,
-    sizes: GraphSizes,
-    first_goal: str = "nearest_free",
-) -> ObservationBatch:
-    """Build every agent's ego vector and padded graph at once (see ``docs/observations.md``).
-
-    ``targets`` (G, 2) are what agents must cover (goals, or expected positions);
-    ``goal_nodes`` (G', 2) are the goal-type graph nodes (the goals themselves in navigation,
-    the landmarks in a formation, where ``goal_nodes_are_targets`` is False).
-
-    One-shot form of :class:`ObservationBuilder` (the env keeps a builder across steps).
-    """
-    targets = np.asarray(targets, dtype=np.float64).reshape(-1, 2)
-    builder = ObservationBuilder(sizes, sensing_radius, ego_goals, first_goal,
-                                 n_targets=len(targets),
-                                 goal_nodes_are_targets=goal_nodes_are_targets)
-    builder.reset_env(
-        0,
-        targets=targets,
-        goal_nodes=goal_nodes,
-        obstacle_pos=np.asarray(obstacle_pos, dtype=np.float64).reshape(-1, 2),
-        obstacle_vel=np.asarray(obstacle_vel, dtype=np.float64).reshape(-1, 2),
-        wall_starts=wall_starts,
-        wall_ends=wall_ends,
-    )
-    agent_pos = np.asarray(agent_pos, dtype=np.float64).reshape(1, -1, 2)
-    builder.update(agent_pos)
-    agent_vel = np.asarray(agent_vel, dtype=np.float64).reshape(1, -1, 2)
-    return builder.build(agent_pos, agent_vel, np.asarray(held).reshape(1, -1)).row(0)

@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 
 import pymunk_fair
-from pymunk_fair.env import _DIRECTIONS, INFO_KEYS
+from pymunk_fair.core import DIRECTIONS
+from pymunk_fair.env import INFO_KEYS
 from pymunk_fair.observation import EGO_FIELDS, ENTITY_TYPES, NODE_FIELDS
 
 DOC = (Path(__file__).resolve().parents[1] / "docs" / "observations.md").read_text()
@@ -48,9 +49,9 @@ def test_info_table_matches_code():
 def test_action_table_matches_code():
     rows = _table("## Actions")
     names = {"no-op": (0, 0), "+x": (1, 0), "−x": (-1, 0), "+y": (0, 1), "−y": (0, -1)}
-    assert [int(r[0]) for r in rows] == list(range(len(_DIRECTIONS)))
+    assert [int(r[0]) for r in rows] == list(range(len(DIRECTIONS)))
     for r in rows:
-        assert tuple(_DIRECTIONS[int(r[0])]) == names[r[1]]
+        assert tuple(DIRECTIONS[int(r[0])]) == names[r[1]]
 
 
 def test_dict_table_matches_spaces():

@@ -24,7 +24,7 @@ import numpy as np
 import pytest
 
 from pymunk_fair.env import parallel_env
-from pymunk_fair.observation import GraphSizes, build_observations
+from pymunk_fair.observation import GraphSizes, ObservationBatch, ObservationBuilder
 
 ATOL = 1e-6  # float32 features: the reference computes in float64, then rounds once
 
@@ -377,6 +377,46 @@ def _random_state(rng: np.random.Generator, n: int, g: int, landmarks: int | Non
         obstacle_pos=rng.uniform(-1, 1, (o, 2)), obstacle_vel=rng.uniform(-0.5, 0.5, (o, 2)),
         wall_starts=starts, wall_ends=ends, sensing_radius=radius, ego_goals=k,
     )
+
+
+def build_observations(
+    *,
+    agent_pos: np.ndarray,
+    agent_vel: np.ndarray,
+    held: np.ndarray,
+    targets: np.ndarray,
+    goal_nodes: np.ndarray,
+    goal_nodes_are_targets: bool,
+    obstacle_pos: np.ndarray,
+    obstacle_vel: np.ndarray,
+    wall_starts: np.ndarray,
+    wall_ends: np.ndarray,
+    sensing_radius: float,
+    ego_goals: int,
+    sizes: GraphSizes,
+    first_goal: str = "nearest_free",
+) -> ObservationBatch:
+    """One env's observations of one state, through the env's own :class:`ObservationBuilder`
+    (B = 1): reset the env's entities, compute the distances, build. ``targets`` (G, 2) are
+    what agents cover; ``goal_nodes`` (G', 2) the goal-type nodes (a formation's landmarks,
+    where ``goal_nodes_are_targets`` is False)."""
+    targets = np.asarray(targets, dtype=np.float64).reshape(-1, 2)
+    builder = ObservationBuilder(sizes, sensing_radius, ego_goals, first_goal,
+                                 n_targets=len(targets),
+                                 goal_nodes_are_targets=goal_nodes_are_targets)
+    builder.reset_env(
+        0,
+        targets=targets,
+        goal_nodes=goal_nodes,
+        obstacle_pos=np.asarray(obstacle_pos, dtype=np.float64).reshape(-1, 2),
+        obstacle_vel=np.asarray(obstacle_vel, dtype=np.float64).reshape(-1, 2),
+        wall_starts=wall_starts,
+        wall_ends=wall_ends,
+    )
+    agent_pos = np.asarray(agent_pos, dtype=np.float64).reshape(1, -1, 2)
+    builder.update(agent_pos)
+    agent_vel = np.asarray(agent_vel, dtype=np.float64).reshape(1, -1, 2)
+    return builder.build(agent_pos, agent_vel, np.asarray(held).reshape(1, -1)).row(0)
 
 
 def _check_direct(state: dict, what: str) -> None:

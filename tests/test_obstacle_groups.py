@@ -223,7 +223,7 @@ def test_collisions_use_each_obstacles_radius():
     })
     env = FairNavEnv(sc)
     env.reset(seed=0)
-    np.testing.assert_allclose(env._hit_threshold[env._obs_builder.o0:], [0.2, 0.5])
+    np.testing.assert_allclose(env._hit_threshold[env._core.builder.o0:], [0.2, 0.5])
     _, _, _, _, infos = env.step(_noop(env))
     assert [infos[a]["collisions"] for a in env.agents] == [0, 1, 0]
 
@@ -238,7 +238,7 @@ def test_observations_count_every_obstacle():
     for _ in range(3):
         obs, *_ = env.step(_noop(env))
     # Obstacle rows of the entity table: positions and velocities of every group.
-    b = env._obs_builder
+    b = env._core.builder
     table = b._table[0, b.o0:b.w0]  # env 0 of the core (B = 1)
     np.testing.assert_array_equal(table[:, 0:2], env.world.obstacle_pos)
     np.testing.assert_array_equal(table[:, 2:4], env.world.obstacle_vel)
