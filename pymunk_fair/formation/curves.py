@@ -16,11 +16,15 @@ __all__ = ["curve_points", "curve_t_values", "eval_curve"]
 
 
 def curve_t_values(t_range: tuple[float, float], closed: bool, n: int) -> np.ndarray:
+    """``n`` parameter values (n,) evenly spread over ``t_range``; a closed curve leaves out
+    the end."""
     # Closed curves: the end equals the start, so excluding it keeps the samples distinct.
     return np.linspace(t_range[0], t_range[1], n, endpoint=not closed)
 
 
 def eval_curve(x: str, y: str, t: np.ndarray) -> np.ndarray:
+    """Points (n, 2) of the curve with coordinate expressions ``x``, ``y`` at ``t`` (n,); a
+    constant expression is broadcast, and NaN or infinity comes back as it is (no warning)."""
     with np.errstate(all="ignore"):
         xs = np.broadcast_to(compile_expression(x)(t=t), t.shape)
         ys = np.broadcast_to(compile_expression(y)(t=t), t.shape)

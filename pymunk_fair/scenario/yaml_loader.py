@@ -93,6 +93,8 @@ class ScenarioLoader(yaml.SafeLoader):
 
 
 def parse_yaml(text: str, label: str) -> dict[str, Any]:
+    """The top-level mapping of the YAML ``text`` ({} for an empty file); anything else, or any
+    YAML error, is a one-line ScenarioError starting with ``label``."""
     try:
         data = yaml.load(text, Loader=ScenarioLoader)  # noqa: S506 - a SafeLoader subclass
     except yaml.YAMLError as exc:
