@@ -231,7 +231,7 @@ def bench(
     seed: Annotated[int, typer.Option(help="Seed.")] = 0,
     json_out: Annotated[Optional[Path], typer.Option("--json", help="Write results as JSON.")] = None,  # noqa: UP045
     vector: Annotated[bool, typer.Option(
-        "--vector", help="Many envs at once: the batched env vs the loop vs VMAS navigation.")] = False,
+        "--vector", help="Many envs at once: the vector env vs VMAS navigation.")] = False,
     envs: Annotated[str, typer.Option(help="--vector: env counts, comma separated.")] = "1,8,32,128,512,1024",
     scenarios: Annotated[str, typer.Option(help="--vector: scenarios, comma separated.")] = "nav3,nav10",
     env_steps: Annotated[int, typer.Option(help="--vector: env steps per measurement.")] = 4000,
@@ -241,8 +241,8 @@ def bench(
     Default: steps/s of one env with random actions (full observations, FA every step),
     beside MPE2 simple_spread with the same agent counts when mpe2 is installed.
 
-    With --vector: agent-steps/s of many envs stepped together, beside the loop over single
-    envs and VMAS navigation (CPU, same agent count) when vmas is installed.
+    With --vector: agent-steps/s of many envs stepped together in the vector env, beside
+    VMAS navigation (CPU, same agent count) when vmas is installed.
     """
     from pymunk_fair.bench import env_speed_report, vector_speed_report
 

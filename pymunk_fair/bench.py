@@ -2,8 +2,8 @@
 
 * :func:`env_speed_report`: single-env steps/s with random actions against MPE2
   ``simple_spread`` (``pymunk-fair bench``, ``benchmarks/env_speed.py``);
-* :func:`vector_speed_report`: agent-steps/s of many envs stepped together, the batched env
-  against the loop over single envs and VMAS ``navigation`` on CPU
+* :func:`vector_speed_report`: agent-steps/s of many envs stepped together, the vector env
+  against VMAS ``navigation`` on CPU
   (``pymunk-fair bench --vector``, ``benchmarks/vector_speed.py``).
 
 Timings are reported as ratios against anchors measured in the same process, never asserted
@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from .scenario import bundled_scenarios
+from .scenario import Scenario, bundled_scenarios
 
 __all__ = [
     "env_speed", "env_speed_report", "mpe2_anchor", "mpe2_speed", "parse_counts", "vector_speed",
@@ -233,18 +233,17 @@ def env_speed_report(
 
 # ----------------------------------------------------------------------------- vector envs
 def vector_speed(
-    scenario: str, num_envs: int, env_steps: int = 4000, seed: int = 0, batched: bool = True
+    scenario: str | Scenario, num_envs: int, env_steps: int = 4000, seed: int = 0
 ) -> float:
-    """Agent-steps/s of ``num_envs`` envs stepped together under uniform random actions.
+    """Agent-steps/s of the vector env (:func:`~pymunk_fair.vector.make_vector_env`) of
+    ``num_envs`` envs under uniform random actions.
 
-    ``batched``: :class:`~pymunk_fair.batched.BatchedVectorEnv`, else the loop over single envs
-    (:class:`~pymunk_fair.vector.VectorEnv`). Ended episodes are reset inside the timing, as
-    in training. About ``env_steps`` env steps are timed (at least 20 vector steps).
+    Ended episodes are reset inside the timing, as in training. About ``env_steps`` env steps
+    are timed (at least 20 vector steps).
     """
-    from .batched import BatchedVectorEnv
-    from .vector import VectorEnv
+    from .vector import make_vector_env
 
-    envs = (BatchedVectorEnv if batched else VectorEnv)(scenario, num_envs, seed=seed)
+    envs = make_vector_env(scenario, num_envs, seed=seed)
     envs.reset()
     steps = max(20, env_steps // num_envs)
     actions = np.random.default_rng(seed).integers(0, 5, (steps + 5, num_envs, envs.n_agents))
@@ -312,48 +311,46 @@ def vector_speed_report(
     seed: int = 0,
     echo: Callable[[str], None] = print,
 ) -> dict[str, Any]:
-    """Batched env vs the loop over single envs vs VMAS navigation (same agent count), at each
-    env count, alternately; agent-steps/s, best of ``repeats`` each."""
+    """The vector env vs VMAS navigation (same agent count), at each env count, alternately;
+    agent-steps/s, best of ``repeats`` each."""
     from .scenario import load_scenario
 
     _, anchor_about = vmas_anchor()
     rows = []
     for name in scenarios:
-        n_agents = load_scenario(name).n_agents
+        sc = load_scenario(name)
+        n_agents = sc.n_agents
         for b in env_counts:
-            batched_runs, loop_runs, anchors, bare_runs = [], [], [], []
+            vector_runs, anchors, bare_runs = [], [], []
             for _ in range(repeats):  # alternating, as in env_speed_report
-                batched_runs.append(vector_speed(name, b, env_steps, seed))
-                loop_runs.append(vector_speed(name, b, env_steps, seed, batched=False))
+                vector_runs.append(vector_speed(sc, b, env_steps, seed))
                 anchors.append(vmas_speed(n_agents, b, env_steps, seed))
                 bare_runs.append(pymunk_step_speed(name, 2000, seed))
-            batched, loop, bare = max(batched_runs), max(loop_runs), max(bare_runs)
+            vector, bare = max(vector_runs), max(bare_runs)
             anchor = None if anchors[0] is None else max(anchors)
             rows.append({
                 "scenario": name, "agents": n_agents, "envs": b,
-                "batched_agent_steps_per_s": batched, "loop_agent_steps_per_s": loop,
+                "vector_agent_steps_per_s": vector,
                 "vmas_navigation_agent_steps_per_s": anchor,
-                "batched_over_loop": batched / loop,
-                "batched_over_vmas": None if anchor is None else batched / anchor,
+                "vector_over_vmas": None if anchor is None else vector / anchor,
                 "bare_pymunk_steps_per_s": bare,
-                # Time of one env step in the batch (B envs step together) over one bare
+                # Time of one env step in the vector env (B envs step together) over one bare
                 # pymunk env step of the same bodies.
-                "env_step_vs_bare_pymunk": bare / (batched / n_agents),
+                "env_step_vs_bare_pymunk": bare / (vector / n_agents),
             })
     echo(f"agent-steps/s, random actions, resets included, ~{env_steps} env steps per "
          f"measurement, best of {repeats} ({platform.processor() or platform.machine()})")
-    echo(f"{'scenario':>10} {'envs':>5} {'batched':>9} {'loop':>9} {'vmas nav':>9} "
-         f"{'/loop':>6} {'/vmas':>6} {'env/pymunk':>10}")
+    echo(f"{'scenario':>10} {'envs':>5} {'vector':>9} {'vmas nav':>9} {'/vmas':>6} "
+         f"{'env/pymunk':>10}")
     for r in rows:
         anchor = r["vmas_navigation_agent_steps_per_s"]
         anchor_text = "n/a" if anchor is None else f"{anchor:.0f}"
-        vs_vmas = "n/a" if anchor is None else f"{r['batched_over_vmas']:.2f}x"
+        vs_vmas = "n/a" if anchor is None else f"{r['vector_over_vmas']:.2f}x"
         echo(
-            f"{r['scenario']:>10} {r['envs']:>5} {r['batched_agent_steps_per_s']:>9.0f} "
-            f"{r['loop_agent_steps_per_s']:>9.0f} {anchor_text:>9} "
-            f"{r['batched_over_loop']:>5.2f}x {vs_vmas:>6} {r['env_step_vs_bare_pymunk']:>9.1f}x"
+            f"{r['scenario']:>10} {r['envs']:>5} {r['vector_agent_steps_per_s']:>9.0f} "
+            f"{anchor_text:>9} {vs_vmas:>6} {r['env_step_vs_bare_pymunk']:>9.1f}x"
         )
-    echo("env/pymunk: an env step of the batch (B envs per vector step) against the bare "
+    echo("env/pymunk: an env step of the vector env (B envs per vector step) against the bare "
          "pymunk step of one env's bodies")
     engine = fair_assignment_engine()
     echo(f"fair assignment: {engine}")

@@ -112,11 +112,9 @@ def test_bench_vector_runs_and_writes_json(tmp_path):
     rows = json.loads(path.read_text())["rows"]
     assert [(r["scenario"], r["envs"], r["agents"]) for r in rows] == [("nav3", 1, 3), ("nav3", 3, 3)]
     for r in rows:
-        assert r["batched_agent_steps_per_s"] > 0 and r["loop_agent_steps_per_s"] > 0
-        assert r["batched_over_loop"] == pytest.approx(
-            r["batched_agent_steps_per_s"] / r["loop_agent_steps_per_s"])
+        assert r["vector_agent_steps_per_s"] > 0
         assert r["env_step_vs_bare_pymunk"] == pytest.approx(
-            r["bare_pymunk_steps_per_s"] * r["agents"] / r["batched_agent_steps_per_s"])
+            r["bare_pymunk_steps_per_s"] * r["agents"] / r["vector_agent_steps_per_s"])
         try:
             import vmas  # noqa: F401
         except ImportError:
