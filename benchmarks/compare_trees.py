@@ -8,8 +8,9 @@ Usage::
 Each workload runs in a fresh process whose ``PYTHONPATH`` points at one tree, so the two
 versions of ``pymunk_fair`` never meet in one interpreter; the trees alternate in every round
 so that a slow moment of the machine falls on both. A workload is either one env (random
-actions, resets included) or a ``BatchedVectorEnv`` of B envs; the figure is env steps per
-second of CPU time, and the table shows the median over rounds and the ratio after / before.
+actions, resets included) or the vector env of B envs (``make_vector_env``, which every
+version has); the figure is env steps per second of CPU time, and the table shows the median
+over rounds and the ratio after / before.
 """
 
 from __future__ import annotations
@@ -23,7 +24,7 @@ import sys
 import time
 from pathlib import Path
 
-#: (kind, scenario, size): size is the env steps of a single env, or B for the batched env.
+#: (kind, scenario, size): size is the env steps of a single env, or B for the vector env.
 WORKLOADS = [("single", "nav3", 3000), ("single", "nav10", 2000), ("batched", "nav3", 32),
              ("batched", "nav3", 128), ("batched", "nav10", 32)]
 
@@ -44,9 +45,9 @@ def workload(kind: str, name: str, size: int) -> float:
                 env.reset(seed=int(rng.integers(1 << 30)))
             env.step({a: int(rng.integers(5)) for a in env.agents})
         return size / (time.process_time() - start)
-    from pymunk_fair.batched import BatchedVectorEnv
+    from pymunk_fair.vector import make_vector_env
 
-    envs = BatchedVectorEnv(name, size, seed=0)
+    envs = make_vector_env(name, size, seed=0)
     envs.reset()
     steps = max(10, 6000 // size)
     actions = np.random.default_rng(0).integers(0, 5, (steps, size, envs.n_agents))

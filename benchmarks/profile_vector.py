@@ -1,4 +1,4 @@
-"""Profile the batched vector env with pyinstrument: where a step of B envs goes.
+"""Profile the vector env with pyinstrument: where a step of B envs goes.
 
 Usage::
 
@@ -15,7 +15,7 @@ import argparse
 import numpy as np
 from pyinstrument import Profiler
 
-from pymunk_fair.batched import BatchedVectorEnv
+from pymunk_fair.vector import make_vector_env
 
 
 def main() -> None:
@@ -25,7 +25,7 @@ def main() -> None:
     parser.add_argument("--env-steps", type=int, default=8000)
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
-    envs = BatchedVectorEnv(args.scenario, args.envs, seed=args.seed)
+    envs = make_vector_env(args.scenario, args.envs, seed=args.seed)
     envs.reset()
     steps = max(1, args.env_steps // args.envs)
     actions = np.random.default_rng(args.seed).integers(0, 5, (steps, args.envs, envs.n_agents))

@@ -4,12 +4,12 @@ env axis, and each step's maths run once for all of them.
 :class:`Core` is the single implementation of a step: physics (:func:`~pymunk_fair.world.step_worlds`),
 distances, collisions, the goal assignment, finishing, rewards (paper eq. 4), occupancy and the
 per-agent graphs (:class:`~pymunk_fair.observation.ObservationBuilder`). The PettingZoo env
-(:class:`~pymunk_fair.env.FairNavEnv`) is a core with B = 1 plus the dict API; the batched vector
-env (:class:`~pymunk_fair.batched.BatchedVectorEnv`) is the same core with B > 1 and automatic
-resets. What cannot be batched stays a loop over envs: each env owns its own
-``pymunk.Space``; episode resets (placement and building the bodies); the optimal
-assignment (scipy) and ``finish_on: any_free_goal``. The fair assignment of all envs is one
-compiled call (:mod:`~pymunk_fair.fair_kernel`, see :func:`fair_assignment_batch`).
+(:class:`~pymunk_fair.env.FairNavEnv`) is a core with B = 1 plus the dict API; the vector env
+(:class:`~pymunk_fair.vector.VectorEnv`) is the same core with B >= 1 and automatic resets.
+What cannot be batched stays a loop over envs: each env owns its own ``pymunk.Space``;
+episode resets (placement and building the bodies); the optimal assignment (scipy) and
+``finish_on: any_free_goal``. The fair assignment of all envs is one compiled call
+(:mod:`~pymunk_fair.fair_kernel`, see :func:`fair_assignment_batch`).
 
 Per step, for an agent i that had not finished before the step::
 
@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import itertools
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from functools import lru_cache
 from typing import Any
 
@@ -45,7 +45,6 @@ __all__ = [
     "Core",
     "CoreField",
     "StepResult",
-    "VectorStep",
     "claim_free_goals",
     "fair_assignment_batch",
     "fair_goals",
@@ -97,29 +96,6 @@ _min = np.minimum.reduce
 
 
 @dataclass
-class VectorStep:
-    """Result of a vector env's ``step`` (B envs, N agents).
-
-    obs: next observations (after auto-reset for ended envs); reward (B, N) float32;
-    active (B, N) bool: the agent had not finished before this step (it acted);
-    finished (B, N) bool: the agent finished at this step; ended (B,) bool: the episode ended
-    at this step (all finished or time limit); truncated (B,) bool: it ended by the time limit;
-    final_obs: observations of the ended envs' last state (for value bootstrapping), arrays
-    with leading dimension ``ended.sum()`` in env order; episode_metrics: one dict per ended
-    env (``FairNavEnv.episode_metrics``).
-    """
-
-    obs: dict[str, np.ndarray]
-    reward: np.ndarray
-    active: np.ndarray
-    finished: np.ndarray
-    ended: np.ndarray
-    truncated: np.ndarray
-    final_obs: dict[str, np.ndarray]
-    episode_metrics: list[dict[str, float]] = field(default_factory=list)
-
-
-@dataclass
 class StepResult:
     """What :meth:`Core.step` returns (B envs, N agents): reward (B, N) float64; active (B, N):
     the agent had not finished before the step; newly (B, N): it finished at this step;
@@ -130,14 +106,6 @@ class StepResult:
     newly: np.ndarray
     all_done: np.ndarray
     time_up: np.ndarray
-
-
-def check_actions(actions: np.ndarray, num_envs: int, n_agents: int) -> np.ndarray:
-    """``actions`` as an array of shape (num_envs, n_agents), or ValueError."""
-    actions = np.asarray(actions)
-    if actions.shape != (num_envs, n_agents):
-        raise ValueError(f"actions: shape {actions.shape}, expected ({num_envs}, {n_agents})")
-    return actions
 
 
 def claim_free_goals(

@@ -1,118 +1,238 @@
-"""Many envs of one scenario stepped together, with observations as stacked arrays.
+"""The vector env: B envs of one scenario stepped together, observations as stacked arrays.
 
-:class:`VectorEnv` is what trainers use: actions come in as an ``(B, N)`` integer array and
-observations go out as arrays with leading ``(B, N)`` dimensions, the same padded layout as the
-PettingZoo env (``docs/observations.md``). Envs that end are reset automatically; the last
-observation of an episode is kept in ``final_obs`` so a trainer can bootstrap the value of a
-time-limit truncation. Env ``k`` is seeded ``seed + 1000 k`` on the first reset (the
-reference's convention) and continues its own stream afterwards, so a vector run is
-reproducible from one seed.
+There is one vector env, :class:`VectorEnv`: the step core (:class:`~pymunk_fair.core.Core`)
+holding B >= 1 worlds, plus automatic resets. The PettingZoo env is the same core with B = 1,
+so env k of a vector env gives bit for bit what a ``FairNavEnv`` seeded alike gives.
+:class:`SubprocVectorEnv` splits the B envs over worker processes, each running a
+:class:`VectorEnv`, with the same results. Both satisfy :class:`VectorEnvironment`, the
+interface trainers and the evaluator program against; :func:`make_vector_env` resolves the
+scenario once and builds one of them.
+
+The contract (:meth:`VectorEnvironment.step` returns a :class:`VectorStep`):
+
+* ``reset()`` resets env k with ``numpy.random.default_rng(seed + 1000 k)``; every later
+  episode of env k draws from the same generator, so a run is reproducible from one seed and
+  does not depend on the number of workers.
+* ``step(actions)`` takes a (B, N) integer array with entries in 0..4 (no-op, +x, -x, +y,
+  -y). The whole array is checked before any env steps; a bad entry raises ``ValueError``
+  naming it. A finished agent's action is ignored (it only no-ops).
+* An env whose episode ends at a step (every agent finished, or the time limit) is reset
+  inside that step: ``obs`` holds its next episode's first observations, ``final_obs`` the
+  last observations of the ended episode and ``episode_metrics`` its metrics.
+* Actions are discrete only: a scenario with ``agents.action: continuous`` is refused with
+  one line (step continuous agents with :func:`pymunk_fair.parallel_env`).
 """
 
 from __future__ import annotations
 
 import multiprocessing as mp
-from typing import Any
+from dataclasses import dataclass, field
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
-from .batched import BatchedVectorEnv, batch_supported, check_action_values
-from .core import OBS_KEYS, VectorStep
-from .env import FairNavEnv
+from .core import N_ACTIONS, OBS_KEYS, Core, CoreField
+from .observation import GraphSizes
 from .scenario import Scenario, load_scenario
 
-__all__ = ["OBS_KEYS", "SubprocVectorEnv", "VectorEnv", "VectorStep", "make_vector_env"]
+__all__ = [
+    "OBS_KEYS",
+    "SubprocVectorEnv",
+    "VectorEnv",
+    "VectorEnvironment",
+    "VectorStep",
+    "check_action_values",
+    "make_vector_env",
+]
 
-def env_observation(env: FairNavEnv) -> dict[str, np.ndarray]:
-    """One env's current observations of all N agents, keyed by :data:`OBS_KEYS`."""
-    b = env.obs_batch
-    return {
-        "ego": b.ego, "nodes": b.nodes, "node_mask": b.node_mask, "edge_index": b.edge_index,
-        "edge_attr": b.edge_attr, "edge_mask": b.edge_mask, "action_mask": env.action_masks,
-    }
+
+@dataclass
+class VectorStep:
+    """What a vector env's ``step`` returns, for B envs of N agents (E = ``ended.sum()``).
+
+    obs : dict keyed by :data:`OBS_KEYS` of (B, N, ...) arrays, the next observations (the
+        PettingZoo env's dict observation stacked; dtypes as there: float32 ``ego``,
+        ``nodes``, ``edge_attr``; int8 masks; int64 ``edge_index``). For an env that ended at
+        this step: the first observations of its next episode.
+    reward : (B, N) float32, each agent's reward for this step (0 for an agent that had
+        finished before it).
+    active : (B, N) bool, the agent had not finished before this step (its action counted).
+    finished : (B, N) bool, the agent finished at this step.
+    ended : (B,) bool, the env's episode ended at this step (all finished or time limit).
+    truncated : (B,) bool, it ended by the time limit with some agent unfinished (bootstrap
+        the value of its final observation).
+    final_obs : dict keyed by :data:`OBS_KEYS` of (E, N, ...) arrays, the last observations
+        of the ended episodes in env order; ``{}`` when no env ended.
+    episode_metrics : E dicts, each ended episode's metrics in env order (the keys of
+        :meth:`~pymunk_fair.env.FairNavEnv.episode_metrics`).
+    """
+
+    obs: dict[str, np.ndarray]
+    reward: np.ndarray
+    active: np.ndarray
+    finished: np.ndarray
+    ended: np.ndarray
+    truncated: np.ndarray
+    final_obs: dict[str, np.ndarray]
+    episode_metrics: list[dict[str, float]] = field(default_factory=list)
 
 
-def stack_observations(envs: list[FairNavEnv]) -> dict[str, np.ndarray]:
-    """The envs' current observations stacked along a leading env axis, (B, N, ...) arrays."""
-    parts = [env_observation(e) for e in envs]
-    return {key: np.stack([p[key] for p in parts]) for key in OBS_KEYS}
+@runtime_checkable
+class VectorEnvironment(Protocol):
+    """The interface of a vector env (:class:`VectorEnv`, :class:`SubprocVectorEnv`).
+
+    num_envs : B; n_agents : N; sizes : the padded graph sizes of the observations;
+    scenario : the resolved scenario every env runs.
+    """
+
+    num_envs: int
+    n_agents: int
+    sizes: GraphSizes
+    scenario: Scenario
+
+    @property
+    def placement_retries(self) -> int:
+        """Placements that gave up and were retried, over every env and episode so far."""
+        ...
+
+    def reset(self) -> dict[str, np.ndarray]:
+        """Reset every env (env k from seed ``seed + 1000 k``); (B, N, ...) observations."""
+        ...
+
+    def step(self, actions: Any) -> VectorStep:
+        """Step every env with (B, N) int actions; ended envs are reset automatically."""
+        ...
+
+    def close(self) -> None:
+        """Release the envs (worker processes, if any)."""
+        ...
+
+
+def check_action_values(actions: Any, num_envs: int, n_agents: int) -> np.ndarray:
+    """``actions`` as a (num_envs, n_agents) integer array with every entry in 0..4, or
+    ValueError naming the first entry at fault. The whole array is checked before any env
+    steps, so a bad action leaves every env as it was. Bools, floats and strings are refused,
+    also inside a list (numpy would turn ``[0, True]`` into ints)."""
+    if not isinstance(actions, np.ndarray):
+        try:
+            items = np.asarray(actions, dtype=object)
+        except ValueError:  # ragged nesting
+            items = None
+        if items is not None and items.shape == (num_envs, n_agents):
+            for idx, item in np.ndenumerate(items):
+                if isinstance(item, (bool, np.bool_)) or not isinstance(item, (int, np.integer)):
+                    raise ValueError(
+                        f"actions[{idx[0]}, {idx[1]}]: {item!r} ({type(item).__name__}) is not "
+                        f"an int in 0..{N_ACTIONS - 1} (env {idx[0]}, agent_{idx[1]})")
+    actions = np.asarray(actions)
+    if actions.shape != (num_envs, n_agents):
+        raise ValueError(f"actions: shape {actions.shape}, expected ({num_envs}, {n_agents})")
+    if actions.dtype.kind not in "iu":
+        raise ValueError(f"actions: expected integers 0..{N_ACTIONS - 1}, got dtype {actions.dtype}")
+    if actions.min() < 0 or actions.max() >= N_ACTIONS:
+        bad = np.argwhere((actions < 0) | (actions >= N_ACTIONS))[0]
+        raise ValueError(
+            f"actions[{bad[0]}, {bad[1]}]: {actions[tuple(bad)]} is out of range "
+            f"0..{N_ACTIONS - 1} (env {bad[0]}, agent_{bad[1]})"
+        )
+    return actions
+
+
+def _check_scenario(scenario: Any, who: str) -> Scenario:
+    """``scenario`` if it is a resolved :class:`Scenario` the vector env can run, else a
+    one-line error naming what is wrong."""
+    if not isinstance(scenario, Scenario):
+        raise TypeError(
+            f"{who}: scenario must be a resolved Scenario, got {type(scenario).__name__} "
+            f"{scenario!r}; make_vector_env(name_or_path, num_envs) loads one")
+    if scenario.agents.action != "discrete":
+        raise ValueError(
+            f"agents.action: the vector env takes discrete actions ((B, N) ints in "
+            f"0..{N_ACTIONS - 1}), got {scenario.agents.action!r}; step continuous agents "
+            f"with pymunk_fair.parallel_env")
+    return scenario
 
 
 class VectorEnv:
-    """``num_envs`` copies of a scenario stepped in one process.
+    """``num_envs`` envs of ``scenario`` in one :class:`~pymunk_fair.core.Core` (the contract
+    is in the module docstring and :class:`VectorEnvironment`).
 
     Parameters
     ----------
-    scenario : bundled name, YAML path or :class:`Scenario` (``observation.mode`` must be dict
-        and actions discrete).
-    num_envs : number of envs B.
-    seed : base seed; env k starts from ``seed + 1000 k``.
-    **overrides : scenario overrides.
+    scenario : a resolved :class:`Scenario` (discrete actions); :func:`make_vector_env` takes
+        a name or path.
+    num_envs : number of envs B (at least 1).
+    seed : base seed; env k starts from ``seed + 1000 k`` and continues its own stream.
+
+    ``episode.remove_finished`` changes nothing here: a vector env marks finished agents
+    inactive (``VectorStep.active``) either way and they earn 0.
     """
 
-    def __init__(
-        self, scenario: str | Scenario, num_envs: int, seed: int = 0, **overrides: Any
-    ) -> None:
+    def __init__(self, scenario: Scenario, num_envs: int, seed: int = 0) -> None:
         if num_envs < 1:
             raise ValueError(f"num_envs: expected at least 1, got {num_envs}")
-        self.scenario = load_scenario(scenario, **overrides)
-        if self.scenario.agents.action != "discrete":
-            raise ValueError("VectorEnv: agents.action must be discrete")
-        self.envs = [FairNavEnv(self.scenario) for _ in range(num_envs)]
+        self.scenario = sc = _check_scenario(scenario, "VectorEnv")
+        self.core = Core(sc, num_envs)
         self.num_envs = num_envs
-        self.n_agents = self.scenario.n_agents
+        self.n_agents = sc.n_agents
         self.seed = seed
-        self._names = self.envs[0].possible_agents
+        self.sizes = self.core.sizes
+        self._rngs: list[np.random.Generator | None] = [None] * num_envs
+
+    # Views of the core's (B, ...) state arrays (rows are envs).
+    pos = CoreField(holder="core")
+    finished = CoreField(holder="core")
+    path_length = CoreField(holder="core")
+    step_count = CoreField(holder="core")
+    shape_ok = CoreField(holder="core")
+    shape_since = CoreField(holder="core")
+
+    def _reset_env(self, k: int) -> None:
+        rng = self._rngs[k]
+        if rng is None:
+            rng = self._rngs[k] = np.random.default_rng(self.seed + 1000 * k)
+        self.core.reset_env(k, rng)  # retries a placement that gives up (counted)
 
     @property
-    def sizes(self):
-        return self.envs[0].sizes
+    def placement_retries(self) -> int:
+        """Placements that gave up and were retried with the next draws, over every env and
+        episode so far (each is also logged as a warning)."""
+        return sum(w.placement_retries for w in self.core.worlds)
 
     def reset(self) -> dict[str, np.ndarray]:
         """Reset every env (env k with seed ``seed + 1000 k``); stacked observations."""
-        for k, e in enumerate(self.envs):
-            e.reset(seed=self.seed + 1000 * k)
-        return stack_observations(self.envs)
+        for k in range(self.num_envs):
+            self._rngs[k] = None
+            self._reset_env(k)
+        return self.core.obs_dict(self.core.observe())
 
-    def step(self, actions: np.ndarray) -> VectorStep:
-        """Step every env with ``actions`` (B, N) ints in 0..4; ended envs are reset
-        automatically. The whole array is checked first: a bad entry raises ValueError naming
-        it and no env steps."""
+    def step(self, actions: Any) -> VectorStep:
+        """Step every env with ``actions`` (B, N) ints; ended envs are reset automatically."""
         actions = check_action_values(actions, self.num_envs, self.n_agents)
-        b, n = actions.shape
-        reward = np.zeros((b, n), dtype=np.float32)
-        active = np.zeros((b, n), dtype=bool)
-        finished = np.zeros((b, n), dtype=bool)
-        ended = np.zeros(b, dtype=bool)
-        truncated = np.zeros(b, dtype=bool)
-        ended_envs: list[FairNavEnv] = []
+        core = self.core
+        # Finished agents are sent no-op, their only legal action.
+        forces = core.force_table[np.where(core.finished, 0, actions)]
+        out = core.step(forces)
+        ended = out.all_done | out.time_up
+        truncated = ended & ~out.all_done
+        obs = core.obs_dict(core.observe())
+        final_obs: dict[str, np.ndarray] = {}
         metrics: list[dict[str, float]] = []
-        names = self._names
-        for k, e in enumerate(self.envs):
-            active[k] = ~e.finished
-            act = actions[k]
-            # Finished agents are sent no-op: their only legal action.
-            _, rew, term, trunc, _ = e.step(
-                {a: (int(act[i]) if active[k, i] else 0) for i, a in enumerate(names)}
-            )
-            for i, a in enumerate(names):
-                # An agent removed earlier (episode.remove_finished) gets no reward entry: it
-                # earns 0, as a finished agent does when it is kept.
-                reward[k, i] = rew.get(a, 0.0)
-            finished[k] = e.finished & active[k]
-            if not e.agents:
-                ended[k] = True
-                truncated[k] = not all(term.values())
-                ended_envs.append(e)
-                metrics.append(e.episode_metrics())
-        final_obs = stack_observations(ended_envs) if ended_envs else {}
-        for e in ended_envs:
-            e.reset()
+        ended_idx = np.flatnonzero(ended).tolist()
+        if ended_idx:
+            final_obs = {key: v[ended_idx] for key, v in obs.items()}
+            fairness = core.fairness.tolist()
+            for k in ended_idx:
+                metrics.append(core.metrics(k, fairness[k]))
+                self._reset_env(k)
+                rows = slice(k, k + 1)
+                for key, v in core.obs_dict(core.observe(rows), rows).items():
+                    obs[key][k] = v[0]
         return VectorStep(
-            obs=stack_observations(self.envs),
-            reward=reward,
-            active=active,
-            finished=finished,
+            obs=obs,
+            reward=out.reward.astype(np.float32),
+            active=out.active,
+            finished=out.newly,
             ended=ended,
             truncated=truncated,
             final_obs=final_obs,
@@ -120,13 +240,12 @@ class VectorEnv:
         )
 
     def close(self) -> None:
-        for e in self.envs:
-            e.close()
+        """Nothing to release (the worlds are plain objects)."""
 
 
 def _worker(conn, scenario: Scenario, num_envs: int, seed: int) -> None:
-    """Subprocess loop: owns an in-process vector env and answers reset / step / close."""
-    envs = make_vector_env(scenario, num_envs, seed=seed)
+    """Subprocess loop: owns a :class:`VectorEnv` and answers reset / step / get / close."""
+    envs = VectorEnv(scenario, num_envs, seed=seed)
     try:
         while True:
             cmd, payload = conn.recv()
@@ -134,6 +253,8 @@ def _worker(conn, scenario: Scenario, num_envs: int, seed: int) -> None:
                 conn.send(envs.reset())
             elif cmd == "step":
                 conn.send(envs.step(payload))
+            elif cmd == "get":
+                conn.send(getattr(envs, payload))
             else:
                 break
     except (EOFError, KeyboardInterrupt):  # the parent went away
@@ -148,15 +269,19 @@ class SubprocVectorEnv:
 
     Env k is still seeded ``seed + 1000 k`` whatever the number of workers, so a run gives
     the same trajectories in-process and with subprocesses.
+
+    Parameters
+    ----------
+    scenario : a resolved :class:`Scenario` (discrete actions).
+    num_envs : number of envs B.
+    seed : base seed.
+    workers : number of subprocesses, 1..num_envs; worker w holds a contiguous block of envs.
     """
 
-    def __init__(
-        self, scenario: str | Scenario, num_envs: int, seed: int = 0, workers: int = 2,
-        **overrides: Any,
-    ) -> None:
+    def __init__(self, scenario: Scenario, num_envs: int, seed: int = 0, workers: int = 2) -> None:
         if not 1 <= workers <= num_envs:
             raise ValueError(f"workers: expected 1..num_envs ({num_envs}), got {workers}")
-        self.scenario = load_scenario(scenario, **overrides)
+        self.scenario = _check_scenario(scenario, "SubprocVectorEnv")
         self.num_envs = num_envs
         self.n_agents = self.scenario.n_agents
         bounds = np.linspace(0, num_envs, workers + 1).astype(int)
@@ -172,15 +297,27 @@ class SubprocVectorEnv:
             self._conns.append(parent)
             self._procs.append(proc)
         self._bounds = bounds
-        self.sizes = FairNavEnv(self.scenario).sizes
+        self.sizes: GraphSizes = self._get(self._conns[0], "sizes")
+
+    @staticmethod
+    def _get(conn, name: str) -> Any:
+        conn.send(("get", name))
+        return conn.recv()
+
+    @property
+    def placement_retries(self) -> int:
+        """Placements that gave up and were retried, summed over the workers' envs."""
+        return sum(self._get(c, "placement_retries") for c in self._conns)
 
     def reset(self) -> dict[str, np.ndarray]:
+        """Reset every env (env k with seed ``seed + 1000 k``); stacked observations."""
         for c in self._conns:
             c.send(("reset", None))
         parts = [c.recv() for c in self._conns]
         return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
 
-    def step(self, actions: np.ndarray) -> VectorStep:
+    def step(self, actions: Any) -> VectorStep:
+        """Step every env with ``actions`` (B, N) ints; ended envs are reset automatically."""
         actions = check_action_values(actions, self.num_envs, self.n_agents)
         for c, lo, hi in zip(self._conns, self._bounds[:-1], self._bounds[1:], strict=True):
             c.send(("step", actions[lo:hi]))
@@ -199,6 +336,7 @@ class SubprocVectorEnv:
         )
 
     def close(self) -> None:
+        """Stop the worker processes."""
         for c in self._conns:
             try:
                 c.send(("close", None))
@@ -219,24 +357,17 @@ def make_vector_env(
     num_envs: int,
     seed: int = 0,
     workers: int = 0,
-    batched: bool | None = None,
     **overrides: Any,
-) -> VectorEnv | BatchedVectorEnv | SubprocVectorEnv:
-    """The fastest vector env for the job; every choice gives the same results, bit for bit.
+) -> VectorEnv | SubprocVectorEnv:
+    """``num_envs`` envs of ``scenario`` (bundled name, YAML path or :class:`Scenario`, with
+    ``overrides`` applied), env k seeded ``seed + 1000 k``.
 
-    ``workers=0``: in-process, :class:`~pymunk_fair.batched.BatchedVectorEnv` (one batch of
-    numpy work per step) when ``batched`` is True, or None (auto) with at least 2 envs and a
-    scenario it supports; otherwise :class:`VectorEnv` (a loop over single envs).
-    ``workers >= 1``: :class:`SubprocVectorEnv`, each subprocess choosing the same way.
+    The scenario is resolved here, once, and the resolved :class:`Scenario` is handed down.
+    ``workers=0``: in-process, a :class:`VectorEnv`; ``workers >= 1``: a
+    :class:`SubprocVectorEnv` over that many processes. Both give the same results, bit for
+    bit, and satisfy :class:`VectorEnvironment`.
     """
-    if workers:
-        return SubprocVectorEnv(scenario, num_envs, seed=seed, workers=workers, **overrides)
     resolved = load_scenario(scenario, **overrides)
-    reason = batch_supported(resolved)
-    if batched is None:
-        batched = reason is None and num_envs >= 2
-    elif batched and reason is not None:
-        raise ValueError(f"batched vector env: {reason}")
-    if batched:
-        return BatchedVectorEnv(resolved, num_envs, seed=seed)
+    if workers:
+        return SubprocVectorEnv(resolved, num_envs, seed=seed, workers=workers)
     return VectorEnv(resolved, num_envs, seed=seed)

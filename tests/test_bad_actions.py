@@ -1,18 +1,19 @@
-"""A bad action is refused in the call that passed it, before anything moves: in the loop
-vector env (the whole (B, N) array is checked first, as the batched env does) and in the AEC
-env (checked on the turn of the agent it belongs to)."""
+"""A bad action is refused in the call that passed it, before anything moves: in the vector
+env (the whole (B, N) array is checked first) and in the AEC env (checked on the turn of the
+agent it belongs to)."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
+from loop_vector_env import LoopVectorEnv
 
 import pymunk_fair
 from pymunk_fair.vector import make_vector_env
 
 
 def _state(vec) -> list:
-    return [(e.step_count, e.world.agent_pos.copy()) for e in vec.envs]
+    return [(int(count), pos.copy()) for count, pos in zip(vec.step_count, vec.pos, strict=True)]
 
 
 @pytest.mark.parametrize(
@@ -28,8 +29,8 @@ def _state(vec) -> list:
         ([[0, 0, 0], [0, 0, 0], ["1", 0, 0]], r"actions\[2, 0\]: '1' \(str\)"),
     ],
 )
-def test_loop_vector_env_checks_the_whole_array_first(actions, fragment):
-    vec = make_vector_env("nav3", 3, batched=False)
+def test_vector_env_checks_the_whole_array_first(actions, fragment):
+    vec = make_vector_env("nav3", 3)
     vec.reset()
     vec.step(np.zeros((3, 3), dtype=np.int64))
     before = _state(vec)
@@ -39,12 +40,12 @@ def test_loop_vector_env_checks_the_whole_array_first(actions, fragment):
         assert count_now == count  # no env stepped, not even the ones before the bad entry
         np.testing.assert_array_equal(pos_now, pos)
     vec.step(np.ones((3, 3), dtype=np.int64))  # still usable
-    assert [e.step_count for e in vec.envs] == [2, 2, 2]
+    assert vec.step_count.tolist() == [2, 2, 2]
 
 
-@pytest.mark.parametrize("batched", [True, False])
-def test_both_vector_envs_refuse_the_same_actions_alike(batched):
-    vec = make_vector_env("nav3", 2, batched=batched)
+@pytest.mark.parametrize("oracle", [False, True], ids=["vector", "loop-oracle"])
+def test_the_vector_env_and_its_oracle_refuse_the_same_actions_alike(oracle):
+    vec = LoopVectorEnv("nav3", 2) if oracle else make_vector_env("nav3", 2)
     vec.reset()
     with pytest.raises(ValueError, match=r"actions\[1, 0\]: '2' \(str\)"):
         vec.step([[0, 0, 0], ["2", 0, 0]])

@@ -1,12 +1,14 @@
-"""The batched vector env gives exactly VectorEnv's results (it is only a faster layout)."""
+"""The vector env (the step core at B envs) gives exactly the results of B single envs
+stepped one by one (the loop oracle, ``tests/loop_vector_env.py``), at every B >= 1."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
+from loop_vector_env import LoopVectorEnv
 
 from pymunk_fair import FORMATION_INFO_KEYS, bundled_scenarios, fair_assignment, fair_kernel
-from pymunk_fair.batched import BatchedVectorEnv, batch_supported, fair_assignment_batch
+from pymunk_fair.core import fair_assignment_batch
 from pymunk_fair.scenario import Scenario, load_scenario
 from pymunk_fair.vector import VectorEnv, make_vector_env
 
@@ -29,8 +31,9 @@ def _actions(obs: dict[str, np.ndarray], rng: np.random.Generator) -> np.ndarray
 def _assert_same_run(
     scenario: str | Scenario, steps: int = 100, num_envs: int = 4, **overrides
 ) -> int:
-    loop = VectorEnv(scenario, num_envs, seed=11, **overrides)
-    batch = BatchedVectorEnv(scenario, num_envs, seed=11, **overrides)
+    loop = LoopVectorEnv(scenario, num_envs, seed=11, **overrides)
+    batch = make_vector_env(scenario, num_envs, seed=11, **overrides)
+    assert type(batch) is VectorEnv
     formation = loop.envs[0].is_formation
     obs_l, obs_b = loop.reset(), batch.reset()
     for key in obs_l:
@@ -70,6 +73,13 @@ def _assert_same_run(
 @pytest.mark.parametrize("scenario", bundled_scenarios())
 def test_bundled_scenarios_match_the_loop_bit_for_bit(scenario):
     assert _assert_same_run(scenario) > 0  # the run exercised finishing and freezing
+
+
+@pytest.mark.parametrize("scenario", bundled_scenarios())
+def test_one_env_matches_the_single_env_bit_for_bit(scenario):
+    # B = 1 is the core-backed vector env too (there is no other): auto-reset, final
+    # observations and metrics of one env.
+    assert _assert_same_run(scenario, steps=60, num_envs=1) > 0
 
 
 @pytest.mark.parametrize(
@@ -115,6 +125,19 @@ FORMATIONS = [s for s in bundled_scenarios() if s.startswith("formation-")]
 def test_formation_variants_match_the_loop_bit_for_bit(scenario, overrides):
     assert len(FORMATIONS) >= 4
     assert _assert_same_run(scenario, steps=75, num_envs=3, **overrides) > 0
+
+
+@pytest.mark.parametrize(
+    "overrides",
+    [{}, {"episode__finish_on": "any_free_goal", "formation__finish_requires_shape": False},
+     {"observation__formation_target": "assigned"}],
+    ids=lambda o: ",".join(f"{k}={v}" for k, v in o.items()) or "default",
+)
+@pytest.mark.parametrize("scenario", FORMATIONS)
+def test_one_formation_env_matches_the_single_env_bit_for_bit(scenario, overrides):
+    # Formations have no goals block (their targets are the shape's expected positions).
+    assert load_scenario(scenario).goals.count is None
+    assert _assert_same_run(scenario, steps=60, num_envs=1, **overrides) > 0
 
 
 def _with_formation(block: dict, n_agents: int = 3) -> Scenario:
@@ -183,19 +206,20 @@ def test_fair_assignment_batch_equals_the_exact_solver(shape, integer, kernel, m
         np.testing.assert_array_equal(plain[k], fair_assignment(cost[k]))
 
 
-def test_make_vector_env_chooses_the_batch_when_it_applies():
-    assert isinstance(make_vector_env("nav3", 4), BatchedVectorEnv)
-    assert type(make_vector_env("nav3", 1)) is VectorEnv  # one env: the loop is as fast
-    assert type(make_vector_env("nav3", 4, batched=False)) is VectorEnv
+def test_make_vector_env_gives_the_core_env_for_every_scenario_and_count():
+    for b in (1, 2, 4):
+        assert type(make_vector_env("nav3", b)) is VectorEnv
+    for name in bundled_scenarios():
+        assert type(make_vector_env(name, 1)) is VectorEnv
     removing = {"episode__remove_finished": True}
-    assert batch_supported(load_scenario("nav3", **removing)) is None
-    assert isinstance(make_vector_env("nav3", 4, **removing), BatchedVectorEnv)
+    assert type(make_vector_env("nav3", 4, **removing)) is VectorEnv
     continuous = {"agents__action": "continuous"}
-    assert "discrete" in batch_supported(load_scenario("nav3", **continuous))
-    with pytest.raises(ValueError, match="discrete"):
-        make_vector_env("nav3", 4, batched=True, **continuous)
-    with pytest.raises(ValueError, match="discrete"):
-        BatchedVectorEnv("nav3", 2, **continuous)
+    with pytest.raises(ValueError, match=r"^agents.action: the vector env takes discrete "
+                       r"actions .*got 'continuous'; step continuous agents with "
+                       r"pymunk_fair.parallel_env$"):
+        make_vector_env("nav3", 4, **continuous)
+    with pytest.raises(ValueError, match="^agents.action: the vector env takes discrete"):
+        VectorEnv(load_scenario("nav3", **continuous), 2)
 
 
 def _vector_steps(env, steps: int, seed: int) -> list:
@@ -225,21 +249,21 @@ def _assert_same(a, b, where: str = "") -> None:
 
 
 def test_remove_finished_batched_agrees_with_the_loop_and_with_kept_agents():
-    """episode.remove_finished: the batch equals the loop over single envs (which remove the
-    agents), and both equal the run that keeps finished agents (a vector env marks them
+    """episode.remove_finished: the vector env equals the loop over single envs (which remove
+    the agents), and both equal the run that keeps finished agents (a vector env marks them
     inactive either way)."""
     removing = {"episode__remove_finished": True}
     steps = 120  # several episodes end and reset, agents finish on the way
-    batched = _vector_steps(BatchedVectorEnv("nav3", 3, seed=5, **removing), steps, 1)
-    loop = _vector_steps(VectorEnv("nav3", 3, seed=5, **removing), steps, 1)
-    kept = _vector_steps(BatchedVectorEnv("nav3", 3, seed=5), steps, 1)
+    batched = _vector_steps(make_vector_env("nav3", 3, seed=5, **removing), steps, 1)
+    loop = _vector_steps(LoopVectorEnv("nav3", 3, seed=5, **removing), steps, 1)
+    kept = _vector_steps(make_vector_env("nav3", 3, seed=5), steps, 1)
     assert any(bool(step[3].any()) for step in batched[1:])  # some agents finished
     _assert_same(batched, loop)
     _assert_same(batched, kept)
 
 
 def test_bad_actions_are_refused_with_the_culprit_named():
-    env = BatchedVectorEnv("nav3", 2)
+    env = make_vector_env("nav3", 2)
     env.reset()
     before = env.pos.copy()
     with pytest.raises(ValueError, match=r"shape \(2, 2\), expected \(2, 3\)"):
@@ -259,7 +283,7 @@ def test_the_batch_steps_through_its_shared_record_bank(monkeypatch):
     once. The bank must follow each world's record order (it changes when agents freeze)."""
     from pymunk_fair import world as world_mod
 
-    batch = BatchedVectorEnv("nav3", 4, seed=11)
+    batch = make_vector_env("nav3", 4, seed=11)
     obs = batch.reset()
     bank = batch.core.worlds[0]._bank
     assert bank is not None and bank.worlds is batch.core.worlds and bank.ready
@@ -296,7 +320,7 @@ def test_the_bank_gathers_by_index_when_the_records_are_not_one_slice(monkeypatc
                 self.agent_slice = None
 
             monkeypatch.setattr(RecordBank, "update", update_without_slice)
-        batch = BatchedVectorEnv("nav3", 3, seed=5)
+        batch = make_vector_env("nav3", 3, seed=5)
         obs = batch.reset()
         rng = np.random.default_rng(1)
         steps = []

@@ -6,11 +6,11 @@ import math
 
 import numpy as np
 import pytest
+from loop_vector_env import LoopVectorEnv
 from pydantic import BaseModel, ValidationError
 
 import pymunk_fair
 from pymunk_fair import formation
-from pymunk_fair.batched import BatchedVectorEnv
 from pymunk_fair.formation import (
     ArrowFormation,
     CircleFormation,
@@ -29,7 +29,7 @@ from pymunk_fair.formation import (
     shape_success,
 )
 from pymunk_fair.scenario import load_scenario
-from pymunk_fair.vector import VectorEnv
+from pymunk_fair.vector import make_vector_env
 
 N_AGENTS = [1, 3, 5, 7, 10]
 HALF_SIZE = 1.0  # default arena [-1, 1]^2
@@ -676,8 +676,8 @@ def test_circle_agent_near_a_slot_but_off_the_band_does_not_finish(finish_on, re
 
     # The batched env and the loop over single envs finish the same agents.
     dunder = {k.replace(".", "__"): v for k, v in overrides.items()}
-    batch = BatchedVectorEnv("formation-circle", 2, **dunder)
-    loop = VectorEnv("formation-circle", 2, **dunder)
+    batch = make_vector_env("formation-circle", 2, **dunder)
+    loop = LoopVectorEnv("formation-circle", 2, **dunder)
     batch.reset()
     loop.reset()
     zeros = np.zeros((2, 3), dtype=np.int64)
@@ -803,8 +803,8 @@ def test_shape_time_fraction_restarts_when_an_agent_leaves_the_shape():
 
     # The batched env and the loop report the same episode metrics at the episode's end.
     dunder = {k.replace(".", "__"): v for k, v in overrides.items()}
-    batch = BatchedVectorEnv("formation-circle", 2, **dunder)
-    loop = VectorEnv("formation-circle", 2, **dunder)
+    batch = make_vector_env("formation-circle", 2, **dunder)
+    loop = LoopVectorEnv("formation-circle", 2, **dunder)
     batch.reset()
     loop.reset()
     for t, a0 in enumerate(script):
@@ -843,7 +843,7 @@ def test_assigned_formation_target_is_the_central_min_sum_assignment(finish_on):
     sc = load_scenario("formation-circle", **{
         "observation.formation_target": "assigned", "reward.variant": "FA+FR",
         "episode.finish_on": finish_on, "agents.count": 5})
-    envs = BatchedVectorEnv(sc, 4, seed=11)
+    envs = make_vector_env(sc, 4, seed=11)
     obs = envs.reset()
     core = envs.core
     rng = np.random.default_rng(0)
@@ -870,7 +870,7 @@ def test_assigned_formation_target_is_the_central_min_sum_assignment(finish_on):
 def test_assigned_formation_target_batch_equals_single_env():
     """Env k of a batch gives the observations of the PettingZoo env seeded alike."""
     over = {"observation.formation_target": "assigned"}
-    envs = BatchedVectorEnv(load_scenario("formation-circle", **over), 3, seed=5)
+    envs = make_vector_env(load_scenario("formation-circle", **over), 3, seed=5)
     obs = envs.reset()
     single = pymunk_fair.parallel_env("formation-circle", **over)
     s_obs, _ = single.reset(seed=5 + 1000 * 2)

@@ -7,9 +7,9 @@ import copy
 import numpy as np
 import pymunk
 import pytest
+from loop_vector_env import LoopVectorEnv
 from pettingzoo.test import parallel_api_test
 
-from pymunk_fair.batched import BatchedVectorEnv, batch_supported
 from pymunk_fair.env import FairNavEnv, parallel_env
 from pymunk_fair.placement import PlacementError, place
 from pymunk_fair.scenario import (
@@ -19,7 +19,7 @@ from pymunk_fair.scenario import (
     load_scenario,
     scenario_from_data,
 )
-from pymunk_fair.vector import VectorEnv
+from pymunk_fair.vector import VectorEnv, make_vector_env
 
 CIRCULAR = {"kind": "circular", "radius": 0.3, "period": 6}
 MIXED = {
@@ -302,8 +302,8 @@ def test_copy_mid_episode_continues_bit_for_bit():
 
 def test_batched_env_agrees_with_the_single_envs():
     sc = _mixed()
-    assert batch_supported(sc) is None
-    loop, batch = VectorEnv(sc, 3, seed=2), BatchedVectorEnv(sc, 3, seed=2)
+    loop, batch = LoopVectorEnv(sc, 3, seed=2), make_vector_env(sc, 3, seed=2)
+    assert type(batch) is VectorEnv
     obs_l, obs_b = loop.reset(), batch.reset()
     _assert_same(obs_b, obs_l)
     rng = np.random.default_rng(0)

@@ -12,7 +12,6 @@ import numpy as np
 import pytest
 
 import pymunk_fair.placement as placement
-from pymunk_fair.batched import BatchedVectorEnv
 from pymunk_fair.env import FairNavEnv
 from pymunk_fair.placement import (
     MAX_FAILURE_CHANCE,
@@ -24,6 +23,7 @@ from pymunk_fair.placement import (
     placement_problem,
 )
 from pymunk_fair.scenario import bundled_scenarios, load_scenario
+from pymunk_fair.vector import make_vector_env
 
 #: 25 agents 0.105 apart in a 0.6 x 0.6 box: about one placement in ten gives up (seeds 0, 1
 #: and 2 place, seed 16 does not), so three trial episodes said nothing.
@@ -153,7 +153,7 @@ def test_an_auto_reset_during_training_survives_a_placement_that_gives_up(monkey
     # Four envs of nav3 for 60 steps: the episodes of 25 steps end twice; the placements of the
     # first auto-reset (calls 4 to 7) give up once each.
     _FailOn(monkeypatch, [4, 6])
-    envs = BatchedVectorEnv("nav3", 4, seed=0)
+    envs = make_vector_env("nav3", 4, seed=0)
     envs.reset()
     rng = np.random.default_rng(0)
     ended = 0
