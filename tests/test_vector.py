@@ -110,6 +110,7 @@ def test_both_vector_envs_satisfy_the_protocol_and_agree():
     remote = make_vector_env("nav3", num_envs=5, seed=2, workers=2)
     try:
         assert type(local) is VectorEnv and type(remote) is SubprocVectorEnv
+        assert not isinstance(object(), VectorEnvironment)  # the check has teeth
         for env in (local, remote, LoopVectorEnv("nav3", 5, seed=2)):
             _check_contract(env, 5)
         assert remote.sizes == local.sizes and remote.scenario == local.scenario
