@@ -787,7 +787,7 @@ def _eval_protocol(
     given, else the paper protocol's (``--protocol paper``) or the scenario's (None)."""
     if protocol != "paper":
         return world_size, episode_length
-    from .experiments import paper_protocol
+    from .protocols import paper_protocol
 
     size, length = paper_protocol(base.formation is not None, m)
     return (world_size if world_size is not None else size,
@@ -900,8 +900,8 @@ def reproduce(
     """
     from pymunk_fair.scenario import ScenarioError
 
-    from .experiments import EXPERIMENTS
-    from .reproduce import ReproduceError, plan_runs, run_sweep
+    from .paper.experiments import EXPERIMENTS
+    from .paper.reproduce import ReproduceError, plan_runs, run_sweep
 
     names = list(experiments or [])
     if names == ["all"]:
@@ -954,7 +954,7 @@ def reproduce(
         if failures:
             raise typer.Exit(code=1)
     if report:
-        from .results_page import write_results_page
+        from .paper.results_page import write_results_page
 
         if page is None:  # inside the sweep: never over the committed docs/results.md
             page = out / "results.md"
@@ -965,7 +965,7 @@ def reproduce(
         write_results_page(out, page, page.parent / "media")
         typer.echo(f"wrote {page}")
         if readme is not None:
-            from .results_page import update_readme
+            from .paper.results_page import update_readme
 
             if not readme.is_file():
                 _fail(f"--readme {readme}: no such file")

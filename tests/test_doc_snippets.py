@@ -236,7 +236,7 @@ def console_steps(text: str) -> list[tuple[str, list[str]]]:
 SERVER = r"""
 import atexit, json, os, runpy, signal, socket, sys, traceback
 import torch, torch_geometric  # the slow imports, done once
-import agents.cli, agents.evaluate, agents.reproduce, agents.results_page, agents.train
+import agents.cli, agents.evaluate, agents.paper.reproduce, agents.paper.results_page, agents.train
 import pymunk_fair
 
 srv = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)

@@ -9,8 +9,8 @@ import pytest
 from typer.testing import CliRunner
 
 from agents.cli import app
-from agents.experiments import PAPER, PAPER_FORMATION, paper_protocol
-from agents.protocol_search import RULES, protocol_error
+from agents.paper.protocol_search import RULES, protocol_error
+from agents.protocols import PAPER, PAPER_FORMATION, paper_protocol
 
 ROOT = Path(__file__).resolve().parents[1]
 NAV = ROOT / "models" / "nav3-fafr.pt"
@@ -92,7 +92,7 @@ def test_another_scenario_keeps_the_observation_the_model_was_trained_with(tmp_p
 
 
 def test_measurement_main_writes_json_prints_the_table_and_checks_episodes(tmp_path, capsys):
-    from agents._measure import measurement_main
+    from agents.paper._measure import measurement_main
 
     seen = []
 

@@ -1,5 +1,5 @@
 """The README's and docs/rendering.md's images are what their documented commands make:
-``python -m agents.media`` made them and recorded each command's episode in
+``python -m agents.paper.media`` made them and recorded each command's episode in
 docs/media/media.json; the committed files are those recorded there, the docs show those
 commands, and each episode, rerun without its video, still gives the recorded steps, F, S
 and D."""
@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-from agents.media import MANIFEST, MEDIA, parse_render_output, run_render, sha256
+from agents.paper.media import MANIFEST, MEDIA, parse_render_output, run_render, sha256
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -62,7 +62,7 @@ def test_the_committed_media_are_the_recorded_ones(manifest):
         record = manifest[media.name]
         for name, digest in record["files"].items():
             assert sha256(ROOT / name) == digest, \
-                f"{name} is not what {MANIFEST} records; remake both: python -m agents.media"
+                f"{name} is not what {MANIFEST} records; remake both: python -m agents.paper.media"
         gif = media.option("--out")
         if gif:
             with Image.open(ROOT / gif) as im:
@@ -87,4 +87,4 @@ def test_each_episode_still_gives_the_recorded_numbers(media, manifest, tmp_path
     record = manifest[media.name]
     assert {k: got[k] for k in ("steps", "F", "S", "D")} == \
         {k: record[k] for k in ("steps", "F", "S", "D")}, \
-        f"{media.command} now plays another episode; remake the media: python -m agents.media"
+        f"{media.command} now plays another episode; remake the media: python -m agents.paper.media"

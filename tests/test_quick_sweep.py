@@ -11,9 +11,9 @@ from pathlib import Path
 from typer.testing import CliRunner
 
 from agents.cli import _run_sweep_with_progress, app
-from agents.experiments import variant_slug
-from agents.reproduce import ReproduceError, plan_runs
-from agents.results_page import _headlines, _pct, write_results_page
+from agents.paper.experiments import variant_slug
+from agents.paper.reproduce import ReproduceError, plan_runs
+from agents.paper.results_page import _headlines, _pct, write_results_page
 
 QUICK = {"train.num_envs": 8}
 

@@ -10,9 +10,9 @@ from pathlib import Path
 
 import pytest
 
-from agents.experiments import EXPERIMENTS, EvalSpec, variant_slug
-from agents.reproduce import ReproduceError, plan_runs
-from agents.results_page import load_sweep, seed_interval, write_results_page
+from agents.paper.experiments import EXPERIMENTS, EvalSpec, variant_slug
+from agents.paper.reproduce import ReproduceError, plan_runs
+from agents.paper.results_page import load_sweep, seed_interval, write_results_page
 from pymunk_fair.scenario import load_scenario
 
 CLI = [sys.executable, "-c", "from agents.cli import main; main()"]
@@ -219,7 +219,7 @@ def test_results_page_from_a_fixture(tmp_path: Path) -> None:
 
 
 def test_goals_of_walls_and_formations() -> None:
-    from agents.results_page import _formation_goals, _nav_goals
+    from agents.paper.results_page import _formation_goals, _nav_goals
 
     means = {(3, "FA+FR", "fairness_median"): 1.9, (3, "OA", "fairness_median"): 1.7,
              (3, "FA+FR", "distance_median"): 4.0, (3, "OA", "distance_median"): 3.9,
@@ -254,7 +254,7 @@ def test_goals_of_walls_and_formations() -> None:
 
 
 def test_readme_table_between_markers(tmp_path: Path) -> None:
-    from agents.results_page import README_END, README_START, update_readme
+    from agents.paper.results_page import README_END, README_START, update_readme
 
     out = tmp_path / "sweep"
     _write_fixture(out)
@@ -277,7 +277,7 @@ def test_eval_spec_caption_states_the_protocol() -> None:
 def test_bootstrap_interval_over_seeds_and_episodes() -> None:
     import numpy as np
 
-    from agents.results_page import bootstrap_interval, cell_interval
+    from agents.paper.results_page import bootstrap_interval, cell_interval
 
     rng = np.random.default_rng(1)
     seeds = [list(rng.normal(mu, 0.3, 100)) for mu in (1.0, 1.2, 1.4)]

@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from agents.experiments import EXPERIMENTS, variant_slug
+from agents.paper.experiments import EXPERIMENTS, variant_slug
 from agents.policy import load_policy
 
 ROOT = Path(__file__).resolve().parents[1]

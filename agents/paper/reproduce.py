@@ -25,10 +25,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from .checkpoint import write_json
-from .config import config_conflict
+from ..checkpoint import write_json
+from ..config import config_conflict
+from ..files import folder_lock
 from .experiments import EXPERIMENTS, EvalSpec, Experiment, RunSpec
-from .files import folder_lock
 
 __all__ = ["ReproduceError", "RunPlan", "plan_runs", "run_sweep", "evaluate_run"]
 
@@ -79,7 +79,7 @@ def _resolve(spec: RunSpec, sets: dict[str, Any], steps: int | None) -> dict[str
     if steps is not None:
         train_sets["total_steps"] = steps
     if spec.algorithm == "fen":
-        from .fen import FenBudget, FenConfig
+        from ..fen import FenBudget, FenConfig
 
         # FEN has its own config (agents/fen.py): budget fields (seed, total_steps, ...) live
         # in its budget block; everything else is a dotted FenConfig field.
@@ -90,7 +90,7 @@ def _resolve(spec: RunSpec, sets: dict[str, Any], steps: int | None) -> dict[str
             _apply_overrides(data, {key: value})
         cfg = FenConfig.model_validate(data)
     else:
-        from .config import train_config
+        from ..config import train_config
 
         cfg = train_config(sc, **train_sets)
     return {"spec": {"group": spec.group, "scenario": spec.scenario, "variant": spec.variant,
@@ -190,8 +190,8 @@ def evaluate_run(plan: RunPlan, evals: list[EvalSpec] | None = None) -> None:
     """Evaluate ``final.pt`` of a trained run under each protocol; writes ``eval-NAME.json``."""
     from pymunk_fair.scenario import Scenario, load_scenario
 
-    from .evaluate import evaluate_policy, with_observation_of
-    from .policy import load_policy
+    from ..evaluate import evaluate_policy, with_observation_of
+    from ..policy import load_policy
 
     ckpt = plan.folder / "final.pt"
     policy, payload = load_policy(ckpt)  # MAPPO or FEN
@@ -253,20 +253,20 @@ def _train_then_evaluate(plan: RunPlan, plan_data: dict[str, Any],
                          progress: Callable[[dict[str, Any]], None]) -> None:
     from pymunk_fair.scenario import Scenario
 
-    from .checkpoint import latest_checkpoint
+    from ..checkpoint import latest_checkpoint
 
     path = plan.folder
     if not plan.trained():
         sc = Scenario.model_validate(plan_data["scenario"])
         resume = latest_checkpoint(path) is not None
         if plan.spec.algorithm == "fen":
-            from .fen import FenConfig, train_fen
+            from ..fen import FenConfig, train_fen
 
             result = train_fen(sc, FenConfig.model_validate(plan_data["train"]), path,
                                resume=resume, progress=progress)
         else:
-            from .config import TrainConfig
-            from .train import train
+            from ..config import TrainConfig
+            from ..train import train
 
             result = train(sc, TrainConfig.model_validate(plan_data["train"]), path,
                            resume=resume, progress=progress)
@@ -399,7 +399,7 @@ def example_episode(policy: Any, trained_on: Any) -> tuple[dict[str, float], Any
     import pymunk_fair
     from pymunk_fair.trajectory import record_episode
 
-    from .evaluate import eval_scenario
+    from ..evaluate import eval_scenario
 
     ex = EXAMPLE_EPISODE
     sc = eval_scenario(trained_on, 3, ex["world_size"], ex["episode_length"])

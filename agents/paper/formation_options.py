@@ -9,7 +9,7 @@ The line rules differ only outside the 2 x 2 arena (0.8 x 2 = 1.6), so the line 
 the 3 x 3 arena of the navigation protocol with 50-step episodes; the ring in the formation
 protocol (2 x 2, 50 steps).
 
-Run as ``python -m agents.formation_options RUN_FOLDER ... --out FILE.json``.
+Run as ``python -m agents.paper.formation_options RUN_FOLDER ... --out FILE.json``.
 """
 
 from __future__ import annotations
@@ -37,8 +37,8 @@ def measure_options(run_folders: list[Path], episodes: int = 100,
 
     from pymunk_fair.scenario import Scenario, load_scenario
 
-    from .evaluate import evaluate_policy, with_observation_of
-    from .policy import load_policy
+    from ..evaluate import evaluate_policy, with_observation_of
+    from ..policy import load_policy
 
     torch.set_num_threads(1)
     out: dict[str, Any] = {"episodes": episodes, "seed": seed, "measurements": []}

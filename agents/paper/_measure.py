@@ -1,5 +1,5 @@
-"""The command line shared by the measurement modules (``python -m agents.protocol_search``,
-``agents.fen_readings``, ``agents.formation_options``): inputs, ``--out FILE.json`` and
+"""The command line shared by the measurement modules (``python -m agents.paper.protocol_search``,
+``agents.paper.fen_readings``, ``agents.paper.formation_options``): inputs, ``--out FILE.json`` and
 ``--episodes``; the result is written as JSON and printed as a Markdown table."""
 
 from __future__ import annotations

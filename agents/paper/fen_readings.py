@@ -7,7 +7,7 @@ method allows (the controller greedy or sampled, or one sub-policy acting throug
 references for "barely moving", policies that pick uniformly random actions (moving with
 probability p, else no-op). The results page puts the table beside the paper's row.
 
-Run as ``python -m agents.fen_readings MODEL --out FILE.json``.
+Run as ``python -m agents.paper.fen_readings MODEL --out FILE.json``.
 """
 
 from __future__ import annotations
@@ -85,9 +85,9 @@ def fen_readings(model: Path, episodes: int = 100, seed: int = READINGS_SEED) ->
     """Every reading at every count: {reading: {m: summary}}."""
     from pymunk_fair.scenario import Scenario
 
-    from .evaluate import evaluate_policy
-    from .experiments import paper_protocol
-    from .policy import load_policy
+    from ..evaluate import evaluate_policy
+    from ..policy import load_policy
+    from ..protocols import paper_protocol
 
     torch.set_num_threads(1)
     policy, payload = load_policy(model)

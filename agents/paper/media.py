@@ -1,7 +1,7 @@
 """The images of the README and of docs/rendering.md, made by one command from the repository
 root::
 
-    python -m agents.media
+    python -m agents.paper.media
 
 It runs each documented ``pymunk-fair render`` command of :data:`MEDIA` as written, then
 records in ``docs/media/media.json`` what each made: the command, the episode's steps and its
@@ -24,7 +24,7 @@ from typing import Any
 
 __all__ = ["MANIFEST", "MEDIA", "Media", "main", "make_media", "parse_render_output"]
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 #: What :func:`make_media` records, relative to the repository root.
 MANIFEST = Path("docs/media/media.json")
 

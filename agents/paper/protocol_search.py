@@ -10,9 +10,9 @@ the reference counts, and reports the cell with the smallest error. F is not sco
 what a model learns, not a property of the protocol.
 
 The search uses its own episode seed (:data:`SEARCH_SEED`), so the episodes behind every
-reported result (:data:`agents.experiments.EVAL_SEED`) were never used for this choice.
+reported result (:data:`agents.paper.experiments.EVAL_SEED`) were never used for this choice.
 
-Run as ``python -m agents.protocol_search RUN_FOLDER ... --out FILE.json``.
+Run as ``python -m agents.paper.protocol_search RUN_FOLDER ... --out FILE.json``.
 """
 
 from __future__ import annotations
@@ -66,9 +66,9 @@ def search_protocol(
 
     from pymunk_fair.scenario import Scenario
 
-    from .evaluate import evaluate_policy
+    from ..evaluate import evaluate_policy
+    from ..policy import load_policy
     from .paper_results import PAPER_TABLES
-    from .policy import load_policy
 
     torch.set_num_threads(1)
     paper_rows = {m: PAPER_TABLES[table][(m, variant)] for m in counts}

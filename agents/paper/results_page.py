@@ -374,10 +374,10 @@ def _flatten(data: Any, prefix: str = "") -> dict[str, Any]:
 def _default_train(algorithm: str) -> dict[str, Any] | None:
     try:
         if algorithm == "fen":
-            from .fen import FenConfig
+            from ..fen import FenConfig
 
             return _flatten(FenConfig().model_dump(mode="json"))
-        from .config import TrainConfig
+        from ..config import TrainConfig
 
         return _flatten(TrainConfig().model_dump(mode="json"))
     except Exception:  # noqa: BLE001 - the page states what it cannot compare
@@ -774,7 +774,7 @@ def _fen_readings_section(out: Path) -> list[str]:
         f"{per_agent} per agent at m = 3, 5, 7, 10 over a 50-step episode. Its F of about 1.0 "
         "to 1.1 means the spread of the agents' distances is as large as their mean (for "
         "instance, some agents move and the rest stay where they started), and its S is "
-        "10.0 % at every m. `python -m agents.fen_readings models/nav3-fen.pt` deploys our "
+        "10.0 % at every m. `python -m agents.paper.fen_readings models/nav3-fen.pt` deploys our "
         "FEN model in every way the method allows, on episodes of their own (seeded "
         f"`{data['seed']} + 1000 k`), beside random-action policies that move only part of "
         "the time:", "",
@@ -825,7 +825,7 @@ def _formation_notes(exp: Experiment, out: Path) -> list[str]:
         best = search["best"]
         lines += [
             "**How the formation protocol was found.** "
-            f"`python -m agents.protocol_search` evaluated the {len(search['runs'])} OA models "
+            f"`python -m agents.paper.protocol_search` evaluated the {len(search['runs'])} OA models "
             f"of this experiment at m = {', '.join(map(str, search['counts']))} on "
             f"{search['episodes']} episodes seeded `{search['seed']} + 1000 k` (used for "
             "nothing else), in every arena and episode length below, and scored each by the "
@@ -843,7 +843,7 @@ def _formation_notes(exp: Experiment, out: Path) -> list[str]:
         data = json.loads(options_file.read_text())
         lines += [
             "**The reference's other two rules, as options.** `python -m "
-            "agents.formation_options` deploys this experiment's seed-0 models with the ring "
+            "agents.paper.formation_options` deploys this experiment's seed-0 models with the ring "
             "turning at every step to the agents' smallest polar angle (`formation.phase: "
             "turning`) against the ring fixed at reset (our default), and on the line of "
             "length 0.8 × world size (`formation.length: arena`) against the fixed 1.6 (our "

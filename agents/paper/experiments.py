@@ -2,7 +2,7 @@
 
 An :class:`Experiment` is a list of runs (scenario, variant, seed, algorithm) and a list of
 evaluations (agent counts, protocol, scenario). Nothing here trains or evaluates;
-:mod:`agents.reproduce` does, and :mod:`agents.results_page` turns the results into tables.
+:mod:`agents.paper.reproduce` does, and :mod:`agents.paper.results_page` turns the results into tables.
 
 Runs are identified by what is trained, not by which experiment asked for them: the ``example``
 experiment reuses the ``nav`` runs of seed 0, so ``reproduce all`` trains each model once.
@@ -10,9 +10,10 @@ experiment reuses the ``nav`` runs of seed 0, so ``reproduce all`` trains each m
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 from pathlib import PurePosixPath
+
+from ..protocols import PAPER, PAPER_FORMATION, density_world_size
 
 __all__ = [
     "EVAL_SEED",
@@ -21,7 +22,6 @@ __all__ = [
     "Experiment",
     "RunSpec",
     "experiment_names",
-    "paper_protocol",
     "variant_slug",
 ]
 
@@ -87,14 +87,12 @@ class EvalSpec:
     seed: int = EVAL_SEED
     kind: str = "metrics"
     """metrics: the paper's statistics over ``episodes`` episodes; example: one recorded
-    episode (:data:`agents.reproduce.EXAMPLE_EPISODE`) with its trajectory."""
+    episode (:data:`agents.paper.reproduce.EXAMPLE_EPISODE`) with its trajectory."""
 
     def world_size_for(self, m: int, base: float) -> float:
         """Arena side for m agents; ``base``: the protocol's (or the scenario's) side."""
         size = self.world_size if self.world_size is not None else base
-        if self.density_from is not None and m > self.density_from:
-            size *= math.sqrt(m / self.density_from)
-        return round(size, 6)
+        return density_world_size(size, m, self.density_from)
 
     @property
     def caption(self) -> str:
@@ -123,7 +121,7 @@ class Experiment:
     seeds_override: tuple[int, ...] | None = None
     """Fixed seeds (the example uses seed 0 only); None: 0 .. seeds-1."""
     paper_table: str | None = None
-    """Key of :data:`agents.paper_results.PAPER_TABLES` this experiment reproduces."""
+    """Key of :data:`agents.paper.paper_results.PAPER_TABLES` this experiment reproduces."""
     notes: tuple[str, ...] = field(default_factory=tuple)
     overrides: tuple[tuple[str, object], ...] = ()
     """Dotted scenario overrides every run of the experiment trains with."""
@@ -137,22 +135,6 @@ class Experiment:
         return [RunSpec(group, self.scenario, v, s, self.algorithm, self.overrides)
                 for s in chosen for v in self.variants if variants is None or v in variants]
 
-
-PAPER = dict(world_size=3.0, episode_length=50)  # the protocol the paper's numbers need
-#: The formation protocol the paper's circle table needs (found by agents.protocol_search on
-#: the OA models; docs/results.md shows the search).
-PAPER_FORMATION = dict(world_size=2.0, episode_length=50)
-#: Above this many agents the paper protocols grow the arena to keep its agent density.
-PAPER_DENSITY_FROM = 10
-
-
-def paper_protocol(is_formation: bool, n_agents: int) -> tuple[float, int]:
-    """The paper protocol's (arena side, episode length) for ``n_agents`` agents: navigation
-    and walls 3 x 3 and 50 steps, formations :data:`PAPER_FORMATION`; above
-    :data:`PAPER_DENSITY_FROM` agents the side grows by sqrt(m / 10)."""
-    base = PAPER_FORMATION if is_formation else PAPER
-    spec = EvalSpec("paper", (n_agents,), density_from=PAPER_DENSITY_FROM, **base)
-    return spec.world_size_for(n_agents, float(base["world_size"])), int(base["episode_length"])
 
 NAV_COUNTS = (3, 5, 7, 10)
 NAV_VARIANTS = ("RA", "OA", "FA", "FA+FR")
