@@ -9,8 +9,10 @@ from __future__ import annotations
 import errno
 import json
 import sys
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
-from typing import Annotated, Any, Optional
+from typing import Annotated, Optional
 
 import typer
 from typer.core import TyperArgument, TyperCommand, TyperGroup, TyperOption
@@ -157,53 +159,15 @@ def validate(
     )] = 3,
 ) -> None:
     """Check a scenario file: prints "ok", or one line naming the field at fault (exit 2)."""
-    from pymunk_fair.scenario import ScenarioError, load_scenario
-
-    from .config import train_config
+    from .api import InputError, validate_scenario
 
     if not 1 <= seeds <= MAX_TRIAL_SEEDS:
         _fail(f"--seeds {seeds}: expected 1 to {MAX_TRIAL_SEEDS:,} trial episodes")
     try:
-        sc = load_scenario(scenario, **_overrides(set_))
-        try:
-            train_config(sc)  # the train: block, exactly as `train` reads it
-        except ScenarioError as exc:  # "name: train.field: ..." -> "FILE: train.field: ..."
-            raise ScenarioError(str(exc).removeprefix(f"{sc.name}: ")) from None
-        for seed in range(seeds):
-            _trial_episode(sc, seed)
-    except ScenarioError as exc:
-        _fail_scenario(scenario, exc)
+        validate_scenario(scenario, _overrides(set_), seeds)
+    except InputError as exc:
+        _fail(str(exc))
     typer.echo("ok")
-
-
-def _trial_episode(sc, seed: int, steps: int = 20) -> None:
-    """Reset ``sc`` with ``seed`` and take up to ``steps`` random actions; ScenarioError when a
-    body cannot be placed or an observation or reward is not finite."""
-    import numpy as np
-
-    from pymunk_fair.env import FairNavEnv
-    from pymunk_fair.scenario import ScenarioError
-
-    def check(values, step: int) -> None:
-        for value in values:
-            for arr in (value.values() if isinstance(value, dict) else [value]):
-                if not np.all(np.isfinite(np.asarray(arr, dtype=np.float64))):
-                    raise ScenarioError(f"{sc.name}: step {step} with seed {seed} gives a "
-                                        "non-finite observation or reward")
-
-    env = FairNavEnv(sc)
-    obs, _ = env.reset(seed=seed)
-    check(obs.values(), 0)
-    rng = np.random.default_rng(seed)
-    continuous = sc.agents.action == "continuous"
-    for step in range(1, min(steps, sc.episode.length) + 1):
-        if not env.agents:
-            break
-        actions = {a: rng.uniform(-1.0, 1.0, 2).astype(np.float32) if continuous
-                   else int(rng.integers(5)) for a in env.agents}
-        obs, rewards, _, _, _ = env.step(actions)
-        check([*obs.values(), *rewards.values()], step)
-    env.close()
 
 
 @app.command(cls=_Command)
@@ -273,17 +237,6 @@ def bench(
         typer.echo(f"wrote {json_out}")
 
 
-def _one_torch_thread() -> None:
-    """Greedy rollouts are many tiny forward passes. On 2 cores a second torch thread gains a
-    few percent while the machine is idle (an evaluation took 7.6 s against 8.1 s) and makes
-    it several times slower while the other core is busy (the README's evaluation took 12
-    minutes beside a training run instead of 2), so eval and render use one thread; the
-    greedy actions, and so the rows, are the same either way."""
-    import torch
-
-    torch.set_num_threads(1)
-
-
 @app.command(cls=_Command)
 def render(
     scenario: Annotated[str, typer.Argument(help="Scenario YAML file or bundled name.")],
@@ -331,7 +284,7 @@ def render(
     Frame size, camera and what is drawn come from the scenario's render block, e.g.
     --set render.width=400 --set render.show_edges=true.
     """
-    from pymunk_fair.scenario import ScenarioError, load_scenario
+    from .api import InputError, render_episode
 
     if out is None and trajectory is None:
         _fail("render: nothing to write; give --out FILE.mp4|FILE.gif and/or --trajectory FILE.png")
@@ -359,82 +312,25 @@ def render(
     _check_output(out, "--out")
     _check_output(trajectory, "--trajectory")
     try:
-        sc = load_scenario(scenario, **_overrides(set_))
-        if steps is not None and steps > sc.episode.length:
-            # Asking for more steps than an episode has means a longer episode.
-            sc = sc.override(**{"episode.length": steps})
-        if agents is not None:  # as eval's --agents: the count, and as many goals if navigating
-            count = {"agents.count": agents, "agents.points": None}
-            if sc.formation is None:
-                count.update({"goals.count": agents, "goals.points": None})
-            try:
-                sc = sc.override(**count)
-            except ScenarioError as exc:
-                _fail(f"--agents {agents}: {exc}")
-    except ScenarioError as exc:
-        _fail_scenario(scenario, exc)
-
-    import pymunk_fair
-    from pymunk_fair.trajectory import TrajectoryRecorder, plot_trajectory, record_episode
-    from pymunk_fair.video import greedy_policy, random_policy, record_video
-
-    env = pymunk_fair.parallel_env(sc, render_mode="rgb_array" if out is not None else None)
-    if checkpoint is not None:
-        from .checkpoint import CheckpointError
-        from .policy import check_policy_fits, load_policy
-
-        _one_torch_thread()
-
-        try:
-            act, payload = load_policy(checkpoint)
-            check_policy_fits(payload, sc)
-        except CheckpointError as exc:
-            _fail(str(exc))
-        if not training_semantics:
-            # A trained policy is shown as it is deployed (paper 3.3): no assignment, an agent
-            # finishes on any free goal.
-            from .evaluate import eval_scenario
-
-            env.close()
-            env = pymunk_fair.parallel_env(
-                eval_scenario(sc), render_mode="rgb_array" if out is not None else None
-            )
-    else:
-        act = random_policy(env, seed) if policy == "random" else greedy_policy(env)
-    record = None
-    try:
-        if out is not None:
-            recorder = TrajectoryRecorder()
-
-            def keep_first(e: object, episode: int, step: int) -> None:
-                if episode == 0:
-                    (recorder.start if step == 0 else recorder.record)(e)
-
-            n = record_video(env, act, out, episodes=episodes, fps=fps, seed=seed,
-                             max_steps=steps, progress=True, hold_last_s=hold,
-                             on_step=keep_first if trajectory is not None else None)
-            r = sc.render
-            typer.echo(f"wrote {out} ({n} frames, {r.width}x{r.height})")
-            if trajectory is not None:
-                record = recorder.result()
-        elif trajectory is not None:
-            record = record_episode(env, act, seed=seed, max_steps=steps)
-    except (OSError, RuntimeError) as exc:
-        _fail(f"render: {exc}".splitlines()[0])
-    finally:
-        env.close()
-    if trajectory is not None and record is not None:
-        plot_trajectory(record, trajectory)
-        m = record.metrics
-        typer.echo(f"wrote {trajectory} ({record.steps} steps; F {m['fairness']:.3f}, "
+        result = render_episode(
+            scenario, out, trajectory, checkpoint=checkpoint, policy=policy, steps=steps,
+            episodes=episodes, agents=agents, seed=seed, fps=fps, hold=hold,
+            training_semantics=training_semantics, sets=_overrides(set_))
+    except InputError as exc:
+        _fail(str(exc))
+    if out is not None:
+        width, height = result.size
+        typer.echo(f"wrote {out} ({result.frames} frames, {width}x{height})")
+    if trajectory is not None and result.record is not None:
+        m = result.record.metrics
+        typer.echo(f"wrote {trajectory} ({result.record.steps} steps; F {m['fairness']:.3f}, "
                    f"S {100 * m['success_rate']:.1f} %, D {m['total_distance']:.3f})"
                    if {"fairness", "success_rate", "total_distance"} <= set(m)
-                   else f"wrote {trajectory} ({record.steps} steps)")
+                   else f"wrote {trajectory} ({result.record.steps} steps)")
 
 
 @app.command(cls=_Command)
 def train(
-    ctx: typer.Context,
     scenario: Annotated[str, typer.Argument(help="Scenario YAML file or bundled name.")],
     steps: Annotated[
         Optional[int],  # noqa: UP045
@@ -469,10 +365,7 @@ def train(
 
     --workers N collects the rollouts on N Ray actors (docs/scaling.md).
     """
-    from pymunk_fair.scenario import ScenarioError, load_scenario
-
-    from .checkpoint import CheckpointError
-    from .config import train_config
+    from .api import InputError, prepare_training
 
     if device is not None and device not in ("cpu", "cuda"):
         _fail(f"--device {device}: expected cpu or cuda")
@@ -483,73 +376,19 @@ def train(
     if workers is not None and workers < 0:
         _fail(f"--workers {workers}: expected 0 (in-process) or more Ray workers")
     try:
-        sc = load_scenario(scenario, **_overrides(set_))
-        extra = {}
-        if workers is not None:
-            extra["workers"] = workers
-        if ray_address is not None:
-            extra["ray_address"] = ray_address
-        if steps is not None:
-            extra["total_steps"] = steps
-        if seed is not None:
-            extra["seed"] = seed
-        if device is not None:
-            extra["device"] = device
-        cfg = train_config(sc, **extra)
-    except ScenarioError as exc:
-        _fail_scenario(scenario, exc)
-    if cfg.workers:
-        from .ray_workers import RAY_MISSING, split_envs
-
-        try:
-            import ray  # noqa: F401
-        except ImportError:
-            _fail(RAY_MISSING)
-        try:
-            split_envs(cfg.num_envs, cfg.workers)
-        except ValueError as exc:
-            _fail(str(exc))
-        if cfg.env_workers:
-            _fail(f"--workers {cfg.workers}: Ray workers step their envs in-process; "
-                  "set train.env_workers=0")
-    elif ray_address is not None:
-        _fail("--ray-address: needs --workers N (Ray workers) as well")
-    if cfg.device == "cuda":  # before anything is written (the trainer checks it again)
-        import torch
-
-        if not torch.cuda.is_available():
-            _fail("--device cuda: CUDA is not available on this machine")
-    run_dir = out if out is not None else Path("runs") / sc.name
-    _hold_folder(ctx, run_dir, "--out", "pymunk-fair train")  # one training per run folder
-    if run_dir.exists() and not resume and any(run_dir.glob("ckpt-*.pt")):
-        _fail(f"--out {run_dir}: holds checkpoints already; pass --resume or another --out")
+        run = prepare_training(scenario, out, steps=steps, seed=seed, device=device,
+                               resume=resume, workers=workers, ray_address=ray_address,
+                               sets=_overrides(set_))
+    except InputError as exc:
+        _fail(str(exc))
 
     from rich.progress import BarColumn, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
-    from .train import TrainingError, resume_checkpoint
-    from .train import train as run_training
+    from .checkpoint import CheckpointError
+    from .files import FolderBusy
+    from .train import TrainingError, resumed_line
 
-    ckpt = None
-    if resume:  # a checkpoint that cannot be resumed: one line, before anything is printed
-        import torch
-
-        from .policy import build_model
-        from .train import RunningMeanStd, restore_training_state
-
-        try:
-            ckpt = resume_checkpoint(run_dir, sc, cfg)
-            scratch = build_model(sc, cfg)  # restored into throwaway objects: a dry run
-            restore_training_state(ckpt, scratch, torch.optim.Adam(scratch.parameters()),
-                                   RunningMeanStd())
-        except (CheckpointError, TrainingError) as exc:
-            _fail(str(exc))
-    logger = None
-    try:
-        from .train import TensorBoardLog
-
-        logger = TensorBoardLog(run_dir / "tb")
-    except ImportError:  # tensorboard is a dependency; keep training if it is broken
-        typer.echo("tensorboard is not importable; logging to stdout only", err=True)
+    cfg = run.config
     columns = (
         TextColumn("[bold]{task.description}"), BarColumn(),
         TextColumn("{task.completed:,.0f}/{task.total:,.0f} steps"),
@@ -557,7 +396,8 @@ def train(
         TextColumn("S {task.fields[s]}  F {task.fields[f]}"),
     )
     with _progress(columns) as bar:
-        task = bar.add_task(f"train {sc.name}", total=cfg.total_steps, sps=0.0, s="-", f="-")
+        task = bar.add_task(f"train {run.scenario.name}", total=cfg.total_steps, sps=0.0,
+                            s="-", f="-")
 
         def on_update(info: dict) -> None:
             ev = info.get("last_eval") or {}
@@ -568,30 +408,26 @@ def train(
                        s="-" if s is None else f"{100 * s:.1f}%",
                        f="-" if f is None else f"{f:.2f}")
 
-        def on_start() -> None:  # the first lines, once set-up errors are ruled out
-            if ckpt is not None:
-                from .train import resumed_line
-
-                bar.console.print(resumed_line(ckpt, cfg), highlight=False, markup=False,
-                                  soft_wrap=True)  # one line, however long its path
+        def on_start(started) -> None:  # the first lines, once set-up errors are ruled out
+            if started.checkpoint is not None:
+                bar.console.print(resumed_line(started.checkpoint, cfg), highlight=False,
+                                  markup=False, soft_wrap=True)  # one line, however long
             bar.console.print(_steps_line(cfg), highlight=False, markup=False)
 
         try:
-            result = run_training(sc, cfg, run_dir, resume=resume, checkpoint=ckpt,
-                                  progress=on_update, logger=logger, on_start=on_start)
-        except (CheckpointError, TrainingError) as exc:
+            result = run.run(progress=on_update, on_start=on_start, holder="pymunk-fair train",
+                             warn=lambda line: bar.console.print(line, highlight=False,
+                                                                 markup=False))
+        except (CheckpointError, TrainingError, InputError, FolderBusy) as exc:
             bar.live.transient = True  # the error line replaces the progress display
             bar.stop()
-            _fail(str(exc))
+            _fail(f"--out {exc}" if isinstance(exc, FolderBusy) else str(exc))
         except OSError:  # a full disk: main() prints one line naming the file
             bar.live.transient = True
             bar.stop()
             raise
-        finally:
-            if logger is not None:
-                logger.close()
     summary = {
-        "scenario": sc.name, "out": str(run_dir), "env_steps": result.env_steps,
+        "scenario": run.scenario.name, "out": str(run.out), "env_steps": result.env_steps,
         "updates": result.updates, "wall_time_s": round(result.wall_time_s, 1),
         "env_steps_per_s": round(result.env_steps_per_s, 1),
         "checkpoint": str(result.checkpoint), "last_eval": result.last_eval,
@@ -599,17 +435,6 @@ def train(
     typer.echo(json.dumps(summary, indent=2))
     if json_out is not None:
         write_json(json_out, summary)
-
-
-def _hold_folder(ctx: typer.Context, folder: Path, option: str, what: str) -> None:
-    """Lock ``folder`` (:func:`agents.files.folder_lock`) until the command ends, or exit 2
-    with one line when another live process holds it."""
-    from .files import FolderBusy, folder_lock
-
-    try:
-        ctx.with_resource(folder_lock(folder, what))
-    except FolderBusy as exc:
-        _fail(f"{option} {exc}")
 
 
 def _steps_line(cfg) -> str:
@@ -695,7 +520,7 @@ def eval_(
         TimeRemainingColumn,
     )
 
-    from pymunk_fair.scenario import ScenarioError, load_scenario
+    from .api import InputError, prepare_evaluation
 
     counts = _agent_counts(agents)
     if protocol not in ("scenario", "paper"):
@@ -707,148 +532,42 @@ def eval_(
     _check_output(plot, "--plot")
     if video is not None and video.exists() and not video.is_dir():
         _fail(f"--video {video}: is a file; expected a folder")
-    labels = _row_labels(checkpoints, label)
+    try:  # every checkpoint and evaluation scenario is checked before the first episode
+        evaluation = prepare_evaluation(
+            checkpoints, scenario=scenario, agents=counts, episodes=episodes, seed=seed,
+            protocol=protocol, world_size=world_size, episode_length=episode_length,
+            labels=label, sets=_overrides(set_) if set_ else None, video=video)
+    except InputError as exc:
+        _fail(str(exc))
+    from .report import eval_tables, labelled_rows, violin_plot
 
-    from .checkpoint import CheckpointError  # torch: only once the options are known good
-    from .evaluate import eval_scenario, evaluate_policy, with_observation_of
-    from .policy import check_policy_fits, load_policy
-    from .report import violin_plot
-    _one_torch_thread()
-    # Every checkpoint and evaluation scenario is checked before the first episode runs.
-    loaded = []
-    for ck in checkpoints:
-        try:
-            policy, payload = load_policy(ck)
-            trained_on = _scenario_from_payload(payload)  # validated even with --scenario
-            # Another scenario keeps the observation the model was trained with.
-            base = with_observation_of(trained_on, load_scenario(scenario)) if scenario \
-                else trained_on
-            base = base.override(**_overrides(set_)) if set_ else base
-            check_policy_fits(payload, base)
-        except (CheckpointError, ScenarioError) as exc:
-            _fail(str(exc))
-        for m in counts:
-            try:
-                eval_scenario(base, m, *_eval_protocol(protocol, base, m, world_size,
-                                                       episode_length))
-            except ScenarioError as exc:
-                _fail(f"--agents {m}: {exc}")
-        loaded.append((ck, policy, payload, base))
-    runs = []
     columns = (
         TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
         TextColumn("episodes"), TimeElapsedColumn(), TimeRemainingColumn(),
     )
     with _progress(columns, quiet) as bar:
-        task = bar.add_task("eval", total=len(loaded) * len(counts) * episodes)
-        for name, (ck, policy, payload, base) in zip(labels, loaded, strict=True):
-            for m in counts:
-                bar.update(task, description=escape(f"eval {name}, {m} agents"))
-                size_m, length_m = _eval_protocol(protocol, base, m, world_size, episode_length)
-                try:
-                    res = evaluate_policy(policy.model, base, episodes=episodes, seed=seed,
-                                          n_agents=m, world_size=size_m,
-                                          episode_length=length_m,
-                                          progress=lambda n: bar.advance(task, n))
-                except ScenarioError as exc:
-                    _fail(f"--agents {m}: {exc}")
-                res["protocol"]["name"] = protocol
-                res["label"] = name
-                res["model"] = _variant(payload, ck)
-                res["checkpoint"] = payload["path"]
-                runs.append(res)
-                if video is not None:
-                    import pymunk_fair
-                    from pymunk_fair.video import record_video
-
-                    video.mkdir(parents=True, exist_ok=True)
-                    sc = eval_scenario(base, m, size_m, length_m)
-                    env = pymunk_fair.parallel_env(sc, render_mode="rgb_array")
-                    record_video(env, policy, video / f"{_file_part(name)}-{m}agents.mp4",
-                                 episodes=1, seed=seed)
-                    env.close()
+        task = bar.add_task("eval", total=evaluation.total_episodes)
+        try:
+            runs = evaluation.run(
+                progress=lambda n: bar.advance(task, n),
+                on_row=lambda name, m: bar.update(
+                    task, description=escape(f"eval {name}, {m} agents")))
+        except InputError as exc:
+            _fail(str(exc))
         bar.update(task, description="eval")
     # The table and plots show the labels, in the order the checkpoints were given, and the
     # table each row's variant beside its label.
-    rows = [{**r, "model": r["label"], "variant": r["model"]} for r in runs]
-    typer.echo(_eval_table(rows))
+    typer.echo(eval_tables(runs))
     if json_out is not None:
         write_json(json_out, runs)
         typer.echo(f"wrote {json_out}")
     if plot is not None:
-        violin_plot(rows, plot)
+        violin_plot(labelled_rows(runs), plot)
         typer.echo(f"wrote {plot}")
-
-
-def _eval_protocol(
-    protocol: str, base: Any, m: int, world_size: float | None, episode_length: int | None
-) -> tuple[float | None, int | None]:
-    """eval's (arena side, episode length) for m agents: --world-size/--episode-length where
-    given, else the paper protocol's (``--protocol paper``) or the scenario's (None)."""
-    if protocol != "paper":
-        return world_size, episode_length
-    from .protocols import paper_protocol
-
-    size, length = paper_protocol(base.formation is not None, m)
-    return (world_size if world_size is not None else size,
-            episode_length if episode_length is not None else length)
-
-
-def _row_labels(checkpoints: list[Path], given: str | None) -> list[str]:
-    """eval's row labels: --label split on commas (one per checkpoint), else each checkpoint's
-    file stem (a run folder's name), made unique with the parent folder where two clash."""
-    if given is not None:
-        labels = [x.strip() for x in given.split(",")]
-        if any(not x for x in labels):
-            _fail(f"--label {given}: an empty label; expected one name per checkpoint")
-        if len(labels) != len(checkpoints):
-            _fail(f"--label {given}: {len(labels)} label{'s' if len(labels) != 1 else ''} for "
-                  f"{len(checkpoints)} checkpoint{'s' if len(checkpoints) != 1 else ''}; "
-                  "expected one per checkpoint, comma separated")
-        twice = next((x for x in labels if labels.count(x) > 1), None)
-        if twice is not None:
-            _fail(f"--label {given}: {twice!r} given twice; each checkpoint needs its own row")
-        return labels
-    paths = [Path(c) for c in checkpoints]
-    stems = [(p.resolve().name if p.is_dir() else p.stem) or str(p) for p in paths]
-    labels = [f"{p.resolve().parent.name}/{stem}" if stems.count(stem) > 1 else stem
-              for p, stem in zip(paths, stems, strict=True)]
-    seen: dict[str, int] = {}
-    for i, x in enumerate(labels):  # the same checkpoint given twice
-        seen[x] = seen.get(x, 0) + 1
-        if seen[x] > 1:
-            labels[i] = f"{x} #{seen[x]}"
-    return labels
-
-
-def _eval_table(rows: list[dict]) -> str:
-    """The paper-format table of ``eval``, one per scenario, its protocol line naming it."""
-    from .report import results_table
-
-    names = list(dict.fromkeys(r["protocol"].get("scenario", "") for r in rows))
-    tables = []
-    for name in names:
-        table = results_table([r for r in rows if r["protocol"].get("scenario", "") == name],
-                              in_order=True)
-        if name:
-            named = f"Protocol: scenario {name}, "
-            table = table.replace("Protocol: ", named)
-            if named not in table:  # results_table worded otherwise: say it above the table
-                table = f"Scenario: {name}\n{table}"
-        tables.append(table)
-    return "\n\n".join(tables)
-
-
-def _file_part(label: str) -> str:
-    """A label as part of a file name (FA+FR -> FApFR, a/b -> a_b)."""
-    import re
-
-    return re.sub(r"[^\w.-]+", "_", label.replace("+", "p"))
 
 
 @app.command(cls=_Command)
 def reproduce(
-    ctx: typer.Context,
     experiments: Annotated[
         Optional[list[str]],  # noqa: UP045
         typer.Argument(help="nav, walls, formation, fen, example, or all.", show_default=False),
@@ -900,12 +619,10 @@ def reproduce(
     """
     from pymunk_fair.scenario import ScenarioError
 
-    from .paper.experiments import EXPERIMENTS
-    from .paper.reproduce import ReproduceError, plan_runs, run_sweep
+    from .files import FolderBusy
+    from .paper.reproduce import ReproduceError
 
     names = list(experiments or [])
-    if names == ["all"]:
-        names = list(EXPERIMENTS)
     if not names and not report:
         _fail("reproduce: name an experiment (nav, walls, formation, fen, example, all) "
               "or pass --report")
@@ -929,26 +646,19 @@ def reproduce(
         _fail(f"--episodes {episodes}: expected at least 1")
     counts = tuple(_agent_counts(agents)) if agents else None
     chosen = tuple(v.strip() for v in variants.split(",")) if variants else None
-    if chosen is not None:
-        known = {v for n in names for v in EXPERIMENTS[n].variants} if names and all(
-            n in EXPERIMENTS for n in names) else None
-        bad = [v for v in chosen if known is not None and v not in known]
-        if bad:
-            _fail(f"--variants {variants}: {bad[0]!r} is not a model of "
-                  f"{', '.join(names)} (expected {', '.join(sorted(known))})")
     if names:
-        if "fen" in names:
-            import importlib.util
+        from .paper.reproduce import reproduce as reproduce_experiments
 
-            if importlib.util.find_spec("agents.fen") is None:
-                _fail("reproduce fen: the FEN baseline (agents/fen.py) is not in this install")
-        _hold_folder(ctx, out, "--out", "pymunk-fair reproduce")  # one sweep per folder
         try:
-            plans = plan_runs(names, out, seeds, _overrides(set_), steps, counts, episodes,
-                              chosen)
+            failures = reproduce_experiments(
+                names, out, seeds=seeds, jobs=jobs, sets=_overrides(set_), steps=steps,
+                agents=counts, episodes=episodes, variants=chosen,
+                holder="pymunk-fair reproduce",
+                progress=lambda plans: _sweep_progress(plans, jobs))
+        except FolderBusy as exc:
+            _fail(f"--out {exc}")
         except (ReproduceError, ScenarioError) as exc:
             _fail(str(exc))
-        failures = _run_sweep_with_progress(plans, jobs, run_sweep)
         for line in failures:
             typer.echo(line, err=True)
         if failures:
@@ -956,28 +666,22 @@ def reproduce(
     if report:
         from .paper.results_page import write_results_page
 
-        if page is None:  # inside the sweep: never over the committed docs/results.md
-            page = out / "results.md"
-        if not out.is_dir():
-            _fail(f"--out {out}: no such sweep folder; train one with "
-                  "pymunk-fair reproduce EXPERIMENT --out FOLDER first")
-        page.parent.mkdir(parents=True, exist_ok=True)
-        write_results_page(out, page, page.parent / "media")
-        typer.echo(f"wrote {page}")
-        if readme is not None:
-            from .paper.results_page import update_readme
-
-            if not readme.is_file():
-                _fail(f"--readme {readme}: no such file")
-            if update_readme(out, readme):
-                typer.echo(f"updated the navigation table of {readme}")
-            else:
-                typer.echo(f"{readme}: no navigation runs or no table markers; left as it is",
-                           err=True)
+        try:
+            written = write_results_page(out, page, readme=readme)
+        except ReproduceError as exc:
+            _fail(str(exc))
+        typer.echo(f"wrote {written.page}")
+        if written.readme_updated:
+            typer.echo(f"updated the navigation table of {readme}")
+        elif readme is not None:
+            typer.echo(f"{readme}: no navigation runs or no table markers; left as it is",
+                       err=True)
 
 
-def _run_sweep_with_progress(plans: list, jobs: int, run_sweep) -> list[str]:
-    """One progress display for the sweep (stderr): runs done, each active run's steps, ETA."""
+@contextmanager
+def _sweep_progress(plans: list, jobs: int) -> Iterator[Callable[[dict], None] | None]:
+    """The sweep's progress display (stderr): first a line of what is to do, then runs done,
+    each active run's steps and the ETA; yields the sweep's status callback."""
     from rich.progress import BarColumn, TextColumn, TimeRemainingColumn
 
     pending = [p for p in plans if not p.done()]
@@ -989,7 +693,8 @@ def _run_sweep_with_progress(plans: list, jobs: int, run_sweep) -> list[str]:
     typer.echo(f"{len(plans)} runs, {len(plans) - len(pending)} done already, {todo}"
                f"{f' ({jobs} at once)' if pending else ''}", err=True)
     if not pending:
-        return []
+        yield None
+        return
     columns = (TextColumn("{task.description}"), BarColumn(),
                TextColumn("{task.completed:,.0f}/{task.total:,.0f}"),
                TextColumn("{task.fields[rate]}"), TimeRemainingColumn())
@@ -1012,24 +717,7 @@ def _run_sweep_with_progress(plans: list, jobs: int, run_sweep) -> list[str]:
                 bar.update(tasks[a["label"]], completed=a["env_steps"], total=a["total_steps"],
                            rate=rate)
 
-        return run_sweep(plans, jobs, on_status)
-
-
-def _scenario_from_payload(payload: dict):
-    from .checkpoint import checkpoint_scenario
-
-    return checkpoint_scenario(payload)
-
-
-def _variant(payload: dict, path: Path) -> str:
-    """The paper variant a checkpoint was trained with (FEN, RA, OA, FA, FA+FR), else the
-    checkpoint's file name: the ``model`` of eval's JSON rows."""
-    from pymunk_fair.scenario import REWARD_VARIANTS, RewardConfig
-
-    if payload.get("algorithm") == "fen":
-        return "FEN"
-    name = RewardConfig.model_validate(payload["scenario"].get("reward", {})).variant_name
-    return name if name in REWARD_VARIANTS else Path(path).stem
+        yield on_status
 
 
 #: Errors of the file system that a user can mend (space, permissions): one line, exit 2.

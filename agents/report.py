@@ -6,7 +6,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-__all__ = ["results_table", "violin_plot"]
+__all__ = ["eval_tables", "labelled_rows", "results_table", "violin_plot"]
 
 
 def _cell(summary: dict[str, float], key: str, scale: float = 1.0, stat: str = "median") -> str:
@@ -70,6 +70,31 @@ def results_table(runs: list[dict[str, Any]], in_order: bool = False) -> str:
             f"{100 * s['success_mean']:.1f} | {_cell(s, 'time')} | {_cell(s, 'distance')} |"
         )
     return "\n".join(lines)
+
+
+def labelled_rows(runs: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """eval's results as the table and plots show them: each row's ``label`` as its model,
+    its reward variant (``model`` in the results) as ``variant``."""
+    return [{**r, "model": r["label"], "variant": r["model"]} for r in runs]
+
+
+def eval_tables(runs: list[dict[str, Any]]) -> str:
+    """The paper-format tables ``pymunk-fair eval`` prints for its results (one per scenario,
+    its protocol line naming it; rows in the order of ``runs``, labelled as
+    :func:`labelled_rows` does)."""
+    rows = labelled_rows(runs)
+    names = list(dict.fromkeys(r["protocol"].get("scenario", "") for r in rows))
+    tables = []
+    for name in names:
+        table = results_table([r for r in rows if r["protocol"].get("scenario", "") == name],
+                              in_order=True)
+        if name:
+            named = f"Protocol: scenario {name}, "
+            table = table.replace("Protocol: ", named)
+            if named not in table:  # results_table worded otherwise: say it above the table
+                table = f"Scenario: {name}\n{table}"
+        tables.append(table)
+    return "\n\n".join(tables)
 
 
 def violin_plot(runs: list[dict[str, Any]], path: Path) -> Path:

@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
-from agents.cli import _natural_key, _row_labels, _steps_line, app
+from agents.cli import _natural_key, _steps_line, app
 
 ROOT = Path(__file__).resolve().parents[1]
 MODEL = ROOT / "models" / "nav3-fafr.pt"
@@ -201,15 +201,6 @@ def test_eval_bad_labels_are_one_line_before_any_work(two_fafr, labels, message)
     assert res.exit_code == 2
     assert res.stderr.strip() == res.stderr.strip().splitlines()[0]
     assert message in res.stderr
-
-
-def test_default_labels_are_unique(tmp_path):
-    run = tmp_path / "runs" / "nav3-oa"
-    run.mkdir(parents=True)
-    a, b = tmp_path / "x" / "final.pt", tmp_path / "y" / "final.pt"
-    assert _row_labels([Path("models/nav3-fafr.pt"), run], None) == ["nav3-fafr", "nav3-oa"]
-    assert _row_labels([a, b], None) == ["x/final", "y/final"]
-    assert _row_labels([a, a], None) == ["x/final", "x/final #2"]
 
 
 # ------------------------------------------------------------------------------- bench

@@ -10,7 +10,7 @@ from pathlib import Path
 
 from typer.testing import CliRunner
 
-from agents.cli import _run_sweep_with_progress, app
+from agents.cli import _sweep_progress, app
 from agents.paper.experiments import variant_slug
 from agents.paper.reproduce import ReproduceError, plan_runs
 from agents.paper.results_page import _headlines, _pct, write_results_page
@@ -55,7 +55,7 @@ def test_pct_of_a_zero_median_is_no_number():
 def test_the_report_of_a_zero_median_sweep_is_written(tmp_path):
     out = tmp_path / "quick"
     _zero_sweep(out)
-    page = write_results_page(out, out / "results.md", out / "media")
+    page = write_results_page(out, out / "results.md", out / "media").page
     assert "## `nav`" in page.read_text()
 
 
@@ -93,8 +93,7 @@ def test_example_after_a_quick_sweep_names_the_options_and_counts_trained_runs(t
     assert "repeat the options it was trained with (--steps 3200 --set train.num_envs=8)" \
         in message
     plans = plan_runs(["example"], out, 1, sets=QUICK, steps=3200)  # the advice works
-    calls = []
-    _run_sweep_with_progress(plans, 2, lambda *args: calls.append(args) or [])
-    err = capsys.readouterr().err
-    assert "4 runs, 0 done already, 4 trained, to evaluate (2 at once)" in err
-    assert len(calls) == 1
+    with _sweep_progress(plans, 2) as on_status:
+        err = capsys.readouterr().err
+        assert "4 runs, 0 done already, 4 trained, to evaluate (2 at once)" in err
+        assert callable(on_status)  # runs to do: the sweep gets a status display

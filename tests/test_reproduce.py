@@ -187,7 +187,7 @@ def test_results_page_from_a_fixture(tmp_path: Path) -> None:
     out = tmp_path / "sweep"
     _write_fixture(out)
     assert len(load_sweep(out)["runs"]) == 8
-    page = write_results_page(out, tmp_path / "results.md", tmp_path / "media")
+    page = write_results_page(out, tmp_path / "results.md", tmp_path / "media").page
     text = page.read_text()
     # FA+FR at m=3: F seeds 2.0 and 2.2 -> mean 2.10; with episodes all alike, the bootstrap
     # over seeds x episodes spans the seeds' own values.

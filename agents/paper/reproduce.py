@@ -20,7 +20,8 @@ import shlex
 import shutil
 import time
 import traceback
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
+from contextlib import AbstractContextManager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -30,7 +31,7 @@ from ..config import config_conflict
 from ..files import folder_lock
 from .experiments import EXPERIMENTS, EvalSpec, Experiment, RunSpec
 
-__all__ = ["ReproduceError", "RunPlan", "plan_runs", "run_sweep", "evaluate_run"]
+__all__ = ["ReproduceError", "RunPlan", "evaluate_run", "plan_runs", "reproduce", "run_sweep"]
 
 #: Per-episode metrics kept in the eval JSON (for violins and intervals); the rest is summary.
 EPISODE_KEYS = ("fairness", "success_rate", "time_fraction", "total_distance",
@@ -353,6 +354,64 @@ def run_sweep(
                 proc.terminate()
                 proc.join(10)
     return failures
+
+
+#: What :func:`reproduce` tells of a sweep: given the plans, a context manager around the
+#: sweep that yields the status callback of :func:`run_sweep` (or None).
+SweepProgress = Callable[[list[RunPlan]],
+                         AbstractContextManager[Callable[[dict[str, Any]], None] | None]]
+
+
+def reproduce(
+    experiments: Sequence[str],
+    out: Path | str = Path("runs/reproduce"),
+    *,
+    seeds: int = 3,
+    jobs: int = 2,
+    sets: dict[str, Any] | None = None,
+    steps: int | None = None,
+    agents: Sequence[int] | None = None,
+    episodes: int | None = None,
+    variants: Sequence[str] | None = None,
+    holder: str = "reproduce",
+    progress: SweepProgress | None = None,
+) -> list[str]:
+    """Train and evaluate the paper's ``experiments`` (names of :data:`EXPERIMENTS`, or
+    ``["all"]``) into the sweep folder ``out``, as ``pymunk-fair reproduce`` does; finished
+    runs are skipped and unfinished ones resumed.
+
+    ``seeds`` training seeds per model, ``jobs`` runs at once; ``sets``, ``steps``,
+    ``agents``, ``episodes`` and ``variants`` as in :func:`plan_runs`. The sweep folder is
+    locked while it runs (its lock file names ``holder``; :class:`agents.files.FolderBusy`
+    when another live process holds it). Returns one line per failed run (empty when all
+    succeeded). :class:`ReproduceError` for an unknown experiment or model, or a folder that
+    trained another configuration.
+    """
+    from ..files import folder_lock
+
+    names = list(EXPERIMENTS) if list(experiments) == ["all"] else list(experiments)
+    chosen = tuple(variants) if variants is not None else None
+    if chosen is not None and names and all(n in EXPERIMENTS for n in names):
+        known = {v for n in names for v in EXPERIMENTS[n].variants}
+        bad = [v for v in chosen if v not in known]
+        if bad:
+            raise ReproduceError(
+                f"--variants {','.join(chosen)}: {bad[0]!r} is not a model of "
+                f"{', '.join(names)} (expected {', '.join(sorted(known))})")
+    if "fen" in names:
+        import importlib.util
+
+        if importlib.util.find_spec("agents.fen") is None:
+            raise ReproduceError(
+                "reproduce fen: the FEN baseline (agents/fen.py) is not in this install")
+    out = Path(out)
+    with folder_lock(out, holder):  # one sweep per folder
+        plans = plan_runs(names, out, seeds, sets, steps,
+                          tuple(agents) if agents is not None else None, episodes, chosen)
+        if progress is None:
+            return run_sweep(plans, jobs)
+        with progress(plans) as on_status:
+            return run_sweep(plans, jobs, on_status)
 
 
 def total_steps(config: dict[str, Any]) -> int:

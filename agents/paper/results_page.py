@@ -13,13 +13,18 @@ from __future__ import annotations
 import json
 import math
 from collections import defaultdict
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from .experiments import EXPERIMENTS, Experiment
 from .paper_results import PAPER_HEADLINES, PAPER_TABLES
 
-__all__ = ["load_sweep", "update_readme", "write_results_page"]
+__all__ = ["SHIPPED_MODELS", "ResultsPage", "load_sweep", "update_readme", "write_results_page"]
+
+#: The folder of the shipped models, beside the packages in the repository. The page names a
+#: shipped model ``models/FILE`` and lists it when the file is in this folder.
+SHIPPED_MODELS = Path(__file__).resolve().parents[2] / "models"
 
 STATS = (("fairness_median", "F", 1.0), ("success_mean", "S %", 100.0),
          ("time_median", "T", 1.0), ("distance_median", "D", 1.0))
@@ -543,11 +548,11 @@ def model_file(exp: Experiment, variant: str) -> str:
 
 
 def _seed0_model(exp: Experiment, by_variant: dict[str, list[dict]], variant: str,
-                 out: Path) -> str:
-    """Where a variant's seed-0 model is: the shipped file under ``models/`` when there is one,
-    else the run folder's ``final.pt``."""
+                 out: Path, models: Path) -> str:
+    """Where a variant's seed-0 model is: the shipped file (named ``models/FILE``) when
+    ``models`` holds it, else the run folder's ``final.pt``."""
     shipped = model_file(exp, variant)
-    if exp.ships_models and Path(shipped).is_file():
+    if exp.ships_models and (models / Path(shipped).name).is_file():
         return shipped
     from .experiments import variant_slug
 
@@ -578,8 +583,45 @@ def update_readme(out: Path, readme: Path) -> bool:
     return True
 
 
-def write_results_page(out: Path, page: Path, media: Path) -> Path:
-    """Generate the results page from the sweep in ``out``; figures go to ``media``."""
+@dataclass
+class ResultsPage:
+    """What :func:`write_results_page` wrote: the page, and whether the README's navigation
+    table was refreshed (None: no README given; False: it has no markers or the sweep no
+    navigation runs, and was left as it is)."""
+
+    page: Path
+    readme_updated: bool | None = None
+
+
+def write_results_page(out: Path, page: Path | None = None, media: Path | None = None,
+                       readme: Path | None = None,
+                       models: Path = SHIPPED_MODELS) -> ResultsPage:
+    """Generate the results page from the sweep in ``out`` (``pymunk-fair reproduce
+    --report``) and, with ``readme``, refresh that README's navigation table
+    (:func:`update_readme`).
+
+    ``page`` defaults to ``OUT/results.md``, never the committed ``docs/results.md``; figures go
+    to ``media`` (default: ``media/`` beside the page). ``models`` is the folder of the shipped
+    models the page points to. :class:`agents.paper.reproduce.ReproduceError` when ``out`` is
+    no folder or ``readme`` no file, before anything is written.
+    """
+    from .reproduce import ReproduceError
+
+    out = Path(out)
+    if not out.is_dir():
+        raise ReproduceError(f"--out {out}: no such sweep folder; train one with "
+                             "pymunk-fair reproduce EXPERIMENT --out FOLDER first")
+    if readme is not None and not Path(readme).is_file():
+        raise ReproduceError(f"--readme {readme}: no such file")
+    page = Path(page) if page is not None else out / "results.md"
+    page.parent.mkdir(parents=True, exist_ok=True)
+    _write_page(out, page, Path(media) if media is not None else page.parent / "media", models)
+    return ResultsPage(page, None if readme is None else update_readme(out, Path(readme)))
+
+
+def _write_page(out: Path, page: Path, media: Path, models: Path) -> None:
+    """:func:`write_results_page`'s page: the sweep in ``out`` to ``page``, figures to
+    ``media``."""
     sweep = load_sweep(out)
     media.mkdir(parents=True, exist_ok=True)
     rel_media = Path("media") if media.parent == page.parent else media
@@ -716,7 +758,7 @@ def write_results_page(out: Path, page: Path, media: Path) -> Path:
             shipped = _shipped(by_variant, exp, "paper",
                                tuple(m for m in exp.evals[0].agents if m <= 10))
             if shipped:
-                files = ", ".join(f"`{_seed0_model(exp, by_variant, v, out)}`"
+                files = ", ".join(f"`{_seed0_model(exp, by_variant, v, out, models)}`"
                                   for v in exp.variants if by_variant.get(v))
                 parts += [
                     "### The seed-0 models", "",
@@ -728,7 +770,6 @@ def write_results_page(out: Path, page: Path, media: Path) -> Path:
                   "No finished runs for: " + ", ".join(f"`{m}`" for m in missing)
                   + ". `pymunk-fair reproduce NAME` trains and evaluates them.", ""]
     page.write_text("\n".join(parts).rstrip() + "\n")
-    return page
 
 
 def _coverage_line(by_variant: dict[str, list[dict]], counts: tuple[int, ...],
