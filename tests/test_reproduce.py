@@ -298,3 +298,45 @@ def test_bootstrap_interval_over_seeds_and_episodes() -> None:
     assert cell_interval(entries, "paper", 3, "fairness_median", 1.0) == (value, lo, hi)
     entries[0]["evals"]["paper"]["by_m"][3]["episodes"].pop()
     assert cell_interval(entries, "paper", 3, "fairness_median", 1.0) is None
+
+
+def test_results_page_refreshes_the_readme_it_is_given(tmp_path: Path) -> None:
+    from agents.paper.results_page import README_END, README_START
+
+    out = tmp_path / "sweep"
+    _write_fixture(out)
+    readme = tmp_path / "README.md"
+    readme.write_text(f"intro\n{README_START}\nold table\n{README_END}\noutro\n")
+    written = write_results_page(out, tmp_path / "page" / "results.md", readme=readme)
+    assert written.page == tmp_path / "page" / "results.md" and written.page.is_file()
+    assert (tmp_path / "page" / "media").is_dir()  # the figures beside the page by default
+    assert written.readme_updated is True and "old table" not in readme.read_text()
+    assert write_results_page(out, tmp_path / "again.md").readme_updated is None
+
+
+def test_results_page_refuses_a_missing_sweep_or_readme_before_writing(tmp_path: Path) -> None:
+    page = tmp_path / "results.md"
+    with pytest.raises(ReproduceError, match=r"^--out .*nowhere: no such sweep folder"):
+        write_results_page(tmp_path / "nowhere", page)
+    out = tmp_path / "sweep"
+    _write_fixture(out)
+    with pytest.raises(ReproduceError, match=r"^--readme .*README.md: no such file$"):
+        write_results_page(out, page, readme=tmp_path / "README.md")
+    assert not page.exists()
+
+
+def test_results_page_names_the_shipped_models_found_in_the_models_folder(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from agents.paper.results_page import SHIPPED_MODELS
+
+    out = tmp_path / "sweep"
+    _write_fixture(out)
+    monkeypatch.chdir(tmp_path)  # no models/ here: the default is not the working directory's
+    assert (SHIPPED_MODELS / "nav3-fafr.pt").is_file()
+    text = write_results_page(out, tmp_path / "a.md").page.read_text()
+    assert "`models/nav3-fafr.pt`" in text
+    empty = tmp_path / "no-models"
+    empty.mkdir()
+    text = write_results_page(out, tmp_path / "b.md", models=empty).page.read_text()
+    assert "`models/nav3-fafr.pt`" not in text
+    assert f"`{(out / 'nav' / 'fafr-s0' / 'final.pt').as_posix()}`" in text
