@@ -34,6 +34,7 @@ __all__ = [
     "prepare_training",
     "render_episode",
     "row_labels",
+    "scenario_error",
     "run_training",
     "validate_scenario",
 ]
@@ -43,8 +44,9 @@ class InputError(ValueError):
     """Bad input to one of these functions; the message is one line naming what is at fault."""
 
 
-def _scenario_error(scenario: object, exc: Exception) -> InputError:
-    """The error, prefixed with the scenario unless the message names it already."""
+def scenario_error(scenario: object, exc: Exception) -> InputError:
+    """``exc`` as an :class:`InputError`, its message prefixed with ``scenario`` (the file or
+    name given) unless it names it already."""
     msg, label = str(exc), str(scenario)
     return InputError(msg if msg.startswith(label) else f"{label}: {msg}")
 
@@ -95,7 +97,7 @@ def validate_scenario(scenario: Any, sets: Mapping[str, Any] | None = None,
         for seed in range(seeds):
             _trial_episode(sc, seed)
     except ScenarioError as exc:
-        raise _scenario_error(scenario, exc) from None
+        raise scenario_error(scenario, exc) from None
     return sc
 
 
@@ -186,7 +188,7 @@ def render_episode(
             except ScenarioError as exc:
                 raise InputError(f"--agents {agents}: {exc}") from None
     except ScenarioError as exc:
-        raise _scenario_error(scenario, exc) from None
+        raise scenario_error(scenario, exc) from None
 
     import pymunk_fair
     from pymunk_fair.trajectory import TrajectoryRecorder, plot_trajectory, record_episode
@@ -370,7 +372,7 @@ def prepare_training(
         sc = _load(scenario, sets)
         cfg = train_config(sc, **{k: v for k, v in given.items() if v is not None})
     except ScenarioError as exc:
-        raise _scenario_error(scenario, exc) from None
+        raise scenario_error(scenario, exc) from None
     if ray_address is not None and not cfg.workers:
         raise InputError("--ray-address: needs --workers N (Ray workers) as well")
     check_training_config(cfg)

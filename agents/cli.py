@@ -1,7 +1,10 @@
 """The ``pymunk-fair`` command line.
 
-It sits on top of both packages (``pymunk_fair`` never imports ``agents``); torch is imported
-only inside the commands that need it. Bad input exits with code 2 and one line on stderr.
+It sits on top of both packages (``pymunk_fair`` never imports ``agents``). Each command
+parses its options, makes one call into :mod:`agents.api` (validate, render, train, eval),
+:mod:`pymunk_fair.bench` (bench) or the paper application :mod:`agents.paper` (reproduce),
+and prints what comes back; torch is imported only inside the commands that need it. Bad
+input exits with code 2 and one line on stderr.
 """
 
 from __future__ import annotations
@@ -93,8 +96,9 @@ def _fail(message: str) -> None:
 
 def _fail_scenario(scenario: object, exc: Exception) -> None:
     """Exit 2 with the error, prefixed with the scenario unless the message names it already."""
-    msg, label = str(exc), str(scenario)
-    _fail(msg if msg.startswith(label) else f"{label}: {msg}")
+    from .api import scenario_error
+
+    _fail(str(scenario_error(scenario, exc)))
 
 
 def _check_seed(seed: int | None, option: str = "--seed") -> None:
