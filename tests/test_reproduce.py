@@ -10,9 +10,9 @@ from pathlib import Path
 
 import pytest
 
-from agents.experiments import EXPERIMENTS, EvalSpec, variant_slug
-from agents.reproduce import ReproduceError, plan_runs
-from agents.results_page import load_sweep, seed_interval, write_results_page
+from agents.paper.experiments import EXPERIMENTS, EvalSpec, variant_slug
+from agents.paper.reproduce import ReproduceError, plan_runs
+from agents.paper.results_page import load_sweep, seed_interval, write_results_page
 from pymunk_fair.scenario import load_scenario
 
 CLI = [sys.executable, "-c", "from agents.cli import main; main()"]
@@ -187,7 +187,7 @@ def test_results_page_from_a_fixture(tmp_path: Path) -> None:
     out = tmp_path / "sweep"
     _write_fixture(out)
     assert len(load_sweep(out)["runs"]) == 8
-    page = write_results_page(out, tmp_path / "results.md", tmp_path / "media")
+    page = write_results_page(out, tmp_path / "results.md", tmp_path / "media").page
     text = page.read_text()
     # FA+FR at m=3: F seeds 2.0 and 2.2 -> mean 2.10; with episodes all alike, the bootstrap
     # over seeds x episodes spans the seeds' own values.
@@ -219,7 +219,7 @@ def test_results_page_from_a_fixture(tmp_path: Path) -> None:
 
 
 def test_goals_of_walls_and_formations() -> None:
-    from agents.results_page import _formation_goals, _nav_goals
+    from agents.paper.results_page import _formation_goals, _nav_goals
 
     means = {(3, "FA+FR", "fairness_median"): 1.9, (3, "OA", "fairness_median"): 1.7,
              (3, "FA+FR", "distance_median"): 4.0, (3, "OA", "distance_median"): 3.9,
@@ -254,7 +254,7 @@ def test_goals_of_walls_and_formations() -> None:
 
 
 def test_readme_table_between_markers(tmp_path: Path) -> None:
-    from agents.results_page import README_END, README_START, update_readme
+    from agents.paper.results_page import README_END, README_START, update_readme
 
     out = tmp_path / "sweep"
     _write_fixture(out)
@@ -277,7 +277,7 @@ def test_eval_spec_caption_states_the_protocol() -> None:
 def test_bootstrap_interval_over_seeds_and_episodes() -> None:
     import numpy as np
 
-    from agents.results_page import bootstrap_interval, cell_interval
+    from agents.paper.results_page import bootstrap_interval, cell_interval
 
     rng = np.random.default_rng(1)
     seeds = [list(rng.normal(mu, 0.3, 100)) for mu in (1.0, 1.2, 1.4)]
@@ -298,3 +298,45 @@ def test_bootstrap_interval_over_seeds_and_episodes() -> None:
     assert cell_interval(entries, "paper", 3, "fairness_median", 1.0) == (value, lo, hi)
     entries[0]["evals"]["paper"]["by_m"][3]["episodes"].pop()
     assert cell_interval(entries, "paper", 3, "fairness_median", 1.0) is None
+
+
+def test_results_page_refreshes_the_readme_it_is_given(tmp_path: Path) -> None:
+    from agents.paper.results_page import README_END, README_START
+
+    out = tmp_path / "sweep"
+    _write_fixture(out)
+    readme = tmp_path / "README.md"
+    readme.write_text(f"intro\n{README_START}\nold table\n{README_END}\noutro\n")
+    written = write_results_page(out, tmp_path / "page" / "results.md", readme=readme)
+    assert written.page == tmp_path / "page" / "results.md" and written.page.is_file()
+    assert (tmp_path / "page" / "media").is_dir()  # the figures beside the page by default
+    assert written.readme_updated is True and "old table" not in readme.read_text()
+    assert write_results_page(out, tmp_path / "again.md").readme_updated is None
+
+
+def test_results_page_refuses_a_missing_sweep_or_readme_before_writing(tmp_path: Path) -> None:
+    page = tmp_path / "results.md"
+    with pytest.raises(ReproduceError, match=r"^--out .*nowhere: no such sweep folder"):
+        write_results_page(tmp_path / "nowhere", page)
+    out = tmp_path / "sweep"
+    _write_fixture(out)
+    with pytest.raises(ReproduceError, match=r"^--readme .*README.md: no such file$"):
+        write_results_page(out, page, readme=tmp_path / "README.md")
+    assert not page.exists()
+
+
+def test_results_page_names_the_shipped_models_found_in_the_models_folder(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from agents.paper.results_page import SHIPPED_MODELS
+
+    out = tmp_path / "sweep"
+    _write_fixture(out)
+    monkeypatch.chdir(tmp_path)  # no models/ here: the default is not the working directory's
+    assert (SHIPPED_MODELS / "nav3-fafr.pt").is_file()
+    text = write_results_page(out, tmp_path / "a.md").page.read_text()
+    assert "`models/nav3-fafr.pt`" in text
+    empty = tmp_path / "no-models"
+    empty.mkdir()
+    text = write_results_page(out, tmp_path / "b.md", models=empty).page.read_text()
+    assert "`models/nav3-fafr.pt`" not in text
+    assert f"`{(out / 'nav' / 'fafr-s0' / 'final.pt').as_posix()}`" in text

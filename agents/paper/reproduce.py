@@ -20,17 +20,18 @@ import shlex
 import shutil
 import time
 import traceback
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
+from contextlib import AbstractContextManager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from .checkpoint import write_json
-from .config import config_conflict
+from ..checkpoint import write_json
+from ..config import config_conflict
+from ..files import folder_lock
 from .experiments import EXPERIMENTS, EvalSpec, Experiment, RunSpec
-from .files import folder_lock
 
-__all__ = ["ReproduceError", "RunPlan", "plan_runs", "run_sweep", "evaluate_run"]
+__all__ = ["ReproduceError", "RunPlan", "evaluate_run", "plan_runs", "reproduce", "run_sweep"]
 
 #: Per-episode metrics kept in the eval JSON (for violins and intervals); the rest is summary.
 EPISODE_KEYS = ("fairness", "success_rate", "time_fraction", "total_distance",
@@ -79,7 +80,7 @@ def _resolve(spec: RunSpec, sets: dict[str, Any], steps: int | None) -> dict[str
     if steps is not None:
         train_sets["total_steps"] = steps
     if spec.algorithm == "fen":
-        from .fen import FenBudget, FenConfig
+        from ..fen import FenBudget, FenConfig
 
         # FEN has its own config (agents/fen.py): budget fields (seed, total_steps, ...) live
         # in its budget block; everything else is a dotted FenConfig field.
@@ -90,7 +91,7 @@ def _resolve(spec: RunSpec, sets: dict[str, Any], steps: int | None) -> dict[str
             apply_overrides(data, {key: value})
         cfg = FenConfig.model_validate(data)
     else:
-        from .config import train_config
+        from ..config import train_config
 
         cfg = train_config(sc, **train_sets)
     return {"spec": {"group": spec.group, "scenario": spec.scenario, "variant": spec.variant,
@@ -190,8 +191,8 @@ def evaluate_run(plan: RunPlan, evals: list[EvalSpec] | None = None) -> None:
     """Evaluate ``final.pt`` of a trained run under each protocol; writes ``eval-NAME.json``."""
     from pymunk_fair.scenario import Scenario, load_scenario
 
-    from .evaluate import evaluate_policy, with_observation_of
-    from .policy import load_policy
+    from ..evaluate import evaluate_policy, with_observation_of
+    from ..policy import load_policy
 
     ckpt = plan.folder / "final.pt"
     policy, payload = load_policy(ckpt)  # MAPPO or FEN
@@ -253,20 +254,20 @@ def _train_then_evaluate(plan: RunPlan, plan_data: dict[str, Any],
                          progress: Callable[[dict[str, Any]], None]) -> None:
     from pymunk_fair.scenario import Scenario
 
-    from .checkpoint import latest_checkpoint
+    from ..checkpoint import latest_checkpoint
 
     path = plan.folder
     if not plan.trained():
         sc = Scenario.model_validate(plan_data["scenario"])
         resume = latest_checkpoint(path) is not None
         if plan.spec.algorithm == "fen":
-            from .fen import FenConfig, train_fen
+            from ..fen import FenConfig, train_fen
 
             result = train_fen(sc, FenConfig.model_validate(plan_data["train"]), path,
                                resume=resume, progress=progress)
         else:
-            from .config import TrainConfig
-            from .train import train
+            from ..config import TrainConfig
+            from ..train import train
 
             result = train(sc, TrainConfig.model_validate(plan_data["train"]), path,
                            resume=resume, progress=progress)
@@ -355,6 +356,64 @@ def run_sweep(
     return failures
 
 
+#: What :func:`reproduce` tells of a sweep: given the plans, a context manager around the
+#: sweep that yields the status callback of :func:`run_sweep` (or None).
+SweepProgress = Callable[[list[RunPlan]],
+                         AbstractContextManager[Callable[[dict[str, Any]], None] | None]]
+
+
+def reproduce(
+    experiments: Sequence[str],
+    out: Path | str = Path("runs/reproduce"),
+    *,
+    seeds: int = 3,
+    jobs: int = 2,
+    sets: dict[str, Any] | None = None,
+    steps: int | None = None,
+    agents: Sequence[int] | None = None,
+    episodes: int | None = None,
+    variants: Sequence[str] | None = None,
+    holder: str = "reproduce",
+    progress: SweepProgress | None = None,
+) -> list[str]:
+    """Train and evaluate the paper's ``experiments`` (names of :data:`EXPERIMENTS`, or
+    ``["all"]``) into the sweep folder ``out``, as ``pymunk-fair reproduce`` does; finished
+    runs are skipped and unfinished ones resumed.
+
+    ``seeds`` training seeds per model, ``jobs`` runs at once; ``sets``, ``steps``,
+    ``agents``, ``episodes`` and ``variants`` as in :func:`plan_runs`. The sweep folder is
+    locked while it runs (its lock file names ``holder``; :class:`agents.files.FolderBusy`
+    when another live process holds it). Returns one line per failed run (empty when all
+    succeeded). :class:`ReproduceError` for an unknown experiment or model, or a folder that
+    trained another configuration.
+    """
+    from ..files import folder_lock
+
+    names = list(EXPERIMENTS) if list(experiments) == ["all"] else list(experiments)
+    chosen = tuple(variants) if variants is not None else None
+    if chosen is not None and names and all(n in EXPERIMENTS for n in names):
+        known = {v for n in names for v in EXPERIMENTS[n].variants}
+        bad = [v for v in chosen if v not in known]
+        if bad:
+            raise ReproduceError(
+                f"--variants {','.join(chosen)}: {bad[0]!r} is not a model of "
+                f"{', '.join(names)} (expected {', '.join(sorted(known))})")
+    if "fen" in names:
+        import importlib.util
+
+        if importlib.util.find_spec("agents.fen") is None:
+            raise ReproduceError(
+                "reproduce fen: the FEN baseline (agents/fen.py) is not in this install")
+    out = Path(out)
+    with folder_lock(out, holder):  # one sweep per folder
+        plans = plan_runs(names, out, seeds, sets, steps,
+                          tuple(agents) if agents is not None else None, episodes, chosen)
+        if progress is None:
+            return run_sweep(plans, jobs)
+        with progress(plans) as on_status:
+            return run_sweep(plans, jobs, on_status)
+
+
 def total_steps(config: dict[str, Any]) -> int:
     """Env steps a run's recorded config trains (FEN keeps them in its budget block)."""
     train = config["train"]
@@ -399,7 +458,7 @@ def example_episode(policy: Any, trained_on: Any) -> tuple[dict[str, float], Any
     import pymunk_fair
     from pymunk_fair.trajectory import record_episode
 
-    from .evaluate import eval_scenario
+    from ..evaluate import eval_scenario
 
     ex = EXAMPLE_EPISODE
     sc = eval_scenario(trained_on, 3, ex["world_size"], ex["episode_length"])

@@ -13,13 +13,18 @@ from __future__ import annotations
 import json
 import math
 from collections import defaultdict
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from .experiments import EXPERIMENTS, Experiment
 from .paper_results import PAPER_HEADLINES, PAPER_TABLES
 
-__all__ = ["load_sweep", "update_readme", "write_results_page"]
+__all__ = ["SHIPPED_MODELS", "ResultsPage", "load_sweep", "update_readme", "write_results_page"]
+
+#: The folder of the shipped models, beside the packages in the repository. The page names a
+#: shipped model ``models/FILE`` and lists it when the file is in this folder.
+SHIPPED_MODELS = Path(__file__).resolve().parents[2] / "models"
 
 STATS = (("fairness_median", "F", 1.0), ("success_mean", "S %", 100.0),
          ("time_median", "T", 1.0), ("distance_median", "D", 1.0))
@@ -374,10 +379,10 @@ def _flatten(data: Any, prefix: str = "") -> dict[str, Any]:
 def _default_train(algorithm: str) -> dict[str, Any] | None:
     try:
         if algorithm == "fen":
-            from .fen import FenConfig
+            from ..fen import FenConfig
 
             return _flatten(FenConfig().model_dump(mode="json"))
-        from .config import TrainConfig
+        from ..config import TrainConfig
 
         return _flatten(TrainConfig().model_dump(mode="json"))
     except Exception:  # noqa: BLE001 - the page states what it cannot compare
@@ -543,11 +548,11 @@ def model_file(exp: Experiment, variant: str) -> str:
 
 
 def _seed0_model(exp: Experiment, by_variant: dict[str, list[dict]], variant: str,
-                 out: Path) -> str:
-    """Where a variant's seed-0 model is: the shipped file under ``models/`` when there is one,
-    else the run folder's ``final.pt``."""
+                 out: Path, models: Path) -> str:
+    """Where a variant's seed-0 model is: the shipped file (named ``models/FILE``) when
+    ``models`` holds it, else the run folder's ``final.pt``."""
     shipped = model_file(exp, variant)
-    if exp.ships_models and Path(shipped).is_file():
+    if exp.ships_models and (models / Path(shipped).name).is_file():
         return shipped
     from .experiments import variant_slug
 
@@ -578,8 +583,45 @@ def update_readme(out: Path, readme: Path) -> bool:
     return True
 
 
-def write_results_page(out: Path, page: Path, media: Path) -> Path:
-    """Generate the results page from the sweep in ``out``; figures go to ``media``."""
+@dataclass
+class ResultsPage:
+    """What :func:`write_results_page` wrote: the page, and whether the README's navigation
+    table was refreshed (None: no README given; False: it has no markers or the sweep no
+    navigation runs, and was left as it is)."""
+
+    page: Path
+    readme_updated: bool | None = None
+
+
+def write_results_page(out: Path, page: Path | None = None, media: Path | None = None,
+                       readme: Path | None = None,
+                       models: Path = SHIPPED_MODELS) -> ResultsPage:
+    """Generate the results page from the sweep in ``out`` (``pymunk-fair reproduce
+    --report``) and, with ``readme``, refresh that README's navigation table
+    (:func:`update_readme`).
+
+    ``page`` defaults to ``OUT/results.md``, never the committed ``docs/results.md``; figures go
+    to ``media`` (default: ``media/`` beside the page). ``models`` is the folder of the shipped
+    models the page points to. :class:`agents.paper.reproduce.ReproduceError` when ``out`` is
+    no folder or ``readme`` no file, before anything is written.
+    """
+    from .reproduce import ReproduceError
+
+    out = Path(out)
+    if not out.is_dir():
+        raise ReproduceError(f"--out {out}: no such sweep folder; train one with "
+                             "pymunk-fair reproduce EXPERIMENT --out FOLDER first")
+    if readme is not None and not Path(readme).is_file():
+        raise ReproduceError(f"--readme {readme}: no such file")
+    page = Path(page) if page is not None else out / "results.md"
+    page.parent.mkdir(parents=True, exist_ok=True)
+    _write_page(out, page, Path(media) if media is not None else page.parent / "media", models)
+    return ResultsPage(page, None if readme is None else update_readme(out, Path(readme)))
+
+
+def _write_page(out: Path, page: Path, media: Path, models: Path) -> None:
+    """:func:`write_results_page`'s page: the sweep in ``out`` to ``page``, figures to
+    ``media``."""
     sweep = load_sweep(out)
     media.mkdir(parents=True, exist_ok=True)
     rel_media = Path("media") if media.parent == page.parent else media
@@ -716,7 +758,7 @@ def write_results_page(out: Path, page: Path, media: Path) -> Path:
             shipped = _shipped(by_variant, exp, "paper",
                                tuple(m for m in exp.evals[0].agents if m <= 10))
             if shipped:
-                files = ", ".join(f"`{_seed0_model(exp, by_variant, v, out)}`"
+                files = ", ".join(f"`{_seed0_model(exp, by_variant, v, out, models)}`"
                                   for v in exp.variants if by_variant.get(v))
                 parts += [
                     "### The seed-0 models", "",
@@ -728,7 +770,6 @@ def write_results_page(out: Path, page: Path, media: Path) -> Path:
                   "No finished runs for: " + ", ".join(f"`{m}`" for m in missing)
                   + ". `pymunk-fair reproduce NAME` trains and evaluates them.", ""]
     page.write_text("\n".join(parts).rstrip() + "\n")
-    return page
 
 
 def _coverage_line(by_variant: dict[str, list[dict]], counts: tuple[int, ...],
@@ -774,7 +815,7 @@ def _fen_readings_section(out: Path) -> list[str]:
         f"{per_agent} per agent at m = 3, 5, 7, 10 over a 50-step episode. Its F of about 1.0 "
         "to 1.1 means the spread of the agents' distances is as large as their mean (for "
         "instance, some agents move and the rest stay where they started), and its S is "
-        "10.0 % at every m. `python -m agents.fen_readings models/nav3-fen.pt` deploys our "
+        "10.0 % at every m. `python -m agents.paper.fen_readings models/nav3-fen.pt` deploys our "
         "FEN model in every way the method allows, on episodes of their own (seeded "
         f"`{data['seed']} + 1000 k`), beside random-action policies that move only part of "
         "the time:", "",
@@ -825,7 +866,7 @@ def _formation_notes(exp: Experiment, out: Path) -> list[str]:
         best = search["best"]
         lines += [
             "**How the formation protocol was found.** "
-            f"`python -m agents.protocol_search` evaluated the {len(search['runs'])} OA models "
+            f"`python -m agents.paper.protocol_search` evaluated the {len(search['runs'])} OA models "
             f"of this experiment at m = {', '.join(map(str, search['counts']))} on "
             f"{search['episodes']} episodes seeded `{search['seed']} + 1000 k` (used for "
             "nothing else), in every arena and episode length below, and scored each by the "
@@ -843,7 +884,7 @@ def _formation_notes(exp: Experiment, out: Path) -> list[str]:
         data = json.loads(options_file.read_text())
         lines += [
             "**The reference's other two rules, as options.** `python -m "
-            "agents.formation_options` deploys this experiment's seed-0 models with the ring "
+            "agents.paper.formation_options` deploys this experiment's seed-0 models with the ring "
             "turning at every step to the agents' smallest polar angle (`formation.phase: "
             "turning`) against the ring fixed at reset (our default), and on the line of "
             "length 0.8 × world size (`formation.length: arena`) against the fixed 1.6 (our "
