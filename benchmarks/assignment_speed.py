@@ -22,9 +22,13 @@ from pathlib import Path
 import numpy as np
 import scipy
 
-from pymunk_fair import fair_kernel
-from pymunk_fair.assignment import fair_assignment, optimal_assignment, random_assignment
-from pymunk_fair.core import fair_assignment_batch
+from pymunk_fair.assign import _kernel as fair_kernel
+from pymunk_fair.assign import (
+    fair_assignment,
+    fair_assignment_batch,
+    optimal_assignment,
+    random_assignment,
+)
 
 DEFAULT_NS = (3, 10, 50)
 DEFAULT_REPEATS = 300
@@ -76,7 +80,7 @@ def measure(
     list of dict
         One dict per size with keys ``n``, ``repeats``, ``random_us``, ``optimal_us``,
         ``fair_us`` (median microseconds per call), ``fair_over_optimal``, and the env's
-        batched entry :func:`~pymunk_fair.core.fair_assignment_batch` (the compiled kernel
+        batched entry :func:`~pymunk_fair.assign.fair_assignment_batch` (the compiled kernel
         when numba is installed): ``batch1_us`` for one problem per call and ``batch_us``, per
         problem, for ``BATCH`` problems per call (``kernel``: whether numba ran).
     """
@@ -131,7 +135,7 @@ def format_table(results: list[dict]) -> str:
             f"{row['batch1_us']:>11.1f}  {row['batch_us']:>22.2f}"
         )
     kernel = results and results[0]["kernel"]
-    lines.append("batch: pymunk_fair.core.fair_assignment_batch, "
+    lines.append("batch: pymunk_fair.assign.fair_assignment_batch, "
                  + ("compiled kernel (numba)" if kernel else "without numba"))
     return "\n".join(lines)
 

@@ -9,7 +9,7 @@ Quick use::
 Importing this package never imports torch, pygame or a display.
 """
 
-from .assignment import fair_assignment, optimal_assignment, random_assignment
+from .assign import fair_assignment, optimal_assignment, random_assignment
 from .env import FORMATION_INFO_KEYS, INFO_KEYS, FairNavEnv, env, parallel_env
 from .fairness import fairness_index, fairness_reward, gini, jain_index
 from .registry import env_id, make_env_fn, register_envs

@@ -15,17 +15,10 @@ from typing import Any
 
 import numpy as np
 
-from .core import (
-    N_ACTIONS,
-    Core,
-    CoreField,
-    VectorStep,
-    check_actions,
-    fair_assignment_batch,
-)
+from .core import N_ACTIONS, Core, CoreField, VectorStep, check_actions
 from .scenario import Scenario, load_scenario
 
-__all__ = ["BatchedVectorEnv", "batch_supported", "check_action_values", "fair_assignment_batch"]
+__all__ = ["BatchedVectorEnv", "batch_supported", "check_action_values"]
 
 
 def check_action_values(actions: Any, num_envs: int, n_agents: int) -> np.ndarray:

@@ -103,7 +103,7 @@ def pymunk_step_speed(scenario: str, steps: int = 2000, seed: int = 0, **overrid
 def fair_assignment_engine() -> str:
     """Which fair assignment the env runs: the compiled kernel (with numba's version) or the
     Python path (and why)."""
-    from . import fair_kernel
+    from .assign import _kernel as fair_kernel
 
     if fair_kernel.AVAILABLE:
         return f"compiled kernel (numba {_installed_version('numba')})"

@@ -8,8 +8,8 @@ per-agent graphs (:class:`~pymunk_fair.observation.ObservationBuilder`). The Pet
 env (:class:`~pymunk_fair.batched.BatchedVectorEnv`) is the same core with B > 1 and automatic
 resets. What cannot be batched stays a loop over envs: each env owns its own
 ``pymunk.Space``; episode resets (placement and building the bodies); the optimal
-assignment (scipy) and ``finish_on: any_free_goal``. The fair assignment of all envs is one
-compiled call (:mod:`~pymunk_fair.fair_kernel`, see :func:`fair_assignment_batch`).
+assignment (scipy) and ``finish_on: any_free_goal``. The assignment of all envs is one call
+of :func:`~pymunk_fair.assign.assign_goals` (the fair one is one compiled call).
 
 Per step, for an agent i that had not finished before the step::
 
@@ -22,17 +22,13 @@ it gives alone (``tests/test_batched.py``).
 
 from __future__ import annotations
 
-import itertools
-import math
 from dataclasses import dataclass, field
-from functools import lru_cache
 from typing import Any
 
 import numpy as np
 
-from . import fair_kernel
 from . import formation as formation_mod
-from .assignment import fair_assignment, optimal_assignment, random_assignment
+from .assign import assign_goals, claim_free_goals, random_assignment
 from .fairness import fairness_indices, fairness_reward, gini, jain_index
 from .observation import GraphSizes, ObservationBatch, ObservationBuilder
 from .placement import Layout, place_episode
@@ -46,9 +42,6 @@ __all__ = [
     "CoreField",
     "StepResult",
     "VectorStep",
-    "claim_free_goals",
-    "fair_assignment_batch",
-    "fair_goals",
 ]
 
 class CoreField:
@@ -88,12 +81,7 @@ MASKS = np.array([[1, 1, 1, 1, 1], [1, 0, 0, 0, 0]], dtype=np.int8)
 #: Keys of the stacked observation (the PettingZoo Dict observation's keys).
 OBS_KEYS = ("ego", "nodes", "node_mask", "edge_index", "edge_attr", "edge_mask", "action_mask")
 
-# Without numba: the largest (injective maps x agents) enumerated at once by fair_goals, 6
-# agents on 6 goals is 720 maps x 6; beyond that the per-env exact solver is cheaper.
-MAX_ENUMERATION = 5000
-
 _sum = np.add.reduce
-_min = np.minimum.reduce
 
 
 @dataclass
@@ -138,152 +126,6 @@ def check_actions(actions: np.ndarray, num_envs: int, n_agents: int) -> np.ndarr
     if actions.shape != (num_envs, n_agents):
         raise ValueError(f"actions: shape {actions.shape}, expected ({num_envs}, {n_agents})")
     return actions
-
-
-def claim_free_goals(
-    target_dist: np.ndarray,
-    active: np.ndarray,
-    free: np.ndarray,
-    threshold: float,
-    newly: np.ndarray,
-    held: np.ndarray,
-) -> None:
-    """``finish_on: any_free_goal``: active agents within ``threshold`` of a free target take
-    it, closest agent-target pairs first (ties by agent, then target), one agent per target.
-
-    ``target_dist`` (N, G); ``active``, ``free``: agent and target indices. Writes the
-    finishers into ``newly`` (N,) bool and their targets into ``held`` (N,).
-    """
-    if active.size == 0 or free.size == 0:
-        return
-    d = target_dist[np.ix_(active, free)]
-    cand_a, cand_g = np.nonzero(d < threshold)
-    order = np.lexsort((cand_g, cand_a, d[cand_a, cand_g]))
-    taken: set[int] = set()
-    for k in order:
-        i, j = active[cand_a[k]], free[cand_g[k]]
-        if newly[i] or j in taken:
-            continue
-        newly[i] = True
-        held[i] = j
-        taken.add(int(j))
-
-
-@lru_cache(maxsize=64)
-def _all_true(*shape: int) -> np.ndarray:
-    """An all-True bool array of ``shape`` (the masks of an unmasked problem), shared: no
-    caller writes it (it stays writeable because numba compiles a second version of a kernel
-    for read-only arrays)."""
-    return np.ones(shape, dtype=bool)
-
-
-@lru_cache(maxsize=32)
-def _injective_maps(n_agents: int, n_goals: int) -> tuple[np.ndarray, np.ndarray]:
-    """Every injective map agents -> goals, (P, N) int64, in lexicographic order, and the same
-    maps as flat indices into a row-major (N, G) cost matrix."""
-    maps = list(itertools.permutations(range(n_goals), n_agents))
-    maps = np.asarray(maps, dtype=np.int64).reshape(len(maps), n_agents)
-    return maps, np.arange(n_agents, dtype=np.int64)[None, :] * n_goals + maps
-
-
-# Largest (problems x maps) whose lexicographic minimum is found with one np.lexsort; above
-# it the column-by-column elimination is cheaper (both give the first minimal map).
-MAX_LEXSORT = 1024
-
-
-def fair_assignment_batch(cost: np.ndarray, allowed: np.ndarray | None = None) -> np.ndarray:
-    """Lexicographic min-max fair assignment of a batch of problems, (B, N) goal indices.
-
-    ``cost`` (B, N, G) with G >= N; ``allowed`` (B, N, G) bool, or None (everything allowed):
-    a row with one allowed goal is pinned to it (a finished agent on the goal it holds) and
-    does not count in the comparison; the other rows may take any goal that one of them is
-    allowed. Every problem must have an injective map inside the allowed edges.
-
-    The answer is always exactly :func:`~pymunk_fair.assignment.fair_assignment` of each problem
-    restricted to its free rows and columns. Problems whose allowed costs are pairwise distinct
-    (then the optimum is unique) are solved together: by the compiled kernel of
-    :mod:`~pymunk_fair.fair_kernel` when numba is installed, else, up to a few agents, by
-    enumerating every injective map at once. The rest (equal costs, or too many agents to
-    enumerate without numba) are solved one by one with the reference solver itself.
-    """
-    cost = np.asarray(cost, dtype=np.float64)
-    b, n, g = cost.shape
-    goals = np.zeros((b, n), dtype=np.int64)
-    if allowed is None:
-        return fair_goals(cost, None, None, goals)
-    pinned = _sum(allowed, axis=2) == 1  # rows whose goal is fixed
-    pb, pi = np.nonzero(pinned)
-    goals[pb, pi] = allowed[pb, pi].argmax(axis=1)
-    return fair_goals(cost, ~pinned, (allowed & ~pinned[:, :, None]).any(axis=1), goals)
-
-
-def fair_goals(
-    cost: np.ndarray, active: np.ndarray | None, free: np.ndarray | None, goals: np.ndarray
-) -> np.ndarray:
-    """:func:`fair_assignment_batch` given as masks: ``cost`` (B, N, G) float64; ``active``
-    (B, N) the rows to assign and ``free`` (B, G) the goals they may take (None: all);
-    ``goals`` (B, N) int64 holds the goals of the other rows and receives the answer (it is
-    returned)."""
-    b, n, g = cost.shape
-    if fair_kernel.AVAILABLE and g <= fair_kernel.MAX_GOALS:
-        if active is None:
-            active, free = _all_true(b, n), _all_true(b, g)
-        unsolved = ~fair_kernel.fair_assignment_distinct(cost, active, free, goals)
-    elif math.perm(g, n) * n <= MAX_ENUMERATION:
-        unsolved = _enumerated_fair(cost, active, free, goals)
-    else:
-        unsolved = np.ones(b, dtype=bool)
-    if not unsolved.any():
-        return goals
-    for k in np.flatnonzero(unsolved).tolist():
-        if active is None:
-            goals[k] = fair_assignment(cost[k].copy())
-            continue
-        rows = np.flatnonzero(active[k])
-        if rows.size:
-            cols = np.flatnonzero(free[k])
-            goals[k, rows] = cols[fair_assignment(cost[k][np.ix_(rows, cols)])]
-    return goals
-
-
-def _enumerated_fair(
-    cost: np.ndarray, active: np.ndarray | None, free: np.ndarray | None, goals: np.ndarray
-) -> np.ndarray:
-    """:func:`fair_goals` without numba: write the fair map of every problem with distinct
-    free costs into ``goals`` by comparing all injective maps at once; returns the (B,) mask
-    of the problems with equal costs (left to the caller)."""
-    b, n, g = cost.shape
-    maps, flat_maps = _injective_maps(n, g)  # (P, N)
-    flat_cost = cost.reshape(b, n * g)
-    if active is None:  # nothing pinned, nothing forbidden: the costs themselves
-        per_map = flat_cost[:, flat_maps]  # (B, P, N)
-        free_cost = flat_cost
-    else:
-        usable = active[:, :, None] & free[:, None, :]
-        held = ~active[:, :, None] & (np.arange(g)[None, None, :] == goals[:, :, None])
-        # Rows that keep their goal get distinct negative costs below every real one: the
-        # same in every valid map, they sort to the end of the descending vector and never
-        # decide a comparison.
-        masked = np.where(usable, cost, np.inf)
-        masked = np.where(held, -1.0 - np.arange(n)[None, :, None], masked)
-        per_map = masked.reshape(b, n * g)[:, flat_maps]
-        free_cost = np.where(usable, cost, np.nan).reshape(b, n * g)
-    desc = np.sort(per_map, axis=2)[:, :, ::-1]
-    # The lexicographically smallest descending vector, the first such map on ties.
-    if b * len(maps) <= MAX_LEXSORT:
-        # Stable: equal vectors keep map order, so the first row is the first minimal map.
-        best_map = np.lexsort(desc.transpose(2, 0, 1)[::-1], axis=-1)[:, 0]
-    else:
-        candidate = np.ones(desc.shape[:2], dtype=bool)
-        for c in range(n):
-            column = desc[:, :, c]
-            best = _min(np.where(candidate, column, np.inf), axis=1)
-            candidate &= column == best[:, None]
-        best_map = candidate.argmax(axis=1)
-    goals[:] = maps[best_map]
-    # Equal allowed costs (free rows only): the optimum may not be unique.
-    ordered = np.sort(free_cost, axis=1)  # NaN last
-    return (ordered[:, 1:] == ordered[:, :-1]).any(axis=1)
 
 
 class Core:
@@ -576,40 +418,10 @@ class Core:
         ``any_finished``: some agent of these envs has finished (otherwise every agent is
         active and every target free, and the masks are skipped). Returns a fresh array."""
         kind = kind or self.scenario.reward.assignment
+        fixed = self.fixed_assignment[rows]
         if not any_finished:
-            if kind == "random":
-                return self.fixed_assignment[rows].copy()
-            if kind == "none":
-                return target_dist.argmin(axis=2)
-            if kind == "fair":
-                return fair_assignment_batch(target_dist)
-            out = np.empty(target_dist.shape[:2], dtype=np.int64)
-            for k in range(out.shape[0]):
-                out[k] = optimal_assignment(target_dist[k].copy())
-            return out
-        held = self.held[rows]
-        if kind == "random":
-            return np.where(active, self.fixed_assignment[rows], held)
-        b = held.shape[0]
-        occupied = np.zeros((b, self.n_targets), dtype=bool)
-        any_done = ~active.all(axis=1)
-        hb, hi = np.nonzero(held >= 0)
-        occupied[hb, held[hb, hi]] = True
-        if kind == "none":  # nearest free target
-            masked = np.where(occupied[:, None, :], np.inf, target_dist)
-            return np.where(active, masked.argmin(axis=2), held)
-        if kind == "fair":
-            return fair_goals(target_dist, active, ~occupied, held.copy())
-        out = held.copy()
-        for k in range(b):
-            if not any_done[k]:
-                out[k] = optimal_assignment(target_dist[k].copy())
-                continue
-            act = np.flatnonzero(active[k])
-            free = np.flatnonzero(~occupied[k])
-            if act.size:
-                out[k, act] = free[optimal_assignment(target_dist[k][np.ix_(act, free)])]
-        return out
+            return assign_goals(kind, target_dist, fixed=fixed)
+        return assign_goals(kind, target_dist, active, self.held[rows], fixed)
 
     def _finish_any_free(self, target_dist: np.ndarray, active: np.ndarray) -> np.ndarray:
         """``finish_on: any_free_goal``, per env (:func:`claim_free_goals`); ``active``

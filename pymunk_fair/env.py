@@ -26,13 +26,12 @@ from pettingzoo import ParallelEnv
 from pettingzoo.utils.conversions import parallel_to_aec_wrapper
 from pettingzoo.utils.wrappers import OrderEnforcingWrapper
 
-from .core import DIRECTIONS, MASKS, N_ACTIONS, Core, CoreField, claim_free_goals
+from .core import DIRECTIONS, MASKS, N_ACTIONS, Core, CoreField
 from .observation import NODE_DIM, ObservationBatch, ego_size
 from .scenario import Scenario, load_scenario
 
 __all__ = [
     "FairNavEnv", "env", "parallel_env", "FORMATION_INFO_KEYS", "INFO_KEYS", "N_ACTIONS",
-    "claim_free_goals",
 ]
 
 _DIRECTIONS = DIRECTIONS

@@ -1,4 +1,4 @@
-"""Tests for pymunk_fair.assignment: random, min-sum optimal and lexicographic min-max fair."""
+"""Tests for pymunk_fair.assign.solvers: random, min-sum optimal and lexicographic min-max fair."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ import pytest
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import maximum_bipartite_matching
 
-from pymunk_fair.assignment import (
+from pymunk_fair.assign.solvers import (
     _lexicographic_minmax,
     assignment_costs,
     fair_assignment,

@@ -5,8 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from pymunk_fair import FORMATION_INFO_KEYS, bundled_scenarios, fair_assignment, fair_kernel
-from pymunk_fair.batched import BatchedVectorEnv, batch_supported, fair_assignment_batch
+from pymunk_fair import FORMATION_INFO_KEYS, bundled_scenarios, fair_assignment
+from pymunk_fair.assign import _kernel as fair_kernel
+from pymunk_fair.assign import fair_assignment_batch
+from pymunk_fair.batched import BatchedVectorEnv, batch_supported
 from pymunk_fair.scenario import Scenario, load_scenario
 from pymunk_fair.vector import VectorEnv, make_vector_env
 

@@ -95,7 +95,7 @@ def test_bench_runs_and_writes_json(tmp_path):
     data = json.loads(path.read_text())
     row = data["rows"][0]
     assert row["agents"] == 3 and row["pymunk_fair_steps_per_s"] > 0
-    from pymunk_fair import fair_kernel
+    from pymunk_fair.assign import _kernel as fair_kernel
 
     engine = "compiled kernel (numba" if fair_kernel.AVAILABLE else "Python path"
     assert data["fair_assignment"].startswith(engine)

@@ -12,7 +12,8 @@ import sys
 import numpy as np
 import pytest
 
-from pymunk_fair import fair_assignment, fair_kernel
+from pymunk_fair import fair_assignment
+from pymunk_fair.assign import _kernel as fair_kernel
 
 pytestmark = pytest.mark.skipif(not fair_kernel.AVAILABLE, reason="numba is not installed")
 
@@ -98,7 +99,7 @@ def test_kernel_refuses_to_run_without_numba(monkeypatch):
 
 _RUN = """
 import json, numpy as np
-from pymunk_fair import fair_kernel
+from pymunk_fair.assign import _kernel as fair_kernel
 from pymunk_fair.vector import make_vector_env
 out = {"numba": fair_kernel.AVAILABLE}
 for scenario in ("nav3", "nav10"):  # without numba: the enumeration, then the Python solver

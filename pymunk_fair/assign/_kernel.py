@@ -1,6 +1,6 @@
 """Compiled lexicographic min-max fair assignment for a batch of problems with distinct costs.
 
-:func:`~pymunk_fair.assignment.fair_assignment` is the reference solver: exact for any costs,
+:func:`~pymunk_fair.assign.solvers.fair_assignment` is the reference solver: exact for any costs,
 written in Python, about 45 µs per 10 x 10 problem. The step recomputes the fair assignment of
 every env at every step, which made it the largest part of a batched 10-agent step. This
 module runs the same descent in one numba kernel for all envs of a batch.
@@ -193,7 +193,7 @@ def fair_assignment_distinct(
         If numba is not available (check :data:`AVAILABLE` first).
     """
     if not AVAILABLE:
-        raise RuntimeError("fair_kernel: numba is not installed or PYMUNK_FAIR_NUMBA=0 is set")
+        raise RuntimeError("fair assignment kernel: numba is not installed or PYMUNK_FAIR_NUMBA=0 is set")
     solved = np.empty(cost.shape[0], dtype=np.bool_)
     _kernel()(
         np.ascontiguousarray(cost, dtype=np.float64),
