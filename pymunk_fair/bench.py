@@ -89,7 +89,7 @@ def pymunk_step_speed(scenario: str, steps: int = 2000, seed: int = 0, **overrid
     rng = np.random.default_rng(seed)
     for body in world.agent_bodies:
         body.velocity = tuple(rng.uniform(-1.0, 1.0, 2) * world.max_speed)
-    # The same call of the physics step as the env makes (the C step on the pinned pymunk).
+    # The same call of the physics step as the env makes (the C step on the fast path).
     space_step, h, substeps = world.space_step, world.h, world.substeps
     start = time.perf_counter()
     for _ in range(steps):

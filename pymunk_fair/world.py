@@ -8,42 +8,24 @@ action gives the same per-step velocity map as the reference integrator
 ``v <- r v + (F/m) dt``: its terminal speed is ``(F/m) dt / (1 - r)`` = 2.0 with the defaults.
 
 Per-body Python access costs far more in pymunk than its physics, so state goes in and out
-through ``pymunk.batch`` (pinned pymunk version: the module is experimental) and the numpy
-arrays held here are the truth between steps.
+as float records (:mod:`pymunk_fair._pymunk_fast`, the only module that knows how) and the
+numpy arrays held here are the truth between steps.
 """
 
 from __future__ import annotations
 
 import math
-from functools import partial
 
 import numpy as np
 import pymunk
-import pymunk.batch as pb
 
+from . import _pymunk_fast as pmf
 from .limits import force_gain
 from .placement import Layout
 from .scenario import Scenario
 
 __all__ = ["RecordBank", "World", "step_worlds"]
 
-try:  # pymunk.batch's own cffi handles, to call its C iterators without per-call set-up
-    from pymunk._chipmunk_cffi import ffi as _ffi
-    from pymunk._chipmunk_cffi import lib as _lib
-
-    _GET_FN = _ffi.addressof(_lib, "pmSpaceBodyGetIteratorFuncBatched")
-    _SET_FN = _ffi.addressof(_lib, "pmSpaceBodySetIteratorFuncBatched")
-    # Only for the pinned version whose batch.py these calls mirror line by line.
-    _DIRECT = pymunk.version == "7.4.0" and hasattr(pb.Buffer, "_float_arr")
-    # Bodies move from episode to episode only where their bias velocity can be cleared.
-    _REUSE = hasattr(_lib, "cpBodyUpdatePosition")
-except (ImportError, AttributeError):  # pragma: no cover - other pymunk builds
-    _DIRECT = _REUSE = False
-
-# Record layouts (floats per body): get (px, py, vx, vy); set (vx, vy, fx, fy); force (fx, fy).
-_GET = pb.BodyFields.POSITION | pb.BodyFields.VELOCITY
-_SET = pb.BodyFields.VELOCITY | pb.BodyFields.FORCE
-_SET_FORCE = pb.BodyFields.FORCE
 # Largest number of agents (all envs together) whose speed test runs in Python floats.
 _PYTHON_SPEED_TEST = 24
 _AGENT_CATEGORY = 0b01
@@ -51,89 +33,29 @@ _OBSTACLE_CATEGORY = 0b10
 # ShapeFilter is an immutable named tuple: one instance serves every shape.
 _AGENT_FILTER = pymunk.ShapeFilter(categories=_AGENT_CATEGORY)
 _OBSTACLE_FILTER = pymunk.ShapeFilter(categories=_OBSTACLE_CATEGORY)
-
-
-class _BodyRecords:
-    """A numpy array of per-body float records, read or written with ``pymunk.batch``.
-
-    ``pb.get_space_bodies`` / ``pb.set_space_bodies`` allocate a C struct and look the iterator
-    up on every call; a step makes two such calls per substep. On the pinned pymunk version
-    the same C iteration is run directly with the struct built once here (exactly what those
-    functions do, see pymunk/batch.py); otherwise the public functions are used.
-
-    ``get`` fills :attr:`records` in place: ``get_space_bodies`` appends into the buffer and
-    grows it (realloc) when a push reaches the end of the storage, so the storage has one
-    spare record and is never grown (numpy memory is never reallocated by C).
-    """
-
-    def __init__(
-        self, space: pymunk.Space, fields: pb.BodyFields, n_records: int,
-        storage: np.ndarray | None = None,
-    ) -> None:
-        stride = pb.get_body_layout(fields).float_stride
-        self.n_records = n_records
-        # ``storage``: a contiguous float64 view of (n_records + 1) * stride floats owned by a
-        # RecordBank (one row of its array), else our own.
-        self._storage = (np.zeros((n_records + 1) * stride, dtype=np.float64)
-                         if storage is None else storage)
-        self.records = self._storage[: n_records * stride].reshape(n_records, stride)
-        self._fields = fields
-        self._buf = pb.Buffer()
-        self._buf.set_float_buf(self._storage)
-        self._n_floats = n_records * stride
-        if _DIRECT:
-            data = _ffi.new("pmBatchedData *")
-            data.fields = fields.value
-            data.floatArray = self._buf._float_arr
-            data.intArray = self._buf._int_arr
-            self._data = data
-        self.bind(space)
-
-    def bind(self, space: pymunk.Space) -> None:
-        """Serve ``space`` from now on (a new episode's space); records are zeroed."""
-        self._space = space
-        if _DIRECT:
-            self._c_space = space._space
-        self.records[:] = 0.0
-
-    def get(self) -> None:
-        """Read every body's fields into :attr:`records` (body iteration order)."""
-        if _DIRECT:
-            self._buf._float_arr.num = 0  # Buffer.clear()
-            _lib.cpSpaceEachBody(self._c_space, _GET_FN, self._data)
-        else:
-            self._buf.clear()
-            pb.get_space_bodies(self._space, self._fields, self._buf)
-
-    def set(self) -> None:
-        """Write :attr:`records` into every body (body iteration order)."""
-        if _DIRECT:
-            arr = self._buf._float_arr
-            arr.num = 0  # the iterator reads from the start of the array
-            _lib.cpSpaceEachBody(self._c_space, _SET_FN, self._data)
-            arr.num = self._n_floats
-        else:
-            pb.set_space_bodies(self._space, self._fields, self._buf)
+# Bodies are created at the first episode and moved into every later episode's space (False:
+# created anew every episode; the tests compare the two).
+_REUSE_BODIES = True
 
 
 class RecordBank:
-    """The ``pymunk.batch`` records of the B worlds of a batch in three shared arrays.
+    """The body records of the B worlds of a batch in three shared arrays.
 
     Row k of each array is world k's storage: ``set`` (B, R + 1, 4) vx, vy, fx, fy;
     ``force`` (B, R + 1, 2) fx, fy; ``get`` (B, R + 1, 4) px, py, vx, vy (R records and the
     spare one). ``agent_rec`` (B, N) is the record of every agent in its world, kept up to date
-    by the worlds. With them :func:`step_worlds` writes the forces and velocities of every
-    world's agents, and reads their states back, with one numpy operation per substep instead
-    of one per world; the pymunk calls stay one per world. The same records are copied, so
-    the results are the same bit for bit.
+    by the worlds, and ``spaces`` each world's :class:`~pymunk_fair._pymunk_fast.SpaceRecords`.
+    With them :func:`step_worlds` writes the forces and velocities of every world's agents, and
+    reads their states back, with one numpy operation per substep instead of one per world;
+    the pymunk calls stay one per world. The same records are copied, so the results are the
+    same bit for bit. A world built alone has a bank of its own (B = 1).
     """
 
     def __init__(self, num_worlds: int, n_agents: int) -> None:
         self.num_worlds = num_worlds
         self.n_records: int | None = None
         self.agent_rec = np.zeros((num_worlds, n_agents), dtype=np.int64)
-        # Per world: (C space, then array / C data / float count for set, force and get).
-        self.handles: list[tuple | None] = [None] * num_worlds
+        self.spaces: list[pmf.SpaceRecords | None] = [None] * num_worlds
         # The agents' records as one slice shared by every world (the usual case: the same
         # bodies added in the same order, none frozen), else None. A count of the worlds whose
         # records are that slice keeps each update O(1).
@@ -141,7 +63,7 @@ class RecordBank:
         self._common: slice | None = None
         self._regular = [False] * num_worlds
         self._n_regular = 0
-        self._n_bound = 0  # worlds whose handles are set
+        self._n_bound = 0  # worlds whose records are set
         self.worlds: list[World] | None = None  # the batch's list, set by its owner
 
     def storage(self, k: int, n_records: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -150,10 +72,13 @@ class RecordBank:
             self.n_records = n_records
             b = self.num_worlds
             self.set, self.force, self.get = (
-                np.zeros((b, n_records + 1, pb.get_body_layout(f).float_stride))
-                for f in (_SET, _SET_FORCE, _GET)
+                np.zeros((b, n_records + 1, pmf.float_stride(f)))
+                for f in (pmf.SET, pmf.SET_FORCE, pmf.GET)
             )
             self._first_record = (np.arange(b, dtype=np.int64) * (n_records + 1))[:, None]
+            self._set_rows = self.set.reshape(-1, self.set.shape[2])
+            self._force_rows = self.force.reshape(-1, 2)
+            self._get_rows = self.get.reshape(-1, self.get.shape[2])
         elif n_records != self.n_records:
             raise RuntimeError(
                 f"RecordBank: world {k} has {n_records} bodies, the others {self.n_records}")
@@ -165,12 +90,12 @@ class RecordBank:
         return self._n_bound == self.num_worlds
 
     def update(self, k: int, agent_rec: np.ndarray, agent_sel: slice | np.ndarray,
-               handles: tuple) -> None:
-        """World ``k``'s agent records (index array and slice-or-index) and C handles."""
+               space: pmf.SpaceRecords) -> None:
+        """World ``k``'s agent records (index array and slice-or-index) and space records."""
         self.agent_rec[k] = agent_rec
-        if self.handles[k] is None:
+        if self.spaces[k] is None:
             self._n_bound += 1
-        self.handles[k] = handles
+        self.spaces[k] = space
         sel = agent_sel if isinstance(agent_sel, slice) else None
         if self._common is None:
             self._common = sel
@@ -184,16 +109,42 @@ class RecordBank:
         """(B, N) row of every agent in the arrays flattened to (B * (R + 1), stride)."""
         return self._first_record + self.agent_rec
 
+    # The agents' records of every world at once: views (B, N, stride) of one slice where
+    # every world's agents are that run of records, else gathered by flat index.
+    def write_forces(self, applied: np.ndarray) -> None:
+        """Every agent's force (B, N, 2) into both layouts that carry forces."""
+        common = self.agent_slice
+        if common is not None:
+            self.set[:, common, 2:4] = applied
+            self.force[:, common] = applied
+            return
+        rows = self.flat_agents().ravel()
+        flat = applied.reshape(-1, 2)
+        self._set_rows[rows, 2:4] = flat
+        self._force_rows[rows] = flat
 
-def _clear_bias(body: pymunk.Body) -> None:
-    """Zero the body's bias velocities, as in a new body.
+    def write_velocities(self, vel: np.ndarray, worlds: np.ndarray | None) -> None:
+        """The agents' velocities (B, N, 2) into the set layout, of the (B,) bool ``worlds``
+        only, or of every world (None)."""
+        common = self.agent_slice
+        if common is not None:
+            if worlds is None:
+                self.set[:, common, 0:2] = vel
+            else:
+                self.set[worlds, common, 0:2] = vel[worlds]
+        elif worlds is None:
+            self._set_rows[self.flat_agents().ravel(), 0:2] = vel.reshape(-1, 2)
+        else:
+            self._set_rows[self.flat_agents()[worlds].ravel(), 0:2] = (
+                vel[worlds].reshape(-1, 2))
 
-    Chipmunk's solver leaves the position-correction (bias) velocity of a step's contacts in
-    the body, to be used by the next step's position update; pymunk has no setter for it. A
-    position update of zero seconds uses it and zeroes it without moving anything
-    (p + (v + v_bias) * 0 = p), so a body moved into a new episode starts as a new one.
-    """
-    _lib.cpBodyUpdatePosition(body._body, 0.0)
+    def read_states(self, out: np.ndarray) -> None:
+        """Every agent's px, py, vx, vy just read into ``out`` (B, N, 4)."""
+        common = self.agent_slice
+        if common is not None:
+            out[:] = self.get[:, common]
+        else:
+            out[:] = self._get_rows[self.flat_agents().ravel()].reshape(out.shape)
 
 
 class World:
@@ -212,7 +163,10 @@ class World:
     ) -> None:
         w = scenario.world
         self.scenario = scenario
-        # A batch's shared records (this world is row ``index``), or None: records of its own.
+        # A batch's shared records (this world is row ``index``), else a bank of its own.
+        if bank is None:
+            bank, index = RecordBank(1, scenario.n_agents), 0
+            bank.worlds = [self]
         self._bank = bank
         self._bank_index = index
         self.n_agents = scenario.n_agents
@@ -260,7 +214,7 @@ class World:
         has (position, zero velocity, force and angle; a frozen agent dynamic again) and added
         in the same order as at the first episode.
         """
-        reuse = self.space is not None and _REUSE
+        reuse = self.space is not None and _REUSE_BODIES
         if reuse:
             self.space.remove(*self._shapes, *self._bodies)
         space = pymunk.Space(threaded=False)
@@ -271,12 +225,8 @@ class World:
         space.damping = self._space_damping
         space.gravity = (0.0, 0.0)
         self.space = space
-        # Space.step's Python part checks new bodies' masses and runs the additions, removals
-        # and callbacks queued during a step; this package queues none and validates masses
-        # in the scenario, so on the pinned version the C step is called directly (same
-        # physics, without about a microsecond of Python per substep).
-        self.space_step = (partial(_lib.cpSpaceStep, space._space) if _DIRECT
-                           else space.step)
+        # The step of this space as the physics step makes it (the C step on the fast path).
+        self.space_step = pmf.space_stepper(space)
         self.time = 0.0
 
         self.obstacle_anchor = np.asarray(layout.obstacles, dtype=np.float64).reshape(-1, 2)
@@ -369,7 +319,7 @@ class World:
             body.angle = 0.0
             body.angular_velocity = 0.0
             if moved:
-                _clear_bias(body)
+                pmf.clear_bias(body)
             space.add(body, shape)
         for shape, (x, y) in zip(self._obstacle_shapes, obstacles.tolist(), strict=True):
             body = shape.body
@@ -381,7 +331,7 @@ class World:
                 body.velocity = (0.0, 0.0)
                 body.angle = 0.0
                 if moved:
-                    _clear_bias(body)
+                    pmf.clear_bias(body)
                 space.add(body, shape)
         for seg, a, b, t in zip(self._wall_shapes, self.wall_starts.tolist(),
                                 self.wall_ends.tolist(), self.wall_thickness.tolist(),
@@ -399,13 +349,10 @@ class World:
         if new_episode and getattr(self, "_episode_order", None) is not None:
             (self._n_records, self._agent_rec, self._obst_rec,
              self._agent_sel) = self._episode_order
-            for io in self._ios:
-                io.bind(self.space)
+            self._records.bind(self.space)
             self._update_bank()
             return
-        id_buf = pb.Buffer()
-        pb.get_space_bodies(self.space, pb.BodyFields.BODY_ID, id_buf)
-        ids = np.frombuffer(id_buf.int_buf(), dtype=np.uintp)
+        ids = pmf.body_ids(self.space)
         index = {b.id: i for i, b in enumerate(self.agent_bodies)}
         index.update({b.id: self.n_agents + k for k, b in enumerate(self.obstacle_bodies)})
         # Records: the bodies of the space plus one for the static body.
@@ -428,36 +375,22 @@ class World:
         # Three record layouts: (vx, vy, fx, fy) and (fx, fy) to set, (px, py, vx, vy) to get.
         # Zeroed at every refresh, as the record order may have changed; kept across
         # episodes while the number of records stays the same (it is fixed by the scenario).
-        ios = getattr(self, "_ios", None)
-        if ios is None or ios[0].n_records != self._n_records:
-            storage = ((None, None, None) if self._bank is None
-                       else self._bank.storage(self._bank_index, self._n_records))
-            ios = tuple(_BodyRecords(self.space, f, self._n_records, st)
-                        for f, st in zip((_SET, _SET_FORCE, _GET), storage, strict=True))
-            self._ios = ios
+        records = getattr(self, "_records", None)
+        if records is None or records.n_records != self._n_records:
+            storage = self._bank.storage(self._bank_index, self._n_records)
+            records = self._records = pmf.SpaceRecords(self.space, self._n_records, storage)
         else:
-            for io in ios:
-                io.bind(self.space)
-        self._set_io, self._force_io, self._get_io = ios
-        self._set_records = self._set_io.records
-        self._force_records = self._force_io.records
-        if new_episode and _REUSE:
+            records.bind(self.space)
+        self._set_records = records.set_records
+        self._get_records = records.get_records
+        if new_episode and _REUSE_BODIES:
             self._episode_order = (self._n_records, self._agent_rec, self._obst_rec,
                                    self._agent_sel)
         self._update_bank()
 
     def _update_bank(self) -> None:
-        """Tell the batch's record bank this world's agent records and C handles."""
-        bank = self._bank
-        if bank is None or not _DIRECT:
-            return
-        set_io, force_io, get_io = self._ios
-        bank.update(self._bank_index, self._agent_rec, self._agent_sel, (
-            set_io._c_space,
-            set_io._buf._float_arr, set_io._data, set_io._n_floats,
-            force_io._buf._float_arr, force_io._data, force_io._n_floats,
-            get_io._buf._float_arr, get_io._data,
-        ))
+        """Tell the record bank this world's agent records and space records."""
+        self._bank.update(self._bank_index, self._agent_rec, self._agent_sel, self._records)
 
     # -----------------------------------------------------------------------------------------
     def _motion_positions(self, t: float) -> np.ndarray:
@@ -534,7 +467,7 @@ class World:
 
     def _read_obstacles(self) -> None:
         """Moving obstacles' positions from the records just read."""
-        data = self._get_io.records
+        data = self._get_records
         if self._all_moving:
             self.obstacle_pos = data[self._obst_rec, 0:2].copy()
         else:
@@ -584,8 +517,7 @@ class World:
             body = self.agent_bodies[i]
             body.position = (float(now[i, 0]), float(now[i, 1]))
             body.velocity = (float(vel[0]), float(vel[1]))
-            if _REUSE:
-                _clear_bias(body)
+            pmf.clear_bias(body)
             self.wall_guard_count += 1
 
     def freeze(self, agent: int) -> None:
@@ -609,17 +541,19 @@ def step_worlds(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """One env step of every world of a batch (one scenario): the only physics step.
 
-    ``forces`` (B, N, 2) newtons before the gain; ``pos``/``vel`` (B, N, 2): the agents' state
-    before the step (the truth between steps); ``frozen`` (B, N) bool: agents that ignore
-    their force and keep zero velocity; ``any_frozen``: whether some agent is frozen, when the
-    caller knows (otherwise computed). The pymunk calls stay one per world and substep
-    (``pymunk.batch`` records); the numpy work (speed clamp, path lengths) runs once for the
-    batch. Returns fresh ``pos``, ``vel`` (B, N, 2) and the path length each agent travelled
-    (B, N), integrated over substeps from actual displacements. Obstacles that move follow
-    their motion law substep by substep (each world's ``obstacle_pos``/``obstacle_vel``).
+    ``worlds``: the worlds of one :class:`RecordBank`, in its order (a world built alone is
+    its own batch); ``forces`` (B, N, 2) newtons before the gain; ``pos``/``vel`` (B, N, 2):
+    the agents' state before the step (the truth between steps); ``frozen`` (B, N) bool:
+    agents that ignore their force and keep zero velocity; ``any_frozen``: whether some agent
+    is frozen, when the caller knows (otherwise computed). The pymunk calls stay one per world
+    and substep; the numpy work (speed clamp, path lengths) runs once for the batch. Returns
+    fresh ``pos``, ``vel`` (B, N, 2) and the path length each agent travelled (B, N),
+    integrated over substeps from actual displacements. Obstacles that move follow their
+    motion law substep by substep (each world's ``obstacle_pos``/``obstacle_vel``).
     """
     b, n = forces.shape[:2]
     first = worlds[0]
+    bank = _bank_of(worlds)
     substeps, h, max_speed = first.substeps, first.h, first.max_speed
     moving = first.moving_obstacles
     if any_frozen is None:
@@ -628,140 +562,111 @@ def step_worlds(
     if any_frozen:
         frozen_env = frozen.any(axis=1)
         applied[frozen] = 0.0
-    # Few agents in all: the speed test runs in Python floats (cheaper than numpy calls there);
-    # sqrt(vx*vx + vy*vy) is the same IEEE arithmetic, so it decides exactly as numpy does.
-    python_test = b * n <= _PYTHON_SPEED_TEST
-    no_push = [False] * b
+    bank.write_forces(applied)  # pymunk resets forces after every step: they go every substep
     # hist[s]: (px, py, vx, vy) of every agent after substep s (hist[0]: before the step).
-    # Path lengths are computed from it once per step instead of once per substep.
     hist = np.empty((substeps + 1, b, n, 4))
     hist[0, :, :, 0:2] = pos
-    bank = first._bank
-    # A batch whose records share one bank: the agents' records of all worlds are written and
-    # read with one numpy operation per substep (moving obstacles keep the per-world path).
-    banked = (_DIRECT and not moving and bank is not None and bank.worlds is worlds
-              and bank.ready)
-    if banked:
-        common = bank.agent_slice
-        if common is not None:  # views (B, N, stride) of every world's agent records
-            set_view, get_view = bank.set[:, common], bank.get[:, common]
-            set_view[:, :, 2:4] = applied
-            bank.force[:, common] = applied
-        else:  # some world's agents are not one run of records: gather by index
-            flat = bank.flat_agents()  # (B, N)
-            flat_all = flat.ravel()
-            set_rows = bank.set.reshape(-1, bank.set.shape[2])
-            get_rows = bank.get.reshape(-1, bank.get.shape[2])
-            flat_applied = applied.reshape(b * n, 2)
-            set_rows[flat_all, 2:4] = flat_applied
-            bank.force.reshape(-1, 2)[flat_all] = flat_applied
-        handles = bank.handles
-        each_body, c_step = _lib.cpSpaceEachBody, _lib.cpSpaceStep
-    else:
-        handles = []
-        for k, w in enumerate(worlds):
-            sel = w._agent_sel
-            w._set_records[sel, 2:4] = applied[k]
-            w._force_records[sel] = applied[k]
-            handles.append((w, sel, w._set_records, w._set_io.set, w._force_io.set,
-                            w.space_step, w._get_io.get, w._get_io.records))
-    # The velocities pymunk holds equal ours except at the first substep, after a clamp,
-    # with frozen agents or moving obstacles: only then do they need pushing; otherwise only
-    # the forces (which pymunk resets after every step) are set. Writing the same values
-    # again would change nothing.
-    push = [True] * b
-    # The same as a (B,) mask for the bank's writes; None: every world (the first substep).
-    push_mask: np.ndarray | None = None
-    any_push = True
+    # Worlds whose velocities pymunk does not hold: every world at the first substep (None),
+    # later those where a clamp or a freeze changed ours. The others only get their forces:
+    # writing the same velocities again would change nothing.
+    changed: np.ndarray | None = None
+    every_world = [True] * b
     for s in range(1, substeps + 1):
-        now = hist[s]
-        if banked:
-            if any_push:
-                if common is not None:
-                    if push_mask is None:
-                        set_view[:, :, 0:2] = vel
-                    else:
-                        set_view[push_mask, :, 0:2] = vel[push_mask]
-                elif push_mask is None:
-                    set_rows[flat_all, 0:2] = vel.reshape(b * n, 2)
-                else:
-                    set_rows[flat[push_mask].ravel(), 0:2] = vel[push_mask].reshape(-1, 2)
-            for k, (c_space, set_arr, set_data, set_n, force_arr, force_data, force_n,
-                    get_arr, get_data) in enumerate(handles):
-                # What _BodyRecords.set / .get and World.space_step do, inlined.
-                if push[k]:
-                    set_arr.num = 0
-                    each_body(c_space, _SET_FN, set_data)
-                    set_arr.num = set_n
-                else:
-                    force_arr.num = 0
-                    each_body(c_space, _SET_FN, force_data)
-                    force_arr.num = force_n
-                c_step(c_space, h)
-                get_arr.num = 0
-                each_body(c_space, _GET_FN, get_data)
-            if common is not None:
-                now[:] = get_view
-            else:
-                now[:] = get_rows[flat_all].reshape(b, n, 4)
+        if moving:  # kinematic velocities that land each obstacle on its motion law
+            for w in worlds:
+                w._push_obstacles()
+            changed = None  # the obstacles' velocities are in the same records
+        if changed is None:
+            bank.write_velocities(vel, None)
+            full = every_world
         else:
-            for k, (w, sel, rec, set_all, set_force, space_step, get, data) in enumerate(
-                    handles):
-                if moving:
-                    w._push_obstacles()
-                if push[k] or moving:
-                    rec[sel, 0:2] = vel[k]
-                    set_all()
-                else:
-                    set_force()
-                space_step(h)
-                w.time += h
-                get()
-                now[k] = data[sel]
-                if moving:
-                    w._read_obstacles()
-                    if w._wall_guard:
-                        w._keep_wall_sides(hist[s - 1, k], now[k])
+            if changed.any():
+                bank.write_velocities(vel, changed)
+            full = changed.tolist()
+        pmf.substep_spaces(bank.spaces, full, h)
+        now = hist[s]
+        bank.read_states(now)
+        if moving:
+            _after_obstacle_substep(worlds, hist[s - 1], now, h)
         vel = now[..., 2:4]
-        # Speed clamp: sqrt(vx*vx + vy*vy) is the numpy norm of each velocity, bit for bit.
-        fast = True
-        if python_test:
-            fast = False
-            values = now.ravel().tolist()  # px, py, vx, vy, px, py, ...
-            for j in range(2, 4 * b * n, 4):
-                vx = values[j]
-                vy = values[j + 1]
-                if math.sqrt(vx * vx + vy * vy) > max_speed:
-                    fast = True
-                    break
-        if fast:
-            speed = np.sqrt(vel[..., 0] * vel[..., 0] + vel[..., 1] * vel[..., 1])
-            too_fast = speed > max_speed
-            clamped = too_fast.any(axis=1)
-            if clamped.any():
-                vel[too_fast] *= (max_speed / speed[too_fast])[:, None]
+        clamped = _clamp_speeds(now, max_speed, python_test=b * n <= _PYTHON_SPEED_TEST)
         if any_frozen:
             vel[frozen] = 0.0
-            push_mask = (clamped | frozen_env) if fast else frozen_env
-        elif fast:
-            push_mask = clamped
-        else:  # nothing clamped, nothing frozen: no world pushes
-            push, any_push = no_push, False
-            continue
-        push = push_mask.tolist()
-        any_push = bool(push_mask.any())
-    if banked:
-        for w in worlds:  # the same additions as once per substep in the loop
-            t = w.time
-            for _ in range(substeps):
-                t += h
-            w.time = t
-    # Path length: |displacement| of every substep, summed in substep order (cumsum is a
-    # running sum: the same additions as accumulating substep by substep).
-    step = hist[1:, :, :, 0:2] - hist[:-1, :, :, 0:2]
-    step *= step
-    lengths = np.sqrt(step[..., 0] + step[..., 1])
-    travelled = lengths.cumsum(axis=0)[-1]
+            changed = frozen_env if clamped is None else clamped | frozen_env
+        else:
+            changed = np.zeros(b, dtype=bool) if clamped is None else clamped
+    if not moving:
+        _advance_clocks(worlds, substeps, h)
+    travelled = _path_lengths(hist)
     if any_frozen:
         travelled[frozen] = 0.0
     return hist[-1, :, :, 0:2].copy(), hist[-1, :, :, 2:4].copy(), travelled
+
+
+def _bank_of(worlds: list[World]) -> RecordBank:
+    """The record bank whose worlds are ``worlds``, in order, every one built; else an error."""
+    bank = worlds[0]._bank
+    if bank.worlds is not worlds and bank.worlds != list(worlds):
+        raise ValueError("step_worlds: the worlds must be those of one RecordBank, in order")
+    if not bank.ready:
+        raise RuntimeError("step_worlds: every world must be built (World.build) first")
+    return bank
+
+
+def _clamp_speeds(states: np.ndarray, max_speed: float, python_test: bool) -> np.ndarray | None:
+    """Scale every agent velocity faster than ``max_speed`` down to it, in place.
+
+    ``states`` (B, N, 4): px, py, vx, vy. Returns the (B,) bool mask of the worlds with a
+    clamped agent, or None when no agent is too fast. ``python_test``: few agents in all, so
+    look for a fast one in Python floats first (cheaper than numpy calls there);
+    sqrt(vx*vx + vy*vy) is the same IEEE arithmetic as numpy's, so it decides the same.
+    """
+    if python_test:
+        values = states.ravel().tolist()  # px, py, vx, vy, px, py, ...
+        for j in range(2, len(values), 4):
+            vx = values[j]
+            vy = values[j + 1]
+            if math.sqrt(vx * vx + vy * vy) > max_speed:
+                break
+        else:
+            return None
+    vel = states[..., 2:4]
+    speed = np.sqrt(vel[..., 0] * vel[..., 0] + vel[..., 1] * vel[..., 1])
+    too_fast = speed > max_speed
+    clamped = too_fast.any(axis=1)
+    if clamped.any():
+        vel[too_fast] *= (max_speed / speed[too_fast])[:, None]
+    return clamped
+
+
+def _after_obstacle_substep(
+    worlds: list[World], before: np.ndarray, now: np.ndarray, h: float
+) -> None:
+    """A substep's end in worlds with moving obstacles: the clocks, the obstacles' positions
+    read back, and agents kept on their side of every wall (``now`` (B, N, 4) corrected in
+    place from ``before``)."""
+    for k, w in enumerate(worlds):
+        w.time += h
+        w._read_obstacles()
+        if w._wall_guard:
+            w._keep_wall_sides(before[k], now[k])
+
+
+def _advance_clocks(worlds: list[World], substeps: int, h: float) -> None:
+    """Each world's ``time`` after ``substeps`` substeps of ``h`` (the same additions as one
+    per substep)."""
+    for w in worlds:
+        t = w.time
+        for _ in range(substeps):
+            t += h
+        w.time = t
+
+
+def _path_lengths(hist: np.ndarray) -> np.ndarray:
+    """Path length of every agent over a step (B, N) from its states after each substep
+    ``hist`` (S + 1, B, N, 4): |displacement| of every substep, summed in substep order
+    (cumsum is a running sum: the same additions as accumulating substep by substep)."""
+    step = hist[1:, :, :, 0:2] - hist[:-1, :, :, 0:2]
+    step *= step
+    lengths = np.sqrt(step[..., 0] + step[..., 1])
+    return lengths.cumsum(axis=0)[-1]

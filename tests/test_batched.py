@@ -259,15 +259,21 @@ def test_bad_actions_are_refused_with_the_culprit_named():
 def test_the_batch_steps_through_its_shared_record_bank(monkeypatch):
     """B > 1 worlds share one RecordBank: the physics writes and reads every world's agents at
     once. The bank must follow each world's record order (it changes when agents freeze)."""
-    from pymunk_fair import world as world_mod
+    from pymunk_fair import _pymunk_fast
 
     batch = BatchedVectorEnv("nav3", 4, seed=11)
     obs = batch.reset()
     bank = batch.core.worlds[0]._bank
     assert bank is not None and bank.worlds is batch.core.worlds and bank.ready
-    # Count the per-world fallback's record writes: the bank path never calls them.
+    # Every substep makes one call for the spaces of all worlds.
     calls = []
-    monkeypatch.setattr(world_mod._BodyRecords, "set", lambda self: calls.append(self))
+    substep_spaces = _pymunk_fast.substep_spaces
+
+    def counted(spaces, full, h):
+        calls.append(len(spaces))
+        substep_spaces(spaces, full, h)
+
+    monkeypatch.setattr(_pymunk_fast, "substep_spaces", counted)
     rng = np.random.default_rng(0)
     frozen_seen = False
     for _ in range(60):
@@ -280,7 +286,7 @@ def test_the_batch_steps_through_its_shared_record_bank(monkeypatch):
         common = all(isinstance(x, slice) and x == sels[0] for x in sels)
         assert (bank.agent_slice is not None) == common
     assert frozen_seen
-    assert not calls
+    assert calls == [4] * (60 * batch.core.worlds[0].substeps)
 
 
 def test_the_bank_gathers_by_index_when_the_records_are_not_one_slice(monkeypatch):

@@ -70,11 +70,8 @@ def test_bodies_moved_into_a_new_episode_behave_as_new_bodies(scenario, monkeypa
         return seen
 
     moved = trajectory()
-    # As on a pymunk build without the C handles: bodies created every episode, pymunk's
-    # public batch calls and Space.step; the trajectories must not change.
-    monkeypatch.setattr(world_mod, "_REUSE", False)
-    monkeypatch.setattr(world_mod, "_DIRECT", False)
-    monkeypatch.delattr(world_mod, "_lib")
+    # Bodies created anew every episode instead; the trajectories must not change.
+    monkeypatch.setattr(world_mod, "_REUSE_BODIES", False)
     created = trajectory()
     assert len(moved) == len(created) == 300
     for a, b in zip(moved, created, strict=True):
