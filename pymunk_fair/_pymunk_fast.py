@@ -85,6 +85,9 @@ def _load_internals() -> tuple[Any, Any, Any, Any] | None:
 _INTERNALS = _load_internals()
 #: Whether new :class:`SpaceRecords` take the fast path (False: the public one).
 FAST = _INTERNALS is not None
+# The fast substep's C functions, looked up once.
+_C_CALLS = (None if _INTERNALS is None else
+            (_INTERNALS[1].cpSpaceEachBody, _INTERNALS[1].cpSpaceStep, *_INTERNALS[2:]))
 
 
 def float_stride(fields: pb.BodyFields) -> int:
@@ -193,8 +196,7 @@ def substep_spaces(spaces: list[SpaceRecords], full: list[bool], h: float) -> No
     its ``force_records`` into its bodies, steps by ``h`` seconds and reads its
     ``get_records`` back. The spaces must all have been made on the same path."""
     if spaces[0].fast:
-        _, lib, get_fn, set_fn = _INTERNALS
-        each_body, c_step = lib.cpSpaceEachBody, lib.cpSpaceStep
+        each_body, c_step, get_fn, set_fn = _C_CALLS
         for space, whole in zip(spaces, full, strict=True):
             (c_space, set_arr, set_data, set_n, force_arr, force_data, force_n,
              get_arr, get_data) = space.handles

@@ -64,6 +64,7 @@ class RecordBank:
         self._regular = [False] * num_worlds
         self._n_regular = 0
         self._n_bound = 0  # worlds whose records are set
+        self._views: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         self.worlds: list[World] | None = None  # the batch's list, set by its owner
 
     def storage(self, k: int, n_records: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -103,7 +104,12 @@ class RecordBank:
         if regular != self._regular[k]:
             self._regular[k] = regular
             self._n_regular += 1 if regular else -1
-        self.agent_slice = self._common if self._n_regular == self.num_worlds else None
+        common = self._common if self._n_regular == self.num_worlds else None
+        if common != self.agent_slice or self._views is None:
+            # Views (B, N, stride) of that slice in the three arrays, made once.
+            self._views = (None if common is None else
+                           (self.set[:, common], self.force[:, common], self.get[:, common]))
+        self.agent_slice = common
 
     def flat_agents(self) -> np.ndarray:
         """(B, N) row of every agent in the arrays flattened to (B * (R + 1), stride)."""
@@ -113,10 +119,10 @@ class RecordBank:
     # every world's agents are that run of records, else gathered by flat index.
     def write_forces(self, applied: np.ndarray) -> None:
         """Every agent's force (B, N, 2) into both layouts that carry forces."""
-        common = self.agent_slice
-        if common is not None:
-            self.set[:, common, 2:4] = applied
-            self.force[:, common] = applied
+        views = self._views
+        if self.agent_slice is not None:
+            views[0][:, :, 2:4] = applied
+            views[1][:] = applied
             return
         rows = self.flat_agents().ravel()
         flat = applied.reshape(-1, 2)
@@ -126,12 +132,12 @@ class RecordBank:
     def write_velocities(self, vel: np.ndarray, worlds: np.ndarray | None) -> None:
         """The agents' velocities (B, N, 2) into the set layout, of the (B,) bool ``worlds``
         only, or of every world (None)."""
-        common = self.agent_slice
-        if common is not None:
+        views = self._views
+        if self.agent_slice is not None:
             if worlds is None:
-                self.set[:, common, 0:2] = vel
+                views[0][:, :, 0:2] = vel
             else:
-                self.set[worlds, common, 0:2] = vel[worlds]
+                views[0][worlds, :, 0:2] = vel[worlds]
         elif worlds is None:
             self._set_rows[self.flat_agents().ravel(), 0:2] = vel.reshape(-1, 2)
         else:
@@ -140,9 +146,9 @@ class RecordBank:
 
     def read_states(self, out: np.ndarray) -> None:
         """Every agent's px, py, vx, vy just read into ``out`` (B, N, 4)."""
-        common = self.agent_slice
-        if common is not None:
-            out[:] = self.get[:, common]
+        views = self._views
+        if self.agent_slice is not None:
+            out[:] = views[2]
         else:
             out[:] = self._get_rows[self.flat_agents().ravel()].reshape(out.shape)
 
@@ -566,22 +572,27 @@ def step_worlds(
     # hist[s]: (px, py, vx, vy) of every agent after substep s (hist[0]: before the step).
     hist = np.empty((substeps + 1, b, n, 4))
     hist[0, :, :, 0:2] = pos
-    # Worlds whose velocities pymunk does not hold: every world at the first substep (None),
-    # later those where a clamp or a freeze changed ours. The others only get their forces:
-    # writing the same velocities again would change nothing.
+    # pymunk holds the velocities we read back, except at the first substep and where a
+    # clamp or a freeze changed ours (``changed`` (B,) bool, None: no world): only then are
+    # they written, the other worlds only get their forces (the same values written again
+    # would change nothing). Moving obstacles' velocities go into the same records, so with
+    # them every world writes every substep.
+    write_all = True
     changed: np.ndarray | None = None
-    every_world = [True] * b
+    every_world, no_world = [True] * b, [False] * b
     for s in range(1, substeps + 1):
         if moving:  # kinematic velocities that land each obstacle on its motion law
             for w in worlds:
                 w._push_obstacles()
-            changed = None  # the obstacles' velocities are in the same records
-        if changed is None:
+            write_all = True
+        if write_all:
             bank.write_velocities(vel, None)
             full = every_world
+            write_all = False
+        elif changed is None:
+            full = no_world
         else:
-            if changed.any():
-                bank.write_velocities(vel, changed)
+            bank.write_velocities(vel, changed)
             full = changed.tolist()
         pmf.substep_spaces(bank.spaces, full, h)
         now = hist[s]
@@ -589,12 +600,10 @@ def step_worlds(
         if moving:
             _after_obstacle_substep(worlds, hist[s - 1], now, h)
         vel = now[..., 2:4]
-        clamped = _clamp_speeds(now, max_speed, python_test=b * n <= _PYTHON_SPEED_TEST)
+        changed = _clamp_speeds(now, max_speed, python_test=b * n <= _PYTHON_SPEED_TEST)
         if any_frozen:
             vel[frozen] = 0.0
-            changed = frozen_env if clamped is None else clamped | frozen_env
-        else:
-            changed = np.zeros(b, dtype=bool) if clamped is None else clamped
+            changed = frozen_env if changed is None else changed | frozen_env
     if not moving:
         _advance_clocks(worlds, substeps, h)
     travelled = _path_lengths(hist)
@@ -617,7 +626,7 @@ def _clamp_speeds(states: np.ndarray, max_speed: float, python_test: bool) -> np
     """Scale every agent velocity faster than ``max_speed`` down to it, in place.
 
     ``states`` (B, N, 4): px, py, vx, vy. Returns the (B,) bool mask of the worlds with a
-    clamped agent, or None when no agent is too fast. ``python_test``: few agents in all, so
+    clamped agent, or None when none was clamped. ``python_test``: few agents in all, so
     look for a fast one in Python floats first (cheaper than numpy calls there);
     sqrt(vx*vx + vy*vy) is the same IEEE arithmetic as numpy's, so it decides the same.
     """
@@ -634,8 +643,9 @@ def _clamp_speeds(states: np.ndarray, max_speed: float, python_test: bool) -> np
     speed = np.sqrt(vel[..., 0] * vel[..., 0] + vel[..., 1] * vel[..., 1])
     too_fast = speed > max_speed
     clamped = too_fast.any(axis=1)
-    if clamped.any():
-        vel[too_fast] *= (max_speed / speed[too_fast])[:, None]
+    if not clamped.any():
+        return None
+    vel[too_fast] *= (max_speed / speed[too_fast])[:, None]
     return clamped
 
 

@@ -189,3 +189,17 @@ def test_moving_obstacles_follow_their_motion(motion):
     np.testing.assert_allclose(env.world.obstacle_pos, expected, atol=1e-9)
     # The graph sees their velocity (obstacle nodes carry rel velocity = v_obs - v_ego).
     assert np.abs(env.world.obstacle_vel).max() > 0.1
+
+
+def test_step_worlds_refuses_worlds_of_different_banks_and_unbuilt_worlds():
+    from pymunk_fair.world import step_worlds
+
+    sc = _single_agent()
+    a, b = World(sc), World(sc)
+    zeros = np.zeros((2, 1, 2))
+    with pytest.raises(RuntimeError, match="every world must be built"):
+        step_worlds([a], zeros[:1], zeros[:1], zeros[:1], np.zeros((1, 1), dtype=bool))
+    for w in (a, b):
+        w.build(place(sc, np.random.default_rng(0)), np.random.default_rng(0))
+    with pytest.raises(ValueError, match="worlds must be those of one RecordBank"):
+        step_worlds([a, b], zeros, zeros, zeros, np.zeros((2, 1), dtype=bool))
