@@ -12,7 +12,8 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from pymunk_fair.scenario import Scenario, ScenarioError, _apply_overrides
 
-__all__ = ["TrainConfig", "config_conflict", "train_config"]
+__all__ = ["NetworkFields", "PpoLossFields", "PpoOptimiserFields", "RolloutFields", "RunFields",
+           "TrainConfig", "config_conflict", "train_config"]
 
 
 class NetworkFields(BaseModel):
@@ -64,10 +65,46 @@ class RunFields(BaseModel):
     )
 
 
-class TrainConfig(RunFields):
-    """MAPPO settings. Every field is overridable with ``--set train.FIELD=VALUE``."""
+class PpoOptimiserFields(BaseModel):
+    """How each rollout is optimised: Adam and the epochs x minibatches passes. Embedded by
+    MAPPO's :class:`TrainConfig` and by FEN's budget (``agents.fen.FenBudget``); read by
+    :func:`agents.ppo.run_epochs`."""
 
     model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+
+    learning_rate: float = Field(
+        2e-3, gt=0, description="Adam learning rate (reference 7e-4; 2e-3 learned nav3 3x faster)."
+    )
+    adam_eps: float = Field(1e-5, gt=0, description="Adam epsilon (reference 1e-5).")
+    epochs: int = Field(
+        4, ge=1, description="Passes over each rollout (reference 10; see docs/training.md)."
+    )
+    minibatches: int = Field(
+        4, ge=1, description="Minibatches per pass (reference 1; see docs/training.md)."
+    )
+
+
+class PpoLossFields(BaseModel):
+    """The PPO loss and its targets: clipped surrogate, clipped Huber value loss, entropy bonus,
+    GAE, value normalisation and the gradient clip. Embedded by MAPPO's :class:`TrainConfig`
+    and by FEN's ``ppo`` block (``agents.fen.FenPpoFields``); read by :func:`agents.ppo.ppo_loss`
+    and :func:`agents.ppo.run_epochs`."""
+
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+
+    clip: float = Field(0.2, gt=0, description="PPO ratio clip (reference 0.2).")
+    value_clip: float | None = Field(0.2, description="Value clip around the old value; null: off.")
+    entropy_coef: float = Field(0.01, ge=0, description="Entropy bonus (reference 0.01).")
+    value_coef: float = Field(1.0, ge=0, description="Value-loss weight (reference 1).")
+    gamma: float = Field(0.99, gt=0, le=1, description="Discount (reference 0.99).")
+    gae_lambda: float = Field(0.95, ge=0, le=1, description="GAE lambda (reference 0.95).")
+    huber_delta: float = Field(10.0, gt=0, description="Huber delta of the value loss (reference 10).")
+    max_grad_norm: float = Field(10.0, gt=0, description="Gradient-norm clip (reference 10).")
+    value_norm: bool = Field(True, description="Normalise value targets with running statistics.")
+
+
+class RolloutFields(RunFields):
+    """MAPPO's run size and where its rollouts run (the first part of :class:`TrainConfig`)."""
 
     total_steps: int = Field(
         1_200_000, ge=1, description="Env steps to train (reference 5M; docs/training.md)."
@@ -90,25 +127,17 @@ class TrainConfig(RunFields):
     chunk_length: int = Field(
         10, ge=1, description="Steps per BPTT sequence of a recurrent policy (reference 10)."
     )
-    learning_rate: float = Field(
-        2e-3, gt=0, description="Adam learning rate (reference 7e-4; 2e-3 learned nav3 3x faster)."
-    )
-    adam_eps: float = Field(1e-5, gt=0, description="Adam epsilon (reference 1e-5).")
-    epochs: int = Field(
-        4, ge=1, description="Passes over each rollout (reference 10; see docs/training.md)."
-    )
-    minibatches: int = Field(
-        4, ge=1, description="Minibatches per pass (reference 1; see docs/training.md)."
-    )
-    clip: float = Field(0.2, gt=0, description="PPO ratio clip (reference 0.2).")
-    value_clip: float | None = Field(0.2, description="Value clip around the old value; null: off.")
-    entropy_coef: float = Field(0.01, ge=0, description="Entropy bonus (reference 0.01).")
-    value_coef: float = Field(1.0, ge=0, description="Value-loss weight (reference 1).")
-    gamma: float = Field(0.99, gt=0, le=1, description="Discount (reference 0.99).")
-    gae_lambda: float = Field(0.95, ge=0, le=1, description="GAE lambda (reference 0.95).")
-    huber_delta: float = Field(10.0, gt=0, description="Huber delta of the value loss (reference 10).")
-    max_grad_norm: float = Field(10.0, gt=0, description="Gradient-norm clip (reference 10).")
-    value_norm: bool = Field(True, description="Normalise value targets with running statistics.")
+
+
+class TrainConfig(PpoLossFields, PpoOptimiserFields, RolloutFields):
+    """MAPPO settings. Every field is overridable with ``--set train.FIELD=VALUE``.
+
+    The fields sit flat (``train.clip``, ``train.epochs``), in the order run, rollout, optimiser,
+    loss, device, network: the serialised config recorded by checkpoints and run folders.
+    """
+
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+
     device: Literal["cpu", "cuda"] = Field("cpu", description="Torch device.")
     network: NetworkFields = Field(default_factory=NetworkFields, description="Policy sizes.")
 

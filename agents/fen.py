@@ -30,6 +30,7 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -43,23 +44,25 @@ from pymunk_fair.scenario import Scenario
 from pymunk_fair.vector import OBS_KEYS, make_vector_env
 
 from .checkpoint import CheckpointError, load_checkpoint, restoring, save_checkpoint
-from .config import NetworkFields, RunFields
+from .config import NetworkFields, PpoLossFields, PpoOptimiserFields, RunFields
 from .evaluate import evaluate_policy
 from .modeling import flat_agents_to_torch, obs_to_torch
 from .networks import ActorCritic, NetworkConfig
-from .rollout import RolloutBuffer
-from .train import (
-    RunningMeanStd,
-    TrainingError,
-    TrainResult,
-    UpdateBook,
-    _huber,
+from .ppo import (
+    NonFiniteLoss,
+    Samples,
     compute_gae,
-    finish_run,
+    explained_variance,
+    loss_inputs,
+    run_epochs,
+    shuffled_minibatches,
 )
+from .rollout import RolloutBuffer
+from .running_stats import RunningMeanStd
+from .train import TrainingError, TrainResult, UpdateBook, finish_run
 
 __all__ = [
-    "Discriminator", "FenBudget", "FenConfig", "FenNetworks", "FenPolicy", "controller_advantages",
+    "Discriminator", "FenBudget", "FenConfig", "FenNetworks", "FenPolicy", "FenPpoFields", "controller_advantages",
     "default_utility_offset", "episode_utilities", "fair_efficient_reward", "load_fen_policy",
     "train_fen",
 ]
@@ -81,37 +84,34 @@ class DiscriminatorFields(_Strict):
     minibatches: int = Field(4, ge=1, description="Minibatches per pass.")
 
 
-class PpoFields(_Strict):
-    """PPO constants shared by the controller and the sub-policies (MAPPO's defaults)."""
+class FenPpoFields(PpoLossFields):
+    """PPO constants shared by the controller and the sub-policies (MAPPO's defaults); the
+    shared ones (``entropy_coef``, ``gamma``, ``gae_lambda``: the sub-policies') are
+    :class:`agents.config.PpoLossFields`, and the controller, whose time step is a period,
+    has its own entropy bonus, discount and lambda. ``max_grad_norm`` clips each network's
+    gradient, ``value_norm`` gives each network its own normaliser."""
 
-    clip: float = Field(0.2, gt=0, description="PPO ratio clip.")
-    value_clip: float | None = Field(0.2, description="Value clip around the old value; null: off.")
-    entropy_coef: float = Field(0.01, ge=0, description="Entropy bonus of the sub-policies.")
     controller_entropy_coef: float = Field(0.01, ge=0, description="Entropy bonus of the controller.")
-    value_coef: float = Field(1.0, ge=0, description="Value-loss weight.")
-    gamma: float = Field(0.99, gt=0, le=1, description="Discount per env step (sub-policies).")
-    gae_lambda: float = Field(0.95, ge=0, le=1, description="GAE lambda (sub-policies).")
     controller_gamma: float = Field(
         0.99, gt=0, le=1, description="Discount per period (the controller's time step)."
     )
     controller_gae_lambda: float = Field(0.95, ge=0, le=1, description="GAE lambda (controller).")
-    huber_delta: float = Field(10.0, gt=0, description="Huber delta of the value loss.")
-    max_grad_norm: float = Field(10.0, gt=0, description="Gradient-norm clip, per network.")
-    value_norm: bool = Field(True, description="Normalise value targets, one normaliser per network.")
 
 
-class FenBudget(RunFields):
-    """How much is trained and how (field names and meanings as in ``agents.config.TrainConfig``)."""
+class FenRunSize(RunFields):
+    """FEN's run size: the first part of :class:`FenBudget`."""
 
     total_steps: int = Field(
         1_200_000, ge=1, description="Env steps to train (the MAPPO recipe's budget)."
     )
     num_envs: int = Field(128, ge=1, description="Envs collected in parallel.")
     rollout_steps: int = Field(25, ge=1, description="Steps per env per update.")
-    learning_rate: float = Field(2e-3, gt=0, description="Adam learning rate (controller, sub-policies).")
-    adam_eps: float = Field(1e-5, gt=0, description="Adam epsilon.")
-    epochs: int = Field(4, ge=1, description="PPO passes over each rollout.")
-    minibatches: int = Field(4, ge=1, description="Minibatches per pass (per network).")
+
+
+class FenBudget(PpoOptimiserFields, FenRunSize):
+    """How much is trained and how (field names and meanings as in ``agents.config.TrainConfig``;
+    the optimiser is :class:`agents.config.PpoOptimiserFields`, for the controller and each
+    sub-policy, with ``minibatches`` per network)."""
 
     @property
     def steps_per_update(self) -> int:
@@ -135,7 +135,7 @@ class FenConfig(_Strict):
     discriminator: DiscriminatorFields = Field(
         default_factory=DiscriminatorFields, description="The discriminator q(z | o)."
     )
-    ppo: PpoFields = Field(default_factory=PpoFields, description="PPO constants.")
+    ppo: FenPpoFields = Field(default_factory=FenPpoFields, description="PPO constants.")
     budget: FenBudget = Field(default_factory=FenBudget, description="Run size and optimiser.")
     network: NetworkFields = Field(
         default_factory=NetworkFields, description="Sizes of controller and sub-policy networks."
@@ -546,62 +546,6 @@ def _join_decisions(rec: list[dict[str, Any]], successor: list[int],
 
 
 # ------------------------------------------------------------------------------------ updates
-def _ppo_update(
-    model: ActorCritic,
-    optimizer: torch.optim.Optimizer,
-    obs: dict[str, Tensor],
-    act: Tensor,
-    old_logp: Tensor,
-    adv: Tensor,
-    ret: Tensor,
-    old_v: Tensor,
-    cfg: FenConfig,
-    entropy_coef: float,
-    gen: torch.Generator,
-    label: str,
-) -> dict[str, float]:
-    """``epochs x minibatches`` clipped PPO steps of one network on ``S`` samples.
-
-    ``obs``: tensors ``(S, ...)``; ``act``, ``old_logp``, ``adv`` (normalised), ``ret`` and
-    ``old_v`` (normalised value units): ``(S,)``. Returns the mean losses and diagnostics.
-    """
-    ppo, budget = cfg.ppo, cfg.budget
-    stats = {"policy_loss": 0.0, "value_loss": 0.0, "entropy": 0.0, "approx_kl": 0.0,
-             "clip_fraction": 0.0}
-    steps = 0
-    for _ in range(budget.epochs):
-        perm = torch.randperm(act.shape[0], generator=gen)
-        for mb in perm.chunk(budget.minibatches):
-            logits, value = model({k: v[mb] for k, v in obs.items()})
-            dist = torch.distributions.Categorical(logits=logits)
-            new_logp = dist.log_prob(act[mb])
-            ratio = (new_logp - old_logp[mb]).exp()
-            a = adv[mb]
-            pg = -torch.min(ratio * a, ratio.clamp(1 - ppo.clip, 1 + ppo.clip) * a).mean()
-            v_loss = _huber(value - ret[mb], ppo.huber_delta)
-            if ppo.value_clip is not None:
-                clipped = old_v[mb] + (value - old_v[mb]).clamp(-ppo.value_clip, ppo.value_clip)
-                v_loss = torch.max(v_loss, _huber(clipped - ret[mb], ppo.huber_delta))
-            v_loss = v_loss.mean()
-            entropy = dist.entropy().mean()
-            loss = pg + ppo.value_coef * v_loss - entropy_coef * entropy
-            if not torch.isfinite(loss):
-                raise TrainingError(f"non-finite {label} loss (policy {pg.item()}, value "
-                                    f"{v_loss.item()})")
-            optimizer.zero_grad(set_to_none=True)
-            loss.backward()
-            nn.utils.clip_grad_norm_(model.parameters(), ppo.max_grad_norm)
-            optimizer.step()
-            with torch.no_grad():
-                stats["approx_kl"] += float(((ratio - 1) - (new_logp - old_logp[mb])).mean())
-                stats["clip_fraction"] += float(((ratio - 1).abs() > ppo.clip).float().mean())
-            stats["policy_loss"] += float(pg.detach())
-            stats["value_loss"] += float(v_loss.detach())
-            stats["entropy"] += float(entropy.detach())
-            steps += 1
-    return {k: v / max(steps, 1) for k, v in stats.items()}
-
-
 def _train_network(
     model: ActorCritic,
     optimizer: torch.optim.Optimizer,
@@ -616,26 +560,22 @@ def _train_network(
     gen: torch.Generator,
     label: str,
 ) -> dict[str, float]:
-    """Normalise one network's samples and run :func:`_ppo_update` on them.
-
-    ``obs`` arrays ``(S, ...)``; ``act``, ``logp``, ``adv``, ``value`` (return units) ``(S,)``.
-    """
+    """``epochs x minibatches`` PPO steps of one network (:func:`agents.ppo.run_epochs`) on
+    its ``S`` samples: ``obs`` arrays ``(S, ...)``; ``act``, ``logp``, ``adv``, ``value``
+    (return units) ``(S,)``. Returns the mean losses and diagnostics; a non-finite loss is a
+    TrainingError naming ``label`` (the network and update)."""
     returns = adv + value
     if cfg.ppo.value_norm:
         norm.update(returns)
-        ret, old_v = (returns - norm.mean) / norm.std, (value - norm.mean) / norm.std
-    else:
-        ret, old_v = returns, value
-    adv_n = (adv - adv.mean()) / (adv.std() + 1e-8)
-
-    def f32(x: np.ndarray) -> Tensor:
-        return torch.from_numpy(np.asarray(x, dtype=np.float32))
-
-    stats = _ppo_update(model, optimizer, obs_to_torch(obs), torch.from_numpy(act),
-                        torch.from_numpy(logp), f32(adv_n), f32(ret), f32(old_v), cfg,
-                        entropy_coef, gen, label)
-    var = float(np.var(returns))
-    stats["explained_variance"] = float(1 - np.var(returns - value) / var) if var > 0 else 0.0
+    samples = Samples.of(obs, act, logp, adv, returns, value,
+                         norm if cfg.ppo.value_norm else None)
+    try:
+        stats = run_epochs(model, optimizer, cfg.ppo, cfg.budget.epochs,
+                           partial(shuffled_minibatches, len(act), cfg.budget.minibatches, gen),
+                           partial(loss_inputs, model, samples), entropy_coef)
+    except NonFiniteLoss as exc:
+        raise TrainingError(f"non-finite {label} ({exc})") from None
+    stats["explained_variance"] = explained_variance(returns, value)
     return stats
 
 
@@ -789,7 +729,7 @@ def train_fen(
                     sub, opt, sub_norms[j], {k: v[idx] for k, v in flat_obs.items()},
                     buf.act.reshape(-1)[idx], buf.logp.reshape(-1)[idx], adv_f[idx],
                     val_f[idx], cfg, ppo.entropy_coef, gen,
-                    f"sub-policy {j} at update {updates_done + 1}; last good checkpoint: "
+                    f"sub-policy {j} loss at update {updates_done + 1}; last good checkpoint: "
                     f"{book.checkpoint_path}"))
             stats: dict[str, float] = {}
             for key in sub_stats[0] if sub_stats else ():
@@ -802,7 +742,7 @@ def train_fen(
                     nets.controller, opt_ctrl, ctrl_norm,
                     {k: v for k, v in dec.obs.items() if k != "action_mask"}, dec.z, dec.logp,
                     c_adv, dec.value, cfg, ppo.controller_entropy_coef, gen,
-                    f"controller at update {updates_done + 1}; last good checkpoint: "
+                    f"controller loss at update {updates_done + 1}; last good checkpoint: "
                     f"{book.checkpoint_path}")
                 stats.update({f"controller/{k}": v for k, v in c_stats.items()})
                 stats["controller/fair_reward"] = float(dec.reward.mean())

@@ -14,14 +14,14 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
+from functools import partial
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
-from torch import nn
 
 from pymunk_fair.scenario import Scenario
 from pymunk_fair.vector import make_vector_env
@@ -30,13 +30,23 @@ from .checkpoint import load_checkpoint, restoring, save_checkpoint, write_json
 from .config import TrainConfig, config_conflict
 from .evaluate import evaluate_policy
 from .files import folder_lock, named_os_error
-from .modeling import build_model, obs_to_torch
+from .modeling import build_model
 from .overlap import CollectorError, OverlapCollector
-from .rollout import collect_rollout
+from .ppo import (
+    Minibatch,
+    NonFiniteLoss,
+    Samples,
+    compute_gae,
+    explained_variance,
+    loss_inputs,
+    run_epochs,
+    shuffled_minibatches,
+)
+from .rollout import RolloutBuffer, collect_rollout
 from .running_stats import RunningMeanStd
 
-__all__ = ["RunningMeanStd", "TensorBoardLog", "TrainResult", "TrainingError", "compute_gae",
-           "finish_run", "resumed_line", "train"]
+__all__ = ["RunningMeanStd", "TensorBoardLog", "TrainResult", "TrainingError", "finish_run",
+           "resumed_line", "train"]
 
 
 class TrainingError(RuntimeError):
@@ -161,41 +171,6 @@ class TrainResult:
     history: list[dict[str, float]] = field(default_factory=list)
 
 
-def compute_gae(
-    rewards: np.ndarray,
-    values: np.ndarray,
-    last_value: np.ndarray,
-    active: np.ndarray,
-    finished: np.ndarray,
-    ended: np.ndarray,
-    bootstrap: np.ndarray,
-    gamma: float,
-    lam: float,
-) -> np.ndarray:
-    """Generalised advantage estimates per agent, ``(T, B, N)``.
-
-    ``rewards``, ``values``, ``active``, ``finished``, ``bootstrap``: (T, B, N); ``ended``:
-    (T, B); ``last_value``: (B, N) value of the observation after the last step. An agent that
-    finishes at step t has value 0 after it; an env that ends at t (time limit) continues with
-    ``bootstrap[t]`` (the value of its last observation; 0 where not truncated) and the chain
-    does not run into the next episode. Inactive entries (already finished) get 0.
-    """
-    t_len = rewards.shape[0]
-    adv = np.zeros_like(rewards)
-    gae = np.zeros_like(rewards[0])
-    for t in reversed(range(t_len)):
-        next_v = last_value if t == t_len - 1 else values[t + 1]
-        end = ended[t][:, None]
-        next_v = np.where(end, bootstrap[t], next_v)
-        next_v = np.where(finished[t], 0.0, next_v)
-        delta = rewards[t] + gamma * next_v - values[t]
-        carry = ~(finished[t] | end)
-        gae = delta + gamma * lam * carry * gae
-        gae = np.where(active[t], gae, 0.0)
-        adv[t] = gae
-    return adv
-
-
 #: Train fields that say where rollouts are collected, not what is learned: a run may resume
 #: with other values (and from checkpoints written before these fields existed).
 PLACEMENT_FIELDS = ("workers", "ray_address")
@@ -205,14 +180,36 @@ def _learning(train_dump: dict[str, Any]) -> dict[str, Any]:
     return {k: v for k, v in train_dump.items() if k not in PLACEMENT_FIELDS}
 
 
-def _mean(x: torch.Tensor, weight: torch.Tensor | None) -> torch.Tensor:
-    """Mean of ``x``, over the rows where ``weight`` is 1 when a weight is given."""
-    return x.mean() if weight is None else (x * weight).sum() / weight.sum()
+def sample_batches(buf: RolloutBuffer, samples: Samples, cfg: TrainConfig,
+                   gen: torch.Generator, device: torch.device) -> Iterator[Minibatch]:
+    """One epoch of a feed-forward, ego-critic policy: the active samples shuffled."""
+    return shuffled_minibatches(samples.act.shape[0], cfg.minibatches, gen, device)
 
 
-def _huber(x: torch.Tensor, delta: float) -> torch.Tensor:
-    a = x.abs()
-    return torch.where(a <= delta, 0.5 * x**2, delta * (a - 0.5 * delta))
+def env_step_batches(buf: RolloutBuffer, samples: Samples, cfg: TrainConfig,
+                     gen: torch.Generator, device: torch.device) -> Iterator[Minibatch]:
+    """One epoch of a team critic: whole env steps (``N`` consecutive rows each) shuffled;
+    a minibatch whose agents had all finished is skipped."""
+    t_len, b, n = buf.shape
+    steps = torch.randperm(t_len * b, generator=gen)
+    chunks = [(c[:, None] * n + torch.arange(n)).reshape(-1) for c in steps.chunk(cfg.minibatches)]
+    for mb in chunks:
+        mb = mb.to(device)
+        weight = samples.weight[mb]
+        if bool(weight.any()):
+            yield Minibatch(mb, weight)
+
+
+def sequence_batches(buf: RolloutBuffer, samples: Samples, cfg: TrainConfig,
+                     gen: torch.Generator, device: torch.device) -> Iterator[Minibatch]:
+    """One epoch of a recurrent policy: whole BPTT sequences (all ``N`` agents of an env)
+    shuffled (:func:`sequence_minibatches`); padding rows weigh 0."""
+    for rows, real, state, starts in sequence_minibatches(buf, cfg.chunk_length,
+                                                          cfg.minibatches, gen, device):
+        mb = rows.to(device)
+        weight = samples.weight[mb] * real
+        if bool(weight.any()):
+            yield Minibatch(mb, weight, state, starts)
 
 
 def sequence_minibatches(
@@ -412,6 +409,13 @@ def _train(
     steps_at_start, updates_at_start = env_steps, updates_done
     recent: list[dict[str, float]] = []
     rollout_state: np.ndarray | None = None  # a recurrent policy's state between rollouts
+    # Minibatches, chosen once. The team critic needs every agent of an env step in the same
+    # minibatch, finished ones included (their graphs feed the others' values; the losses skip
+    # them); a recurrent policy needs every step of its sequences. Both keep every row and
+    # weight the losses by the active mask instead of dropping rows.
+    whole = recurrent or cfg.network.critic == "team"
+    minibatches = (sequence_batches if recurrent
+                   else env_step_batches if whole else sample_batches)
 
     def save(tag: int) -> Path:
         payload = {
@@ -452,116 +456,37 @@ def _train(
                     raise TrainingError(
                         f"{exc}; last good checkpoint: {book.checkpoint_path}") from None
             recent.extend(buf.metrics)
-            buf_obs, buf_act, buf_logp, buf_val, buf_active = (
-                buf.obs, buf.act, buf.logp, buf.val, buf.active)
-            n = buf.shape[2]
             env_steps += b * t_len
 
             # ---------------------------------------------------------------- GAE
-            adv = compute_gae(buf.rew, buf_val, buf.last_value, buf_active, buf.fin, buf.end,
+            adv = compute_gae(buf.rew, buf.val, buf.last_value, buf.active, buf.fin, buf.end,
                               buf.boot, cfg.gamma, cfg.gae_lambda)
-            returns = adv + buf_val
+            returns = adv + buf.val
 
             # ---------------------------------------------------------------- PPO update
-            valid = np.flatnonzero(buf_active.reshape(-1))
+            valid = np.flatnonzero(buf.active.reshape(-1))
             if cfg.value_norm:
                 value_norm.update(returns.reshape(-1)[valid])
-            # The team critic needs every agent of an env step in the same minibatch, finished
-            # ones included (their graphs feed the others' values; the losses skip them); a
-            # recurrent policy needs every step of its sequences. Both weight the losses by
-            # the active mask instead of dropping rows.
-            team = cfg.network.critic == "team"
-            whole = team or recurrent
-            rows = np.arange(t_len * b * n) if whole else valid
-            flat_obs = {k: torch.from_numpy(v.reshape(t_len * b * n, *v.shape[3:])[rows])
-                        for k, v in buf_obs.items()}
-            flat_obs = obs_to_torch(flat_obs, device)
-            act_t = torch.from_numpy(buf_act.reshape(-1)[rows]).to(device)
-            logp_t = torch.from_numpy(buf_logp.reshape(-1)[rows]).to(device)
-            adv_np = adv.reshape(-1)[rows]
-            adv_valid = adv.reshape(-1)[valid]
-            adv_np = (adv_np - adv_valid.mean()) / (adv_valid.std() + 1e-8)
-            adv_t = torch.from_numpy(adv_np.astype(np.float32)).to(device)
-            ret = returns.reshape(-1)[rows]
-            old_v = buf_val.reshape(-1)[rows]
-            # Loss weights: None (every row is an active agent), or the active mask (team
-            # critic, recurrent policy).
-            weight_t = (torch.from_numpy(buf_active.reshape(-1).astype(np.float32)).to(device)
-                        if whole else None)
-            if cfg.value_norm:
-                ret = (ret - value_norm.mean) / value_norm.std
-                old_v = (old_v - value_norm.mean) / value_norm.std
-            ret_t = torch.from_numpy(ret.astype(np.float32)).to(device)
-            old_v_t = torch.from_numpy(old_v.astype(np.float32)).to(device)
-
+            rows = np.arange(buf.act.size) if whole else valid
+            samples = Samples.of(
+                {k: v.reshape(buf.act.size, *v.shape[3:])[rows] for k, v in buf.obs.items()},
+                buf.act.reshape(-1)[rows], buf.logp.reshape(-1)[rows], adv.reshape(-1)[rows],
+                returns.reshape(-1)[rows], buf.val.reshape(-1)[rows],
+                value_norm if cfg.value_norm else None, device, adv_over=adv.reshape(-1)[valid],
+                weight=buf.active.reshape(-1) if whole else None)
             model.train()
-            stats = {"policy_loss": 0.0, "value_loss": 0.0, "entropy": 0.0, "approx_kl": 0.0,
-                     "clip_fraction": 0.0}
-            n_steps = 0
             gen = torch.Generator().manual_seed(cfg.seed * 1_000_003 + updates_done)
-            for _ in range(cfg.epochs):
-                if recurrent:  # minibatches of whole BPTT sequences (all N agents of an env)
-                    seqs = sequence_minibatches(buf, cfg.chunk_length, cfg.minibatches, gen,
-                                                device)
-                    chunks = [rows_of for rows_of, *_ in seqs]
-                elif team:  # minibatches of whole env steps: N consecutive rows each
-                    steps = torch.randperm(t_len * b, generator=gen)
-                    chunks = [(c[:, None] * n + torch.arange(n)).reshape(-1)
-                              for c in steps.chunk(cfg.minibatches)]
-                else:
-                    chunks = torch.randperm(len(valid), generator=gen).chunk(cfg.minibatches)
-                for i, mb in enumerate(chunks):
-                    mb = mb.to(device)
-                    w = None if weight_t is None else weight_t[mb]
-                    if recurrent:
-                        _, real, first_state, starts = seqs[i]
-                        w = w * real  # padding rows past the rollout's end count 0
-                    if w is not None and not bool(w.any()):
-                        continue  # every agent of these env steps had finished
-                    sub = {k: v[mb] for k, v in flat_obs.items()}
-                    if recurrent:
-                        logits, value = model.sequence(sub, first_state, starts, team=n)
-                    else:
-                        logits, value = model(sub, team=n)
-                    dist = torch.distributions.Categorical(logits=logits)
-                    new_logp = dist.log_prob(act_t[mb])
-                    ratio = (new_logp - logp_t[mb]).exp()
-                    a = adv_t[mb]
-                    pg = -_mean(torch.min(ratio * a, ratio.clamp(1 - cfg.clip, 1 + cfg.clip) * a),
-                                w)
-                    err = value - ret_t[mb]
-                    v_loss = _huber(err, cfg.huber_delta)
-                    if cfg.value_clip is not None:
-                        clipped = old_v_t[mb] + (value - old_v_t[mb]).clamp(-cfg.value_clip,
-                                                                              cfg.value_clip)
-                        v_loss = torch.max(v_loss, _huber(clipped - ret_t[mb], cfg.huber_delta))
-                    v_loss = _mean(v_loss, w)
-                    entropy = _mean(dist.entropy(), w)
-                    loss = pg + cfg.value_coef * v_loss - cfg.entropy_coef * entropy
-                    if not torch.isfinite(loss):
-                        raise TrainingError(
-                            f"non-finite loss at update {updates_done + 1} (policy {pg.item()}, "
-                            f"value {v_loss.item()}); last good checkpoint: {book.checkpoint_path}"
-                        )
-                    optimizer.zero_grad(set_to_none=True)
-                    loss.backward()
-                    nn.utils.clip_grad_norm_(model.parameters(), cfg.max_grad_norm)
-                    optimizer.step()
-                    with torch.no_grad():
-                        log_ratio = new_logp - logp_t[mb]
-                        stats["approx_kl"] += float(_mean((ratio - 1) - log_ratio, w))
-                        stats["clip_fraction"] += float(
-                            _mean(((ratio - 1).abs() > cfg.clip).float(), w))
-                    stats["policy_loss"] += float(pg.detach())
-                    stats["value_loss"] += float(v_loss.detach())
-                    stats["entropy"] += float(entropy.detach())
-                    n_steps += 1
-            stats = {k: v / max(n_steps, 1) for k, v in stats.items()}
-            var_ret = float(np.var(returns.reshape(-1)[valid]))
-            stats["explained_variance"] = (
-                float(1 - np.var(returns.reshape(-1)[valid] - buf_val.reshape(-1)[valid]) / var_ret)
-                if var_ret > 0 else 0.0
-            )
+            try:
+                stats = run_epochs(
+                    model, optimizer, cfg, cfg.epochs,
+                    partial(minibatches, buf, samples, cfg, gen, device),
+                    partial(loss_inputs, model, samples, team=buf.shape[2]))
+            except NonFiniteLoss as exc:
+                raise TrainingError(
+                    f"non-finite loss at update {updates_done + 1} ({exc}); last good "
+                    f"checkpoint: {book.checkpoint_path}") from None
+            stats["explained_variance"] = explained_variance(returns.reshape(-1)[valid],
+                                                             buf.val.reshape(-1)[valid])
             updates_done += 1
             elapsed = time.perf_counter() - start
             stats["env_steps_per_s"] = (env_steps - steps_at_start) / max(elapsed, 1e-9)
