@@ -746,7 +746,7 @@ def eval_(
                 bar.update(task, description=escape(f"eval {name}, {m} agents"))
                 size_m, length_m = _eval_protocol(protocol, base, m, world_size, episode_length)
                 try:
-                    res = evaluate_policy(policy.model, base, episodes=episodes, seed=seed,
+                    res = evaluate_policy(policy, base, episodes=episodes, seed=seed,
                                           n_agents=m, world_size=size_m,
                                           episode_length=length_m,
                                           progress=lambda n: bar.advance(task, n))

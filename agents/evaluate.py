@@ -9,13 +9,11 @@ from collections.abc import Callable
 from typing import Any
 
 import numpy as np
-import torch
 
 from pymunk_fair.scenario import Scenario
 from pymunk_fair.vector import make_vector_env
 
-from .modeling import flat_agents_to_torch
-from .networks import ActorCritic
+from .policy import Policy
 
 __all__ = ["eval_scenario", "evaluate_policy", "summarise", "with_observation_of"]
 
@@ -72,51 +70,40 @@ def summarise(episodes: list[dict[str, float]]) -> dict[str, float]:
     return out
 
 
-@torch.no_grad()
 def evaluate_policy(
-    model: ActorCritic,
+    policy: Policy,
     scenario: Scenario,
     episodes: int = 100,
     seed: int = 0,
     n_agents: int | None = None,
     world_size: float | None = None,
     episode_length: int | None = None,
-    device: torch.device | str = "cpu",
     batch_envs: int = 50,
     progress: Callable[[int], None] | None = None,
 ) -> dict[str, Any]:
-    """Run ``episodes`` greedy episodes; returns per-episode metrics, summary and protocol.
+    """Run ``episodes`` episodes of ``policy``; returns per-episode metrics, summary and protocol.
 
     Episode k uses its own env seeded ``seed + 1000 k`` so results do not depend on
-    ``batch_envs``. ``model`` is anything with ``logits(obs) -> (S, 5)``; a stateful policy
-    (one that picks sub-policies over time, such as FEN's) may also define
-    ``begin_episodes(num_envs, n_agents)``, called before each batch of episodes starts. A
-    recurrent :class:`ActorCritic` runs with its state, zero at each episode's start.
-    ``progress(n)`` is called whenever ``n`` more episodes have ended. The protocol names the
-    scenario (``protocol["scenario"]``).
+    ``batch_envs``. ``policy`` is a :class:`agents.policy.Policy` (a loaded checkpoint's, a
+    greedy :class:`agents.policy.TrainedPolicy` of a model being trained): its
+    ``begin_episodes`` is called before each batch of episodes starts, then ``act`` once per
+    env step with the agents of every env of the batch (a recurrent policy's state runs on
+    past an episode's end, which is not kept). ``progress(n)`` is called whenever ``n`` more
+    episodes have ended. The protocol names the scenario (``protocol["scenario"]``).
     """
     sc = eval_scenario(scenario, n_agents, world_size, episode_length)
-    was_training = getattr(model, "training", False)
-    model.eval()
     results: list[dict[str, float]] = []
     done = 0
     while done < episodes:
         count = min(batch_envs, episodes - done)
         envs = make_vector_env(sc, count, seed=seed + 1000 * done)
         obs = envs.reset()
-        if hasattr(model, "begin_episodes"):
-            model.begin_episodes(count, sc.n_agents)
+        policy.begin_episodes(count, sc.n_agents)
         pending = np.ones(count, dtype=bool)
         got: dict[int, dict[str, float]] = {}
-        recurrent = getattr(model, "recurrent", False)
-        state = model.initial_state(count * sc.n_agents, device) if recurrent else None
         while pending.any():
-            if recurrent:  # an env's state runs on past its episode's end, which is not kept
-                logits, _, state = model.step(flat_agents_to_torch(obs, device), state,
-                                              team=sc.n_agents)
-            else:
-                logits = model.logits(flat_agents_to_torch(obs, device))
-            actions = logits.argmax(-1).view(count, sc.n_agents).cpu().numpy()
+            flat = {k: v.reshape(-1, *v.shape[2:]) for k, v in obs.items()}
+            actions = policy.act(flat).reshape(count, sc.n_agents)
             res = envs.step(actions)
             ended = 0
             for j, k in enumerate(np.flatnonzero(res.ended)):
@@ -129,8 +116,6 @@ def evaluate_policy(
             obs = res.obs
         results.extend(got[k] for k in range(count))
         done += count
-    if was_training:
-        model.train()
     protocol = {"scenario": sc.name, "agents": sc.n_agents, "world_size": sc.world.size,
                 "episode_length": sc.episode.length, "episodes": episodes, "seed": seed,
                 "finish_on": "any_free_goal", "assignment": "none", "actions": "greedy"}

@@ -43,7 +43,7 @@ from pymunk_fair.observation import NODE_DIM, ego_size
 from pymunk_fair.scenario import Scenario
 from pymunk_fair.vector import OBS_KEYS, make_vector_env
 
-from .checkpoint import CheckpointError, load_checkpoint, restoring, save_checkpoint
+from .checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from .config import NetworkFields, PpoLossFields, PpoOptimiserFields, RunFields
 from .evaluate import evaluate_policy
 from .modeling import flat_agents_to_torch, obs_to_torch
@@ -59,7 +59,17 @@ from .ppo import (
 )
 from .rollout import RolloutBuffer
 from .running_stats import RunningMeanStd
-from .train import TrainingError, TrainResult, UpdateBook, finish_run
+from .train import (
+    StateGroup,
+    TrainingError,
+    TrainResult,
+    UpdateBook,
+    env_seed,
+    finish_run,
+    restore_training_state,
+    resume_checkpoint,
+    training_state,
+)
 
 __all__ = [
     "Discriminator", "FenBudget", "FenConfig", "FenNetworks", "FenPolicy", "FenPpoFields", "controller_advantages",
@@ -297,13 +307,16 @@ class FenNetworks(nn.Module):
 class FenPolicy:
     """FEN as deployed: greedy controller choice held for ``period`` steps, greedy actions.
 
-    For ``agents.evaluate.evaluate_policy``: call :meth:`begin_episodes` when episodes start,
-    then :meth:`logits` once per env step with all agents of all envs, env-major
-    (``S = num_envs x n_agents``). The controller chooses at steps 0, T, 2T, ... after
-    ``begin_episodes``; in between, each agent keeps its sub-policy. ``policy(observations)``
-    acts on one PettingZoo env's dict observations (greedy; call ``begin_episodes(1, n)`` at each
-    episode start). ``.model`` is the policy itself (what ``evaluate_policy`` is given).
+    An :class:`agents.policy.Policy` (what ``agents.evaluate.evaluate_policy`` is given): call
+    :meth:`begin_episodes` when episodes start, then :meth:`act` (or :meth:`logits`) once per
+    env step with all agents of all envs, env-major (``S = num_envs x n_agents``). The
+    controller chooses at steps 0, T, 2T, ... after ``begin_episodes``; in between, each agent
+    keeps its sub-policy. ``policy(observations)`` acts on one PettingZoo env's dict
+    observations (greedy; call ``begin_episodes(1, n)`` at each episode start). Train or eval
+    mode is that of :attr:`networks` (``load_fen_policy`` gives them in eval mode).
     """
+
+    recurrent = False  #: the controller's choice is its only memory, reset by begin_episodes
 
     def __init__(self, networks: FenNetworks, period: int) -> None:
         self.networks = networks
@@ -312,22 +325,6 @@ class FenPolicy:
         """``(S,)`` the sub-policy of every agent in the current period (None before a step)."""
         self.step = 0
         """Env steps since :meth:`begin_episodes`."""
-
-    @property
-    def model(self) -> FenPolicy:
-        return self
-
-    @property
-    def training(self) -> bool:
-        return self.networks.training
-
-    def eval(self) -> FenPolicy:
-        self.networks.eval()
-        return self
-
-    def train(self, mode: bool = True) -> FenPolicy:
-        self.networks.train(mode)
-        return self
 
     def begin_episodes(self, num_envs: int, n_agents: int) -> None:
         """New episodes start: the next :meth:`logits` call makes a fresh controller choice."""
@@ -346,12 +343,16 @@ class FenPolicy:
         self.step += 1
         return self.networks.sub_logits(obs, self.choices)
 
+    def act(self, obs: dict[str, np.ndarray]) -> np.ndarray:
+        """Greedy actions ``(S,)`` for observation arrays ``(S, ...)``; advances one step."""
+        return self.logits(obs_to_torch(obs)).argmax(-1).numpy()
+
     def __call__(self, observations: dict[str, dict[str, np.ndarray]]) -> dict[str, int]:
         names = list(observations)
         if not names:
             return {}
         batch = {k: np.stack([observations[a][k] for a in names]) for k in observations[names[0]]}
-        actions = self.logits(obs_to_torch(batch)).argmax(-1).numpy()
+        actions = self.act(batch)
         return {a: int(actions[i]) for i, a in enumerate(names)}
 
 
@@ -635,33 +636,14 @@ def train_fen(
     cfg_dump = cfg.model_dump(mode="json")
     offset = default_utility_offset(scenario) if cfg.utility_offset is None else cfg.utility_offset
 
+    optimizers = StateGroup(controller=opt_ctrl, subpolicies=opt_subs, discriminator=opt_disc)
+    value_norms = StateGroup(controller=ctrl_norm, subpolicies=sub_norms)
     if resume:
-        ckpt = load_checkpoint(out_dir)
-        if ckpt.get("algorithm") != "fen":
-            raise CheckpointError(f"{ckpt['path']}: not a FEN checkpoint; resume it with its "
-                                  "own trainer or start a new out folder")
-        if ckpt["scenario"] != scenario_dump or ckpt["train"] != cfg_dump:
-            raise TrainingError(f"{ckpt['path']}: resume with a different scenario or FEN "
-                                "config; resume with the same arguments or start a new out folder")
-        with restoring(ckpt, "model"):
-            nets.load_state_dict(ckpt["model"])
-        with restoring(ckpt, "optimizer"):
-            opt_ctrl.load_state_dict(ckpt["optimizer"]["controller"])
-            for opt, state in zip(opt_subs, ckpt["optimizer"]["subpolicies"], strict=True):
-                opt.load_state_dict(state)
-            opt_disc.load_state_dict(ckpt["optimizer"]["discriminator"])
-        with restoring(ckpt, "value_norm"):
-            ctrl_norm.load_state_dict(ckpt["value_norm"]["controller"])
-            for norm, state in zip(sub_norms, ckpt["value_norm"]["subpolicies"], strict=True):
-                norm.load_state_dict(state)
-        with restoring(ckpt, "torch_rng"):
-            torch.set_rng_state(ckpt["torch_rng"])
-        updates_done = ckpt["counters"]["updates"]
-        env_steps = ckpt["counters"]["env_steps"]
-        history = ckpt.get("history", [])
+        ckpt = resume_checkpoint(out_dir, scenario, cfg, algorithm="fen")
+        updates_done, env_steps, history = restore_training_state(ckpt, nets, optimizers,
+                                                                  value_norms)
 
-    # As in agents/train.py: a resumed run draws fresh, reproducible episodes.
-    envs = make_vector_env(scenario, budget.num_envs, seed=budget.seed + 7919 * updates_done)
+    envs = make_vector_env(scenario, budget.num_envs, seed=env_seed(budget.seed, updates_done))
     t_len, b = budget.rollout_steps, budget.num_envs
     total_updates = math.ceil(budget.total_steps / budget.steps_per_update)
     policy = FenPolicy(nets, cfg.period)
@@ -671,27 +653,20 @@ def train_fen(
     def save(tag: int) -> Path:
         payload = {
             "algorithm": "fen",
-            "model": nets.state_dict(),
-            "optimizer": {"controller": opt_ctrl.state_dict(),
-                          "subpolicies": [o.state_dict() for o in opt_subs],
-                          "discriminator": opt_disc.state_dict()},
-            "value_norm": {"controller": ctrl_norm.state_dict(),
-                           "subpolicies": [r.state_dict() for r in sub_norms]},
-            "torch_rng": torch.get_rng_state(),
-            "counters": {"updates": updates_done, "env_steps": env_steps},
-            "network": nets.dump(),
-            "scenario": scenario_dump,
-            "train": cfg_dump,
+            **training_state(nets, optimizers, value_norms, updates_done, env_steps, history),
+            "network": nets.dump(), "scenario": scenario_dump, "train": cfg_dump,
             "utility_offset": offset,
-            "history": history,
         }
         return save_checkpoint(out_dir / f"ckpt-{tag:07d}.pt", payload,
                                keep=budget.keep_checkpoints)
 
-    book = UpdateBook(
-        budget, total_updates, history=history, save=save, logger=logger, progress=progress,
-        evaluate=lambda: evaluate_policy(policy, scenario, episodes=budget.eval_episodes,
-                                         seed=10_000 + budget.seed))
+    def evaluate() -> dict[str, Any]:
+        nets.eval()  # the update left them in training mode; the next rollout sets it anyway
+        return evaluate_policy(policy, scenario, episodes=budget.eval_episodes,
+                               seed=10_000 + budget.seed)
+
+    book = UpdateBook(budget, total_updates, history=history, save=save, logger=logger,
+                      progress=progress, evaluate=evaluate)
 
     try:
         collector = _Collector(nets, envs, cfg, offset, ctrl_norm, sub_norms)

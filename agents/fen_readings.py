@@ -15,7 +15,10 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
+
+from .modeling import obs_to_torch
 
 __all__ = ["READINGS_SEED", "fen_readings"]
 
@@ -27,18 +30,15 @@ COUNTS = (3, 5, 7, 10)
 class _Deployed:
     """A FEN model deployed with a fixed sub-policy, or with the controller sampled."""
 
-    training = False
+    recurrent = False
 
     def __init__(self, policy: Any, z: int | None, seed: int = 0) -> None:
         self.policy, self.nets, self.z = policy, policy.networks, z
         self.g = torch.Generator().manual_seed(seed)
         self.step, self.choices = 0, None
 
-    def eval(self) -> _Deployed:
-        return self
-
-    def train(self, mode: bool = True) -> _Deployed:
-        return self
+    def act(self, obs: dict[str, np.ndarray]) -> np.ndarray:
+        return self.logits(obs_to_torch(obs)).argmax(-1).numpy()
 
     def begin_episodes(self, num_envs: int, n_agents: int) -> None:
         self.step, self.choices = 0, None
@@ -61,17 +61,17 @@ class _Deployed:
 class _Random:
     """Uniformly random actions, each agent moving with probability ``p`` (else no-op)."""
 
-    training = False
+    recurrent = False
 
     def __init__(self, p: float, seed: int = 0) -> None:
         self.p = p
         self.g = torch.Generator().manual_seed(seed)
 
-    def eval(self) -> _Random:
-        return self
+    def begin_episodes(self, num_envs: int, n_agents: int) -> None:
+        pass  # no state
 
-    def train(self, mode: bool = True) -> _Random:
-        return self
+    def act(self, obs: dict[str, np.ndarray]) -> np.ndarray:
+        return self.logits(obs_to_torch(obs)).argmax(-1).numpy()
 
     def logits(self, obs: dict[str, torch.Tensor]) -> torch.Tensor:
         s = obs["ego"].shape[0]
@@ -92,7 +92,7 @@ def fen_readings(model: Path, episodes: int = 100, seed: int = READINGS_SEED) ->
     torch.set_num_threads(1)
     policy, payload = load_policy(model)
     sc = Scenario.model_validate(payload["scenario"])
-    readings: dict[str, Any] = {"FEN, controller greedy (as deployed)": policy.model,
+    readings: dict[str, Any] = {"FEN, controller greedy (as deployed)": policy,
                                 "FEN, controller sampled": _Deployed(policy, None)}
     for z in range(policy.networks.k):
         kind = "the env reward" if z == 0 else "diversity"

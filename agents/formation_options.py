@@ -49,7 +49,7 @@ def measure_options(run_folders: list[Path], episodes: int = 100,
             for rule, overrides in rules.items():
                 base = with_observation_of(trained_on, load_scenario(scenario, **overrides))
                 for m in counts:
-                    summary = evaluate_policy(policy.model, base, episodes=episodes, seed=seed,
+                    summary = evaluate_policy(policy, base, episodes=episodes, seed=seed,
                                               n_agents=m, world_size=size,
                                               episode_length=length)["summary"]
                     out["measurements"].append({

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 import torch
@@ -15,8 +15,29 @@ from .checkpoint import CheckpointError, checkpoint_scenario, load_checkpoint
 from .modeling import build_model, flat_agents_to_torch, obs_to_torch
 from .networks import ActorCritic, NetworkConfig
 
-__all__ = ["TrainedPolicy", "build_model", "check_network", "check_policy_fits",
+__all__ = ["Policy", "TrainedPolicy", "build_model", "check_network", "check_policy_fits",
            "flat_agents_to_torch", "load_policy", "obs_to_torch"]
+
+
+class Policy(Protocol):
+    """A deployed policy as :func:`agents.evaluate.evaluate_policy` drives it: episodes of
+    ``num_envs`` envs with ``n_agents`` agents each begin together; then one :meth:`act` per
+    env step with every agent of every env, env-major (``S = num_envs x n_agents`` rows).
+    Implemented by :class:`TrainedPolicy` (MAPPO) and :class:`agents.fen.FenPolicy`. Train or
+    eval mode of the networks behind it is the caller's business."""
+
+    @property
+    def recurrent(self) -> bool:
+        """Whether the policy keeps a state per agent between :meth:`act` calls."""
+        ...
+
+    def begin_episodes(self, num_envs: int, n_agents: int) -> None:
+        """New episodes start in every env: forget what earlier steps left."""
+        ...
+
+    def act(self, obs: dict[str, np.ndarray]) -> np.ndarray:
+        """Actions ``(S,)`` int64 for padded observation arrays ``(S, ...)``; advances one step."""
+        ...
 
 
 class TrainedPolicy:
@@ -25,21 +46,54 @@ class TrainedPolicy:
     ``obs_dict`` is the PettingZoo env's observation dict (dict mode); one forward pass for all
     agents. ``deterministic=False`` samples from the policy instead. A recurrent policy
     (``network.recurrent``) keeps each agent's state between calls: call
-    :meth:`begin_episodes` when an episode starts.
+    :meth:`begin_episodes` when an episode starts. Also a :class:`Policy` for batched
+    evaluation (:meth:`act`); runs on the device of ``model``'s weights.
     """
 
     def __init__(self, model: ActorCritic, deterministic: bool = True, seed: int = 0) -> None:
         self.model = model.eval()
         self.deterministic = deterministic
         self.generator = torch.Generator().manual_seed(seed)
+        self.device = next(model.parameters()).device
         self.states: dict[str, torch.Tensor] = {}
         """A recurrent policy's state of each agent seen since :meth:`begin_episodes`."""
+        self.team: int | None = None
+        """Agents per env of the batch :meth:`act` is given (from :meth:`begin_episodes`)."""
+        self.batch_state: torch.Tensor | None = None
+        """A recurrent policy's state of every row :meth:`act` is given, ``(S, 2, hidden)``."""
+
+    @property
+    def recurrent(self) -> bool:
+        return self.model.recurrent
 
     def begin_episodes(self, num_envs: int = 1, n_agents: int | None = None) -> None:
         """A new episode starts: a recurrent policy forgets every agent's state (call it at
         each ``env.reset``; the package's video and trajectory recorders do). A feed-forward
         policy has no state, so this changes nothing for it."""
         self.states = {}
+        self.team = n_agents
+        self.batch_state = None
+
+    @torch.no_grad()
+    def act(self, obs: dict[str, np.ndarray]) -> np.ndarray:
+        """Actions ``(S,)`` for every agent of the envs of :meth:`begin_episodes`, env-major;
+        a recurrent policy's state runs on from the last call (zero after
+        :meth:`begin_episodes`)."""
+        t_obs = obs_to_torch(obs, self.device)
+        if self.model.recurrent:
+            state = self.batch_state
+            if state is None:
+                state = self.model.initial_state(t_obs["ego"].shape[0], self.device)
+            logits, _, self.batch_state = self.model.step(t_obs, state, team=self.team)
+        else:
+            logits = self.model.logits(t_obs)
+        return self._choose(logits)
+
+    def _choose(self, logits: torch.Tensor) -> np.ndarray:
+        if self.deterministic:
+            return logits.argmax(-1).cpu().numpy()
+        probs = torch.softmax(logits, -1)
+        return torch.multinomial(probs.cpu(), 1, generator=self.generator)[:, 0].numpy()
 
     @torch.no_grad()
     def act_arrays(self, obs: dict[str, np.ndarray],
@@ -50,21 +104,18 @@ class TrainedPolicy:
         are (an agent not seen since :meth:`begin_episodes` starts from a zero state); it is
         required for a recurrent policy.
         """
-        t_obs = obs_to_torch(obs)
+        t_obs = obs_to_torch(obs, self.device)
         if self.model.recurrent:
             if names is None or len(names) != t_obs["ego"].shape[0]:
                 raise ValueError("TrainedPolicy.act_arrays: a recurrent policy needs the name "
                                  "of every row's agent (names=...)")
-            zero = self.model.initial_state(1)[0]
+            zero = self.model.initial_state(1, self.device)[0]
             state = torch.stack([self.states.get(a, zero) for a in names])
             logits, _, state = self.model.step(t_obs, state, team=len(names))  # one env
             self.states.update(zip(names, state, strict=True))
         else:
             logits = self.model.logits(t_obs)
-        if self.deterministic:
-            return logits.argmax(-1).numpy()
-        probs = torch.softmax(logits, -1)
-        return torch.multinomial(probs, 1, generator=self.generator)[:, 0].numpy()
+        return self._choose(logits)
 
     def __call__(self, observations: dict[str, dict[str, np.ndarray]]) -> dict[str, int]:
         names = list(observations)
@@ -78,12 +129,12 @@ class TrainedPolicy:
         return {a: int(actions[i]) for i, a in enumerate(names)}
 
 
-def load_policy(path: str | Path, deterministic: bool = True) -> tuple[Any, dict]:
+def load_policy(path: str | Path, deterministic: bool = True) -> tuple[Policy, dict]:
     """Load a checkpoint as a greedy policy; returns (policy, checkpoint payload).
 
     A MAPPO checkpoint gives a :class:`TrainedPolicy`; a FEN checkpoint (``algorithm: fen``)
     gives an :class:`agents.fen.FenPolicy`. Both map a PettingZoo observation dict to actions
-    and expose ``.model`` for :func:`agents.evaluate.evaluate_policy`.
+    and are a :class:`Policy` for :func:`agents.evaluate.evaluate_policy`.
 
     Before anything is built, the recorded scenario is validated like a scenario file and the
     recorded network is checked (:func:`check_network`): known fields within limits, and

@@ -79,7 +79,7 @@ def search_protocol(
         trained_on = Scenario.model_validate(payload["scenario"])
         if trained_on.reward.variant != variant:
             raise ValueError(f"{folder}: trained {trained_on.reward.variant}, expected {variant}")
-        models.append((str(folder), policy.model, trained_on))
+        models.append((str(folder), policy, trained_on))
     keys = ("fairness_median", "success_mean", "shape_success_mean",
             *RULES["finish"], *RULES["first_pass"])
     cells = []

@@ -195,7 +195,7 @@ def evaluate_run(plan: RunPlan, evals: list[EvalSpec] | None = None) -> None:
 
     ckpt = plan.folder / "final.pt"
     policy, payload = load_policy(ckpt)  # MAPPO or FEN
-    model = policy.model
+    model = policy
     trained_on = Scenario.model_validate(payload["scenario"])
     for spec in evals if evals is not None else plan.missing_evals():
         if spec.kind == "example":

@@ -16,6 +16,7 @@ import torch
 from pymunk_fair.vector import OBS_KEYS
 
 from .modeling import flat_agents_to_torch
+from .networks import ActorCritic
 
 __all__ = ["RolloutBuffer", "collect_rollout", "concat_buffers"]
 
@@ -73,7 +74,7 @@ class RolloutBuffer:
 
 
 def collect_rollout(
-    model: Any,
+    model: ActorCritic,
     envs: Any,
     obs: dict[str, np.ndarray],
     t_len: int,
@@ -97,7 +98,7 @@ def collect_rollout(
     buf_obs, buf_act, buf_logp, buf_val = buffer.obs, buffer.act, buffer.logp, buffer.val
     buf_rew, buf_active, buf_fin = buffer.rew, buffer.active, buffer.fin
     buf_end, buf_boot, metrics = buffer.end, buffer.boot, buffer.metrics
-    recurrent = getattr(model, "recurrent", False)
+    recurrent = model.recurrent
     h: torch.Tensor | None = None  # a recurrent policy's state, (B * N, 2, hidden)
     if recurrent:
         h = (model.initial_state(b * n, device) if state is None

@@ -18,7 +18,7 @@ from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from functools import partial
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 import torch
@@ -26,12 +26,13 @@ import torch
 from pymunk_fair.scenario import Scenario
 from pymunk_fair.vector import make_vector_env
 
-from .checkpoint import load_checkpoint, restoring, save_checkpoint, write_json
+from .checkpoint import CheckpointError, load_checkpoint, restoring, save_checkpoint, write_json
 from .config import TrainConfig, config_conflict
 from .evaluate import evaluate_policy
 from .files import folder_lock, named_os_error
 from .modeling import build_model
 from .overlap import CollectorError, OverlapCollector
+from .policy import TrainedPolicy
 from .ppo import (
     Minibatch,
     NonFiniteLoss,
@@ -53,11 +54,18 @@ class TrainingError(RuntimeError):
     """Training cannot go on (non-finite loss, incompatible resume); one-line message."""
 
 
-def resume_checkpoint(out_dir: Path, scenario: Scenario, cfg: TrainConfig) -> dict[str, Any]:
-    """The newest checkpoint in ``out_dir``, checked to have trained ``scenario`` with ``cfg``
-    (fields that only say where rollouts run may differ); TrainingError names the first field
-    that differs, CheckpointError a missing or broken checkpoint."""
+def resume_checkpoint(out_dir: Path, scenario: Scenario, cfg: Any,
+                      algorithm: str = "mappo") -> dict[str, Any]:
+    """The newest checkpoint in ``out_dir``, checked to have been written by ``algorithm``'s
+    trainer (``mappo`` or ``fen``) for ``scenario`` with ``cfg`` (a TrainConfig or FenConfig;
+    fields that only say where rollouts run may differ); TrainingError names the first field
+    that differs, CheckpointError a missing, broken or other trainer's checkpoint."""
     ckpt = load_checkpoint(out_dir)
+    written_by = ckpt.get("algorithm", "mappo")
+    if written_by != algorithm:
+        raise CheckpointError(f"{ckpt['path']}: not a {algorithm.upper()} checkpoint (algorithm "
+                              f"{str(written_by)[:40]}); resume it with its own trainer or "
+                              "start a new --out")
     where = (config_conflict(ckpt["scenario"], scenario.model_dump(mode="json"), "scenario")
              or config_conflict(_learning(ckpt["train"]), _learning(cfg.model_dump(mode="json")),
                                 "train"))
@@ -69,10 +77,49 @@ def resume_checkpoint(out_dir: Path, scenario: Scenario, cfg: TrainConfig) -> di
     return ckpt
 
 
-def restore_training_state(ckpt: dict[str, Any], model: torch.nn.Module,
-                           optimizer: torch.optim.Optimizer, value_norm: RunningMeanStd) -> None:
-    """Load a MAPPO checkpoint's weights, optimiser, value normaliser and torch RNG state
-    (``train --resume``); CheckpointError names the field that does not fit."""
+class Stateful(Protocol):
+    """What a checkpoint holds the state of: an optimiser, a value normaliser, a module."""
+
+    def state_dict(self) -> Any: ...
+
+    def load_state_dict(self, state: Any) -> Any: ...
+
+
+class StateGroup:
+    """Several optimisers or normalisers saved and restored as one checkpoint field:
+    ``StateGroup(controller=a, subpolicies=[b, c])`` has the state ``{"controller": a's,
+    "subpolicies": [b's, c's]}`` (FEN's networks each have their own)."""
+
+    def __init__(self, **parts: Stateful | list[Stateful]) -> None:
+        self.parts = parts
+
+    def state_dict(self) -> dict[str, Any]:
+        return {name: [p.state_dict() for p in part] if isinstance(part, list)
+                else part.state_dict() for name, part in self.parts.items()}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        for name, part in self.parts.items():
+            if isinstance(part, list):
+                for p, s in zip(part, state[name], strict=True):
+                    p.load_state_dict(s)
+            else:
+                part.load_state_dict(state[name])
+
+
+def training_state(model: Stateful, optimizer: Stateful, value_norm: Stateful, updates: int,
+                   env_steps: int, history: list[dict[str, float]]) -> dict[str, Any]:
+    """The fields of a checkpoint that :func:`restore_training_state` reads back: weights,
+    optimiser, value normaliser, torch's RNG, counters and the evaluations so far."""
+    return {"model": model.state_dict(), "optimizer": optimizer.state_dict(),
+            "value_norm": value_norm.state_dict(), "torch_rng": torch.get_rng_state(),
+            "counters": {"updates": updates, "env_steps": env_steps}, "history": history}
+
+
+def restore_training_state(ckpt: dict[str, Any], model: Stateful, optimizer: Stateful,
+                           value_norm: Stateful) -> tuple[int, int, list[dict[str, float]]]:
+    """Load a checkpoint's weights, optimiser, value normaliser and torch RNG state
+    (``train --resume``; FEN passes :class:`StateGroup` s); CheckpointError names the field
+    that does not fit. Returns the counters ``(updates, env_steps)`` and the history."""
     with restoring(ckpt, "model"):
         model.load_state_dict(ckpt["model"])
     with restoring(ckpt, "optimizer"):
@@ -81,6 +128,13 @@ def restore_training_state(ckpt: dict[str, Any], model: torch.nn.Module,
         value_norm.load_state_dict(ckpt["value_norm"])
     with restoring(ckpt, "torch_rng"):
         torch.set_rng_state(ckpt["torch_rng"])
+    return ckpt["counters"]["updates"], ckpt["counters"]["env_steps"], ckpt.get("history", [])
+
+
+def env_seed(seed: int, updates_done: int) -> int:
+    """The seed of a sitting's envs: from the run seed and the updates already done, so a
+    resumed run draws fresh, reproducible episodes instead of replaying the first ones."""
+    return seed + 7919 * updates_done
 
 
 class TensorBoardLog:
@@ -371,14 +425,10 @@ def _train(
     resume = resume or checkpoint is not None
     if resume:
         ckpt = resume_checkpoint(out_dir, scenario, cfg) if checkpoint is None else checkpoint
-        restore_training_state(ckpt, model, optimizer, value_norm)
-        updates_done = ckpt["counters"]["updates"]
-        env_steps = ckpt["counters"]["env_steps"]
-        history = ckpt.get("history", [])
+        updates_done, env_steps, history = restore_training_state(ckpt, model, optimizer,
+                                                                  value_norm)
 
-    # Envs are seeded from the run seed and the update count, so a resumed run draws fresh,
-    # reproducible episodes instead of replaying the first ones.
-    env_seed = cfg.seed + 7919 * updates_done
+    seed = env_seed(cfg.seed, updates_done)
     b, t_len = cfg.num_envs, cfg.rollout_steps
     collector = envs = obs = None
     if cfg.workers:
@@ -386,7 +436,7 @@ def _train(
         from .ray_workers import RayCollector
 
         try:
-            collector = RayCollector(scenario, cfg, cfg.workers, env_seed, cfg.ray_address)
+            collector = RayCollector(scenario, cfg, cfg.workers, seed, cfg.ray_address)
         except (RuntimeError, ValueError) as exc:  # no Ray, bad worker count: our own line
             raise TrainingError(str(exc).splitlines()[0]) from None
         except Exception as exc:  # noqa: BLE001 - Ray's errors (no cluster at the address, ...)
@@ -395,11 +445,11 @@ def _train(
     elif cfg.overlap:
         # Rollouts in a subprocess, one update ahead of the learner (agents/overlap.py).
         try:
-            collector = OverlapCollector(scenario, cfg, env_seed)
+            collector = OverlapCollector(scenario, cfg, seed)
         except CollectorError as exc:
             raise TrainingError(str(exc)) from None
     else:
-        envs = make_vector_env(scenario, cfg.num_envs, seed=env_seed, workers=cfg.env_workers)
+        envs = make_vector_env(scenario, cfg.num_envs, seed=seed, workers=cfg.env_workers)
         obs = envs.reset()
     if on_start is not None:
         on_start()
@@ -419,22 +469,18 @@ def _train(
 
     def save(tag: int) -> Path:
         payload = {
-            "model": model.state_dict(),
-            "optimizer": optimizer.state_dict(),
-            "value_norm": value_norm.state_dict(),
-            "torch_rng": torch.get_rng_state(),
-            "counters": {"updates": updates_done, "env_steps": env_steps},
-            "network": model.cfg.__dict__,
-            "scenario": scenario_dump,
-            "train": train_dump,
-            "history": history,
+            **training_state(model, optimizer, value_norm, updates_done, env_steps, history),
+            "network": model.cfg.__dict__, "scenario": scenario_dump, "train": train_dump,
         }
         return save_checkpoint(out_dir / f"ckpt-{tag:07d}.pt", payload, keep=cfg.keep_checkpoints)
 
-    book = UpdateBook(
-        cfg, total_updates, history=history, save=save, logger=logger, progress=progress,
-        evaluate=lambda: evaluate_policy(model, scenario, episodes=cfg.eval_episodes,
-                                         seed=10_000 + cfg.seed, device=device))
+    def evaluate() -> dict[str, Any]:
+        # Greedy, in eval mode (the update left training mode on; the next rollout sets eval).
+        return evaluate_policy(TrainedPolicy(model), scenario, episodes=cfg.eval_episodes,
+                               seed=10_000 + cfg.seed)
+
+    book = UpdateBook(cfg, total_updates, history=history, save=save, logger=logger,
+                      progress=progress, evaluate=evaluate)
 
     def denormalise(v: np.ndarray) -> np.ndarray:
         return (v * value_norm.std + value_norm.mean) if cfg.value_norm else v

@@ -86,7 +86,7 @@ def test_another_scenario_keeps_the_observation_the_model_was_trained_with(tmp_p
     policy, payload = load_policy(CIRCLE)
     own = Scenario.model_validate(payload["scenario"])
     rows = _eval(tmp_path, str(CIRCLE), "--scenario", "formation-line", "--agents", "5")
-    want = evaluate_policy(policy.model, with_observation_of(own, line), episodes=1, seed=0,
+    want = evaluate_policy(policy, with_observation_of(own, line), episodes=1, seed=0,
                            n_agents=5)
     assert rows[0]["episodes"] == want["episodes"]
 

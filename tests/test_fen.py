@@ -252,15 +252,15 @@ def test_tiny_training_checkpoints_resume_and_evaluation(tmp_path):
     assert set(result) >= {"wall_time_s", "env_steps_per_s", "last_eval", "checkpoint"}
 
     # Another config or scenario is refused in one line.
-    with pytest.raises(TrainingError, match="different scenario or FEN config") as err:
+    with pytest.raises(TrainingError, match="different scenario or train config") as err:
         train_fen(sc, FenConfig(**{**cfg.model_dump(), "period": 5}), out, resume=True)
     assert "\n" not in str(err.value)
 
     # The checkpoint as a greedy policy, evaluated in full, with more agents than trained.
     policy, payload = load_fen_policy(out)
     assert payload["path"].endswith("ckpt-0000003.pt") and policy.period == cfg.period
-    assert not policy.training
-    ev = evaluate_policy(policy.model, sc, episodes=3, seed=0, n_agents=3)
+    assert not policy.networks.training
+    ev = evaluate_policy(policy, sc, episodes=3, seed=0, n_agents=3)
     assert ev["protocol"]["agents"] == 3 and len(ev["episodes"]) == 3
     assert all(math.isfinite(v) for v in ev["summary"].values())
     assert 0.0 <= ev["summary"]["success_mean"] <= 1.0

@@ -119,8 +119,8 @@ def test_bptt_minibatches_recompute_the_rollout_exactly(critic):
 def test_evaluation_and_deployment_carry_the_state_per_agent():
     model = _model()
     sc = pymunk_fair.load_scenario("nav3")
-    a = evaluate_policy(model, sc, episodes=2, seed=5, episode_length=10)
-    b = evaluate_policy(model, sc, episodes=2, seed=5, episode_length=10)
+    a = evaluate_policy(TrainedPolicy(model), sc, episodes=2, seed=5, episode_length=10)
+    b = evaluate_policy(TrainedPolicy(model), sc, episodes=2, seed=5, episode_length=10)
     assert a["episodes"] == b["episodes"]
     # The PettingZoo policy gives the same actions as stepping the model by hand.
     policy = TrainedPolicy(model)
@@ -156,7 +156,7 @@ def test_a_recurrent_run_trains_resumes_and_loads(tmp_path):
     assert again.updates == 3 and again.checkpoint is not None
     policy, payload = load_policy(again.checkpoint)
     assert payload["network"]["recurrent"] is True and policy.model.recurrent
-    res = evaluate_policy(policy.model, sc, episodes=2, seed=0, episode_length=10)
+    res = evaluate_policy(policy, sc, episodes=2, seed=0, episode_length=10)
     assert len(res["episodes"]) == 2
 
 

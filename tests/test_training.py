@@ -47,11 +47,11 @@ def test_random_policy_does_not_pass_the_learning_bar():
     # The bar above is meaningful: an untrained policy is far below it.
     from agents.config import TrainConfig
     from agents.evaluate import evaluate_policy
-    from agents.policy import build_model
+    from agents.policy import TrainedPolicy, build_model
 
     torch.manual_seed(0)
     sc = pymunk_fair.load_scenario("nav2-open")
-    res = evaluate_policy(build_model(sc, TrainConfig()), sc, episodes=50, seed=0)
+    res = evaluate_policy(TrainedPolicy(build_model(sc, TrainConfig())), sc, episodes=50, seed=0)
     assert res["summary"]["success_mean"] < 0.5
 
 
