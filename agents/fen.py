@@ -48,6 +48,7 @@ from .config import NetworkFields, PpoLossFields, PpoOptimiserFields, RunFields
 from .evaluate import evaluate_policy
 from .modeling import flat_agents_to_torch, obs_to_torch
 from .networks import ActorCritic, NetworkConfig
+from .policy import stack_observations
 from .ppo import (
     NonFiniteLoss,
     Samples,
@@ -65,6 +66,7 @@ from .train import (
     TrainResult,
     UpdateBook,
     env_seed,
+    episode_stats,
     finish_run,
     restore_training_state,
     resume_checkpoint,
@@ -351,8 +353,7 @@ class FenPolicy:
         names = list(observations)
         if not names:
             return {}
-        batch = {k: np.stack([observations[a][k] for a in names]) for k in observations[names[0]]}
-        actions = self.act(batch)
+        actions = self.act(stack_observations(observations))
         return {a: int(actions[i]) for i, a in enumerate(names)}
 
 
@@ -733,9 +734,7 @@ def train_fen(
             updates_done += 1
             elapsed = time.perf_counter() - start
             stats["env_steps_per_s"] = (env_steps - steps_at_start) / max(elapsed, 1e-9)
-            if buf.metrics:
-                for key in ("success_rate", "fairness", "time_fraction", "total_distance"):
-                    stats[f"episode/{key}"] = float(np.mean([m[key] for m in buf.metrics]))
+            stats.update(episode_stats(buf.metrics))
 
             # ---------------------------------------------------------------- eval, log, save
             if book.after_update(updates_done, env_steps, elapsed, stats):

@@ -15,7 +15,7 @@ from .checkpoint import CheckpointError, checkpoint_scenario, load_checkpoint
 from .modeling import build_model, flat_agents_to_torch, obs_to_torch
 from .networks import ActorCritic, NetworkConfig
 
-__all__ = ["Policy", "TrainedPolicy", "build_model", "check_network", "check_policy_fits",
+__all__ = ["Policy", "TrainedPolicy", "stack_observations", "build_model", "check_network", "check_policy_fits",
            "flat_agents_to_torch", "load_policy", "obs_to_torch"]
 
 
@@ -38,6 +38,16 @@ class Policy(Protocol):
     def act(self, obs: dict[str, np.ndarray]) -> np.ndarray:
         """Actions ``(S,)`` int64 for padded observation arrays ``(S, ...)``; advances one step."""
         ...
+
+
+def stack_observations(observations: dict[str, dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
+    """A PettingZoo env's dict observations ``{agent: {key: array}}`` (at least one agent) as
+    padded arrays ``(S, ...)``, rows in the dict's agent order; ValueError for observations
+    that are not dicts (another ``observation.mode``)."""
+    first = next(iter(observations.values()))
+    if not isinstance(first, dict):
+        raise ValueError("the graph policy needs dict observations (observation.mode: dict)")
+    return {k: np.stack([o[k] for o in observations.values()]) for k in first}
 
 
 class TrainedPolicy:
@@ -121,11 +131,7 @@ class TrainedPolicy:
         names = list(observations)
         if not names:
             return {}
-        first = observations[names[0]]
-        if not isinstance(first, dict):
-            raise ValueError("TrainedPolicy needs dict observations (observation.mode: dict)")
-        batch = {k: np.stack([observations[a][k] for a in names]) for k in first}
-        actions = self.act_arrays(batch, names)
+        actions = self.act_arrays(stack_observations(observations), names)
         return {a: int(actions[i]) for i, a in enumerate(names)}
 
 

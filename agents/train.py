@@ -356,6 +356,14 @@ class UpdateBook:
         return reached
 
 
+def episode_stats(metrics: list[dict[str, float]]) -> dict[str, float]:
+    """The mean ``episode/...`` metrics of the episodes that ended in a rollout (none: {})."""
+    if not metrics:
+        return {}
+    return {f"episode/{key}": float(np.mean([m[key] for m in metrics]))
+            for key in ("success_rate", "fairness", "time_fraction", "total_distance")}
+
+
 def train(
     scenario: Scenario,
     cfg: TrainConfig,
@@ -540,10 +548,8 @@ def _train(
             retries = getattr(envs, "placement_retries", None)
             if retries is not None:
                 stats["placement_retries"] = float(retries)
-            if recent:
-                for key in ("success_rate", "fairness", "time_fraction", "total_distance"):
-                    stats[f"episode/{key}"] = float(np.mean([m[key] for m in recent]))
-                recent = []
+            stats.update(episode_stats(recent))
+            recent = []
 
             # ---------------------------------------------------------------- eval, log, save
             if book.after_update(updates_done, env_steps, elapsed, stats):
