@@ -144,6 +144,23 @@ def test_evaluation_and_deployment_carry_the_state_per_agent():
         policy.act_arrays(batch)
 
 
+def test_the_batch_policy_carries_each_rows_state_from_begin_episodes():
+    """``TrainedPolicy.act`` (the Policy protocol evaluation drives): every row of every env
+    keeps its own state, with the team of ``begin_episodes``, zero again after it."""
+    model = _model()
+    seq = _obs_batch(steps=4)
+    policy = TrainedPolicy(model)
+    assert policy.recurrent
+    for _ in range(2):  # the second pass: begin_episodes forgot the first one's states
+        policy.begin_episodes(2, 3)
+        state = model.initial_state(6)
+        for obs in seq:
+            with torch.no_grad():
+                logits, _, state = model.step(flat_agents_to_torch(obs), state, team=3)
+            got = policy.act({k: v.reshape(6, *v.shape[2:]) for k, v in obs.items()})
+            assert got.tolist() == logits.argmax(-1).tolist()
+
+
 def test_a_recurrent_run_trains_resumes_and_loads(tmp_path):
     sc = pymunk_fair.load_scenario("nav3")
     over = {"network.recurrent": True, "num_envs": 4, "rollout_steps": 10, "eval_every": 0,

@@ -261,3 +261,17 @@ def test_resume_across_a_schema_change_but_not_a_config_change(tmp_path):
         train(sc, more, tmp_path, resume=True)
     res = train(sc, cfg, tmp_path, resume=True)  # the same config: the check passes
     assert res.updates == 2 and res.env_steps == 400
+
+
+def test_resume_refuses_another_trainers_checkpoint(tmp_path):
+    from agents.train import resume_checkpoint
+
+    sc = pymunk_fair.load_scenario("nav2-open")
+    cfg = train_config(sc)
+    save_checkpoint(tmp_path / "ckpt-0000001.pt", {
+        "algorithm": "fen", "model": {}, "network": {}, "scenario": sc.model_dump(mode="json"),
+        "train": cfg.model_dump(mode="json"), "counters": {"updates": 1, "env_steps": 1}})
+    with pytest.raises(CheckpointError, match="not a MAPPO checkpoint") as err:
+        resume_checkpoint(tmp_path, sc, cfg)
+    assert "\n" not in str(err.value)
+    assert resume_checkpoint(tmp_path, sc, cfg, algorithm="fen")["counters"]["updates"] == 1
