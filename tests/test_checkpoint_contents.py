@@ -111,7 +111,7 @@ def test_a_wide_recorded_network_is_refused_without_building_it(tmp_path, good, 
 @pytest.mark.parametrize("name", ["nav3-fafr.pt", "nav3-fen.pt", "formation-circle-fafr.pt"])
 def test_the_shipped_models_still_load(name):
     policy, payload = load_policy(MODELS / name)
-    assert policy.model is not None and payload["counters"]["env_steps"] > 0
+    assert callable(policy.act) and payload["counters"]["env_steps"] > 0
 
 
 def test_a_fen_checkpoint_with_a_wide_discriminator_is_refused(tmp_path):
