@@ -15,8 +15,8 @@ from .checkpoint import CheckpointError, checkpoint_scenario, load_checkpoint
 from .modeling import build_model, flat_agents_to_torch, obs_to_torch
 from .networks import ActorCritic, NetworkConfig
 
-__all__ = ["Policy", "TrainedPolicy", "stack_observations", "build_model", "check_network", "check_policy_fits",
-           "flat_agents_to_torch", "load_policy", "obs_to_torch"]
+__all__ = ["Policy", "TrainedPolicy", "build_model", "check_network", "check_policy_fits",
+           "flat_agents_to_torch", "load_policy", "obs_to_torch", "stack_observations"]
 
 
 class Policy(Protocol):

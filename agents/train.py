@@ -8,6 +8,9 @@ the time limit is bootstrapped with the value of its last observation.
 
 The rollout itself is :func:`agents.rollout.collect_rollout`, run here on in-process envs or,
 with ``train.workers`` > 0, on Ray actors (:mod:`agents.ray_workers`); the update is the same.
+The PPO (loss, epochs driver, GAE) is :mod:`agents.ppo`, shared with FEN; this module picks the
+minibatch iterator (samples, env steps or BPTT sequences) and owns resume, the env-seed rule
+and the bookkeeping after each update, which FEN's trainer uses as well.
 """
 
 from __future__ import annotations
