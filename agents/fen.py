@@ -561,11 +561,12 @@ def _train_network(
     entropy_coef: float,
     gen: torch.Generator,
     label: str,
+    checkpoint: Path | None,
 ) -> dict[str, float]:
     """``epochs x minibatches`` PPO steps of one network (:func:`agents.ppo.run_epochs`) on
     its ``S`` samples: ``obs`` arrays ``(S, ...)``; ``act``, ``logp``, ``adv``, ``value``
     (return units) ``(S,)``. Returns the mean losses and diagnostics; a non-finite loss is a
-    TrainingError naming ``label`` (the network and update)."""
+    TrainingError naming ``label`` (the network and update) and the last good ``checkpoint``."""
     returns = adv + value
     if cfg.ppo.value_norm:
         norm.update(returns)
@@ -576,7 +577,8 @@ def _train_network(
                            partial(shuffled_minibatches, len(act), cfg.budget.minibatches, gen),
                            partial(loss_inputs, model, samples), entropy_coef)
     except NonFiniteLoss as exc:
-        raise TrainingError(f"non-finite {label} ({exc})") from None
+        raise TrainingError(
+            f"non-finite {label} ({exc}); last good checkpoint: {checkpoint}") from None
     stats["explained_variance"] = explained_variance(returns, value)
     return stats
 
@@ -705,8 +707,7 @@ def train_fen(
                     sub, opt, sub_norms[j], {k: v[idx] for k, v in flat_obs.items()},
                     buf.act.reshape(-1)[idx], buf.logp.reshape(-1)[idx], adv_f[idx],
                     val_f[idx], cfg, ppo.entropy_coef, gen,
-                    f"sub-policy {j} loss at update {updates_done + 1}; last good checkpoint: "
-                    f"{book.checkpoint_path}"))
+                    f"sub-policy {j} loss at update {updates_done + 1}", book.checkpoint_path))
             stats: dict[str, float] = {}
             for key in sub_stats[0] if sub_stats else ():
                 stats[key] = float(np.mean([s[key] for s in sub_stats]))
@@ -718,8 +719,7 @@ def train_fen(
                     nets.controller, opt_ctrl, ctrl_norm,
                     {k: v for k, v in dec.obs.items() if k != "action_mask"}, dec.z, dec.logp,
                     c_adv, dec.value, cfg, ppo.controller_entropy_coef, gen,
-                    f"controller loss at update {updates_done + 1}; last good checkpoint: "
-                    f"{book.checkpoint_path}")
+                    f"controller loss at update {updates_done + 1}", book.checkpoint_path)
                 stats.update({f"controller/{k}": v for k, v in c_stats.items()})
                 stats["controller/fair_reward"] = float(dec.reward.mean())
             stats["controller/decisions"] = float(len(dec.z))

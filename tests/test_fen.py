@@ -302,3 +302,18 @@ def test_config_rejects_unknown_fields():
     with pytest.raises(ValueError, match="extra"):
         FenConfig(budget={"steps": 3})
     assert FenConfig().budget.torch_threads == 1
+
+
+def test_non_finite_loss_names_the_network_and_the_last_checkpoint(tmp_path, monkeypatch):
+    import agents.ppo as ppo_mod
+
+    real = ppo_mod.huber
+
+    def poisoned(x, delta):  # NaN once the first update is checkpointed
+        return real(x, delta) * (float("nan") if any(tmp_path.glob("ckpt-*.pt")) else 1.0)
+
+    monkeypatch.setattr(ppo_mod, "huber", poisoned)
+    with pytest.raises(TrainingError, match=r"non-finite (sub-policy \d|controller) loss at "
+                       r"update \d+ \(policy .*, value nan\); last good checkpoint: ") as err:
+        train_fen(pymunk_fair.load_scenario("nav2-open"), tiny(total_steps=400), tmp_path)
+    assert "\n" not in str(err.value) and "ckpt-" in str(err.value)
