@@ -247,34 +247,16 @@ def render_episode(
 
 
 def check_training_config(cfg: Any) -> None:
-    """Refuse a train block that cannot run on this machine, before anything is written:
-    Ray workers without Ray, ``num_envs`` not split evenly over the workers, Ray workers
-    with env workers, overlap with either, CUDA where there is none. :class:`InputError` with
-    one line naming the field."""
-    if cfg.workers:
-        from .ray_workers import RAY_MISSING, split_envs
+    """:func:`agents.train.check_training_config` (the trainer's own checks), as
+    :class:`InputError`: called before ``--out`` is created, so that a train block that cannot
+    run on this machine writes nothing."""
+    from .train import TrainingError
+    from .train import check_training_config as trainer_checks
 
-        try:
-            import ray  # noqa: F401
-        except ImportError:
-            raise InputError(RAY_MISSING) from None
-        try:
-            split_envs(cfg.num_envs, cfg.workers)
-        except ValueError as exc:
-            raise InputError(str(exc)) from None
-    if cfg.workers and cfg.env_workers:
-        raise InputError(
-            f"train.env_workers {cfg.env_workers} with train.workers {cfg.workers}: Ray workers "
-            "step their envs in-process; set train.env_workers=0")
-    if cfg.overlap and (cfg.workers or cfg.env_workers):
-        raise InputError(
-            f"train.overlap with train.workers {cfg.workers} and train.env_workers "
-            f"{cfg.env_workers}: overlap collects in one subprocess of its own; set both to 0")
-    if cfg.device == "cuda":
-        import torch
-
-        if not torch.cuda.is_available():
-            raise InputError("--device cuda: CUDA is not available on this machine")
+    try:
+        trainer_checks(cfg)
+    except TrainingError as exc:
+        raise InputError(str(exc)) from None
 
 
 @dataclass
@@ -510,7 +492,7 @@ class Evaluation:
                 size_m, length_m = eval_protocol(self.protocol, base, m, self.world_size,
                                                  self.episode_length)
                 try:
-                    res = evaluate_policy(policy.model, base, episodes=self.episodes,
+                    res = evaluate_policy(policy, base, episodes=self.episodes,
                                           seed=self.seed, n_agents=m, world_size=size_m,
                                           episode_length=length_m, progress=progress)
                 except ScenarioError as exc:

@@ -30,6 +30,7 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -42,24 +43,38 @@ from pymunk_fair.observation import NODE_DIM, ego_size
 from pymunk_fair.scenario import Scenario
 from pymunk_fair.vector import OBS_KEYS, make_vector_env
 
-from .checkpoint import CheckpointError, load_checkpoint, restoring, save_checkpoint
-from .config import NetworkFields, RunFields
+from .checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from .config import NetworkFields, PpoLossFields, PpoOptimiserFields, RunFields
 from .evaluate import evaluate_policy
 from .modeling import flat_agents_to_torch, obs_to_torch
 from .networks import ActorCritic, NetworkConfig
+from .policy import stack_observations
+from .ppo import (
+    NonFiniteLoss,
+    Samples,
+    compute_gae,
+    explained_variance,
+    loss_inputs,
+    run_epochs,
+    shuffled_minibatches,
+)
 from .rollout import RolloutBuffer
+from .running_stats import RunningMeanStd
 from .train import (
-    RunningMeanStd,
+    StateGroup,
     TrainingError,
     TrainResult,
     UpdateBook,
-    _huber,
-    compute_gae,
+    env_seed,
+    episode_stats,
     finish_run,
+    restore_training_state,
+    resume_checkpoint,
+    training_state,
 )
 
 __all__ = [
-    "Discriminator", "FenBudget", "FenConfig", "FenNetworks", "FenPolicy", "controller_advantages",
+    "Discriminator", "FenBudget", "FenConfig", "FenNetworks", "FenPolicy", "FenPpoFields", "controller_advantages",
     "default_utility_offset", "episode_utilities", "fair_efficient_reward", "load_fen_policy",
     "train_fen",
 ]
@@ -81,37 +96,34 @@ class DiscriminatorFields(_Strict):
     minibatches: int = Field(4, ge=1, description="Minibatches per pass.")
 
 
-class PpoFields(_Strict):
-    """PPO constants shared by the controller and the sub-policies (MAPPO's defaults)."""
+class FenPpoFields(PpoLossFields):
+    """PPO constants shared by the controller and the sub-policies (MAPPO's defaults); the
+    shared ones (``entropy_coef``, ``gamma``, ``gae_lambda``: the sub-policies') are
+    :class:`agents.config.PpoLossFields`, and the controller, whose time step is a period,
+    has its own entropy bonus, discount and lambda. ``max_grad_norm`` clips each network's
+    gradient, ``value_norm`` gives each network its own normaliser."""
 
-    clip: float = Field(0.2, gt=0, description="PPO ratio clip.")
-    value_clip: float | None = Field(0.2, description="Value clip around the old value; null: off.")
-    entropy_coef: float = Field(0.01, ge=0, description="Entropy bonus of the sub-policies.")
     controller_entropy_coef: float = Field(0.01, ge=0, description="Entropy bonus of the controller.")
-    value_coef: float = Field(1.0, ge=0, description="Value-loss weight.")
-    gamma: float = Field(0.99, gt=0, le=1, description="Discount per env step (sub-policies).")
-    gae_lambda: float = Field(0.95, ge=0, le=1, description="GAE lambda (sub-policies).")
     controller_gamma: float = Field(
         0.99, gt=0, le=1, description="Discount per period (the controller's time step)."
     )
     controller_gae_lambda: float = Field(0.95, ge=0, le=1, description="GAE lambda (controller).")
-    huber_delta: float = Field(10.0, gt=0, description="Huber delta of the value loss.")
-    max_grad_norm: float = Field(10.0, gt=0, description="Gradient-norm clip, per network.")
-    value_norm: bool = Field(True, description="Normalise value targets, one normaliser per network.")
 
 
-class FenBudget(RunFields):
-    """How much is trained and how (field names and meanings as in ``agents.config.TrainConfig``)."""
+class FenRunSize(RunFields):
+    """FEN's run size: the first part of :class:`FenBudget`."""
 
     total_steps: int = Field(
         1_200_000, ge=1, description="Env steps to train (the MAPPO recipe's budget)."
     )
     num_envs: int = Field(128, ge=1, description="Envs collected in parallel.")
     rollout_steps: int = Field(25, ge=1, description="Steps per env per update.")
-    learning_rate: float = Field(2e-3, gt=0, description="Adam learning rate (controller, sub-policies).")
-    adam_eps: float = Field(1e-5, gt=0, description="Adam epsilon.")
-    epochs: int = Field(4, ge=1, description="PPO passes over each rollout.")
-    minibatches: int = Field(4, ge=1, description="Minibatches per pass (per network).")
+
+
+class FenBudget(PpoOptimiserFields, FenRunSize):
+    """How much is trained and how (field names and meanings as in ``agents.config.TrainConfig``;
+    the optimiser is :class:`agents.config.PpoOptimiserFields`, for the controller and each
+    sub-policy, with ``minibatches`` per network)."""
 
     @property
     def steps_per_update(self) -> int:
@@ -135,7 +147,7 @@ class FenConfig(_Strict):
     discriminator: DiscriminatorFields = Field(
         default_factory=DiscriminatorFields, description="The discriminator q(z | o)."
     )
-    ppo: PpoFields = Field(default_factory=PpoFields, description="PPO constants.")
+    ppo: FenPpoFields = Field(default_factory=FenPpoFields, description="PPO constants.")
     budget: FenBudget = Field(default_factory=FenBudget, description="Run size and optimiser.")
     network: NetworkFields = Field(
         default_factory=NetworkFields, description="Sizes of controller and sub-policy networks."
@@ -297,13 +309,16 @@ class FenNetworks(nn.Module):
 class FenPolicy:
     """FEN as deployed: greedy controller choice held for ``period`` steps, greedy actions.
 
-    For ``agents.evaluate.evaluate_policy``: call :meth:`begin_episodes` when episodes start,
-    then :meth:`logits` once per env step with all agents of all envs, env-major
-    (``S = num_envs x n_agents``). The controller chooses at steps 0, T, 2T, ... after
-    ``begin_episodes``; in between, each agent keeps its sub-policy. ``policy(observations)``
-    acts on one PettingZoo env's dict observations (greedy; call ``begin_episodes(1, n)`` at each
-    episode start). ``.model`` is the policy itself (what ``evaluate_policy`` is given).
+    An :class:`agents.policy.Policy` (what ``agents.evaluate.evaluate_policy`` is given): call
+    :meth:`begin_episodes` when episodes start, then :meth:`act` (or :meth:`logits`) once per
+    env step with all agents of all envs, env-major (``S = num_envs x n_agents``). The
+    controller chooses at steps 0, T, 2T, ... after ``begin_episodes``; in between, each agent
+    keeps its sub-policy. ``policy(observations)`` acts on one PettingZoo env's dict
+    observations (greedy; call ``begin_episodes(1, n)`` at each episode start). Train or eval
+    mode is that of :attr:`networks` (``load_fen_policy`` gives them in eval mode).
     """
+
+    recurrent = False  #: the controller's choice is its only memory, reset by begin_episodes
 
     def __init__(self, networks: FenNetworks, period: int) -> None:
         self.networks = networks
@@ -312,22 +327,6 @@ class FenPolicy:
         """``(S,)`` the sub-policy of every agent in the current period (None before a step)."""
         self.step = 0
         """Env steps since :meth:`begin_episodes`."""
-
-    @property
-    def model(self) -> FenPolicy:
-        return self
-
-    @property
-    def training(self) -> bool:
-        return self.networks.training
-
-    def eval(self) -> FenPolicy:
-        self.networks.eval()
-        return self
-
-    def train(self, mode: bool = True) -> FenPolicy:
-        self.networks.train(mode)
-        return self
 
     def begin_episodes(self, num_envs: int, n_agents: int) -> None:
         """New episodes start: the next :meth:`logits` call makes a fresh controller choice."""
@@ -346,12 +345,15 @@ class FenPolicy:
         self.step += 1
         return self.networks.sub_logits(obs, self.choices)
 
+    def act(self, obs: dict[str, np.ndarray]) -> np.ndarray:
+        """Greedy actions ``(S,)`` for observation arrays ``(S, ...)``; advances one step."""
+        return self.logits(obs_to_torch(obs)).argmax(-1).numpy()
+
     def __call__(self, observations: dict[str, dict[str, np.ndarray]]) -> dict[str, int]:
         names = list(observations)
         if not names:
             return {}
-        batch = {k: np.stack([observations[a][k] for a in names]) for k in observations[names[0]]}
-        actions = self.logits(obs_to_torch(batch)).argmax(-1).numpy()
+        actions = self.act(stack_observations(observations))
         return {a: int(actions[i]) for i, a in enumerate(names)}
 
 
@@ -546,62 +548,6 @@ def _join_decisions(rec: list[dict[str, Any]], successor: list[int],
 
 
 # ------------------------------------------------------------------------------------ updates
-def _ppo_update(
-    model: ActorCritic,
-    optimizer: torch.optim.Optimizer,
-    obs: dict[str, Tensor],
-    act: Tensor,
-    old_logp: Tensor,
-    adv: Tensor,
-    ret: Tensor,
-    old_v: Tensor,
-    cfg: FenConfig,
-    entropy_coef: float,
-    gen: torch.Generator,
-    label: str,
-) -> dict[str, float]:
-    """``epochs x minibatches`` clipped PPO steps of one network on ``S`` samples.
-
-    ``obs``: tensors ``(S, ...)``; ``act``, ``old_logp``, ``adv`` (normalised), ``ret`` and
-    ``old_v`` (normalised value units): ``(S,)``. Returns the mean losses and diagnostics.
-    """
-    ppo, budget = cfg.ppo, cfg.budget
-    stats = {"policy_loss": 0.0, "value_loss": 0.0, "entropy": 0.0, "approx_kl": 0.0,
-             "clip_fraction": 0.0}
-    steps = 0
-    for _ in range(budget.epochs):
-        perm = torch.randperm(act.shape[0], generator=gen)
-        for mb in perm.chunk(budget.minibatches):
-            logits, value = model({k: v[mb] for k, v in obs.items()})
-            dist = torch.distributions.Categorical(logits=logits)
-            new_logp = dist.log_prob(act[mb])
-            ratio = (new_logp - old_logp[mb]).exp()
-            a = adv[mb]
-            pg = -torch.min(ratio * a, ratio.clamp(1 - ppo.clip, 1 + ppo.clip) * a).mean()
-            v_loss = _huber(value - ret[mb], ppo.huber_delta)
-            if ppo.value_clip is not None:
-                clipped = old_v[mb] + (value - old_v[mb]).clamp(-ppo.value_clip, ppo.value_clip)
-                v_loss = torch.max(v_loss, _huber(clipped - ret[mb], ppo.huber_delta))
-            v_loss = v_loss.mean()
-            entropy = dist.entropy().mean()
-            loss = pg + ppo.value_coef * v_loss - entropy_coef * entropy
-            if not torch.isfinite(loss):
-                raise TrainingError(f"non-finite {label} loss (policy {pg.item()}, value "
-                                    f"{v_loss.item()})")
-            optimizer.zero_grad(set_to_none=True)
-            loss.backward()
-            nn.utils.clip_grad_norm_(model.parameters(), ppo.max_grad_norm)
-            optimizer.step()
-            with torch.no_grad():
-                stats["approx_kl"] += float(((ratio - 1) - (new_logp - old_logp[mb])).mean())
-                stats["clip_fraction"] += float(((ratio - 1).abs() > ppo.clip).float().mean())
-            stats["policy_loss"] += float(pg.detach())
-            stats["value_loss"] += float(v_loss.detach())
-            stats["entropy"] += float(entropy.detach())
-            steps += 1
-    return {k: v / max(steps, 1) for k, v in stats.items()}
-
-
 def _train_network(
     model: ActorCritic,
     optimizer: torch.optim.Optimizer,
@@ -615,27 +561,25 @@ def _train_network(
     entropy_coef: float,
     gen: torch.Generator,
     label: str,
+    checkpoint: Path | None,
 ) -> dict[str, float]:
-    """Normalise one network's samples and run :func:`_ppo_update` on them.
-
-    ``obs`` arrays ``(S, ...)``; ``act``, ``logp``, ``adv``, ``value`` (return units) ``(S,)``.
-    """
+    """``epochs x minibatches`` PPO steps of one network (:func:`agents.ppo.run_epochs`) on
+    its ``S`` samples: ``obs`` arrays ``(S, ...)``; ``act``, ``logp``, ``adv``, ``value``
+    (return units) ``(S,)``. Returns the mean losses and diagnostics; a non-finite loss is a
+    TrainingError naming ``label`` (the network and update) and the last good ``checkpoint``."""
     returns = adv + value
     if cfg.ppo.value_norm:
         norm.update(returns)
-        ret, old_v = (returns - norm.mean) / norm.std, (value - norm.mean) / norm.std
-    else:
-        ret, old_v = returns, value
-    adv_n = (adv - adv.mean()) / (adv.std() + 1e-8)
-
-    def f32(x: np.ndarray) -> Tensor:
-        return torch.from_numpy(np.asarray(x, dtype=np.float32))
-
-    stats = _ppo_update(model, optimizer, obs_to_torch(obs), torch.from_numpy(act),
-                        torch.from_numpy(logp), f32(adv_n), f32(ret), f32(old_v), cfg,
-                        entropy_coef, gen, label)
-    var = float(np.var(returns))
-    stats["explained_variance"] = float(1 - np.var(returns - value) / var) if var > 0 else 0.0
+    samples = Samples.of(obs, act, logp, adv, returns, value,
+                         norm if cfg.ppo.value_norm else None)
+    try:
+        stats = run_epochs(model, optimizer, cfg.ppo, cfg.budget.epochs,
+                           partial(shuffled_minibatches, len(act), cfg.budget.minibatches, gen),
+                           partial(loss_inputs, model, samples), entropy_coef)
+    except NonFiniteLoss as exc:
+        raise TrainingError(
+            f"non-finite {label} ({exc}); last good checkpoint: {checkpoint}") from None
+    stats["explained_variance"] = explained_variance(returns, value)
     return stats
 
 
@@ -695,33 +639,14 @@ def train_fen(
     cfg_dump = cfg.model_dump(mode="json")
     offset = default_utility_offset(scenario) if cfg.utility_offset is None else cfg.utility_offset
 
+    optimizers = StateGroup(controller=opt_ctrl, subpolicies=opt_subs, discriminator=opt_disc)
+    value_norms = StateGroup(controller=ctrl_norm, subpolicies=sub_norms)
     if resume:
-        ckpt = load_checkpoint(out_dir)
-        if ckpt.get("algorithm") != "fen":
-            raise CheckpointError(f"{ckpt['path']}: not a FEN checkpoint; resume it with its "
-                                  "own trainer or start a new out folder")
-        if ckpt["scenario"] != scenario_dump or ckpt["train"] != cfg_dump:
-            raise TrainingError(f"{ckpt['path']}: resume with a different scenario or FEN "
-                                "config; resume with the same arguments or start a new out folder")
-        with restoring(ckpt, "model"):
-            nets.load_state_dict(ckpt["model"])
-        with restoring(ckpt, "optimizer"):
-            opt_ctrl.load_state_dict(ckpt["optimizer"]["controller"])
-            for opt, state in zip(opt_subs, ckpt["optimizer"]["subpolicies"], strict=True):
-                opt.load_state_dict(state)
-            opt_disc.load_state_dict(ckpt["optimizer"]["discriminator"])
-        with restoring(ckpt, "value_norm"):
-            ctrl_norm.load_state_dict(ckpt["value_norm"]["controller"])
-            for norm, state in zip(sub_norms, ckpt["value_norm"]["subpolicies"], strict=True):
-                norm.load_state_dict(state)
-        with restoring(ckpt, "torch_rng"):
-            torch.set_rng_state(ckpt["torch_rng"])
-        updates_done = ckpt["counters"]["updates"]
-        env_steps = ckpt["counters"]["env_steps"]
-        history = ckpt.get("history", [])
+        ckpt = resume_checkpoint(out_dir, scenario, cfg, algorithm="fen")
+        updates_done, env_steps, history = restore_training_state(ckpt, nets, optimizers,
+                                                                  value_norms)
 
-    # As in agents/train.py: a resumed run draws fresh, reproducible episodes.
-    envs = make_vector_env(scenario, budget.num_envs, seed=budget.seed + 7919 * updates_done)
+    envs = make_vector_env(scenario, budget.num_envs, seed=env_seed(budget.seed, updates_done))
     t_len, b = budget.rollout_steps, budget.num_envs
     total_updates = math.ceil(budget.total_steps / budget.steps_per_update)
     policy = FenPolicy(nets, cfg.period)
@@ -731,27 +656,20 @@ def train_fen(
     def save(tag: int) -> Path:
         payload = {
             "algorithm": "fen",
-            "model": nets.state_dict(),
-            "optimizer": {"controller": opt_ctrl.state_dict(),
-                          "subpolicies": [o.state_dict() for o in opt_subs],
-                          "discriminator": opt_disc.state_dict()},
-            "value_norm": {"controller": ctrl_norm.state_dict(),
-                           "subpolicies": [r.state_dict() for r in sub_norms]},
-            "torch_rng": torch.get_rng_state(),
-            "counters": {"updates": updates_done, "env_steps": env_steps},
-            "network": nets.dump(),
-            "scenario": scenario_dump,
-            "train": cfg_dump,
+            **training_state(nets, optimizers, value_norms, updates_done, env_steps, history),
+            "network": nets.dump(), "scenario": scenario_dump, "train": cfg_dump,
             "utility_offset": offset,
-            "history": history,
         }
         return save_checkpoint(out_dir / f"ckpt-{tag:07d}.pt", payload,
                                keep=budget.keep_checkpoints)
 
-    book = UpdateBook(
-        budget, total_updates, history=history, save=save, logger=logger, progress=progress,
-        evaluate=lambda: evaluate_policy(policy, scenario, episodes=budget.eval_episodes,
-                                         seed=10_000 + budget.seed))
+    def evaluate() -> dict[str, Any]:
+        nets.eval()  # the update left them in training mode; the next rollout sets it anyway
+        return evaluate_policy(policy, scenario, episodes=budget.eval_episodes,
+                               seed=10_000 + budget.seed)
+
+    book = UpdateBook(budget, total_updates, history=history, save=save, logger=logger,
+                      progress=progress, evaluate=evaluate)
 
     try:
         collector = _Collector(nets, envs, cfg, offset, ctrl_norm, sub_norms)
@@ -789,8 +707,7 @@ def train_fen(
                     sub, opt, sub_norms[j], {k: v[idx] for k, v in flat_obs.items()},
                     buf.act.reshape(-1)[idx], buf.logp.reshape(-1)[idx], adv_f[idx],
                     val_f[idx], cfg, ppo.entropy_coef, gen,
-                    f"sub-policy {j} at update {updates_done + 1}; last good checkpoint: "
-                    f"{book.checkpoint_path}"))
+                    f"sub-policy {j} loss at update {updates_done + 1}", book.checkpoint_path))
             stats: dict[str, float] = {}
             for key in sub_stats[0] if sub_stats else ():
                 stats[key] = float(np.mean([s[key] for s in sub_stats]))
@@ -802,8 +719,7 @@ def train_fen(
                     nets.controller, opt_ctrl, ctrl_norm,
                     {k: v for k, v in dec.obs.items() if k != "action_mask"}, dec.z, dec.logp,
                     c_adv, dec.value, cfg, ppo.controller_entropy_coef, gen,
-                    f"controller at update {updates_done + 1}; last good checkpoint: "
-                    f"{book.checkpoint_path}")
+                    f"controller loss at update {updates_done + 1}", book.checkpoint_path)
                 stats.update({f"controller/{k}": v for k, v in c_stats.items()})
                 stats["controller/fair_reward"] = float(dec.reward.mean())
             stats["controller/decisions"] = float(len(dec.z))
@@ -818,9 +734,7 @@ def train_fen(
             updates_done += 1
             elapsed = time.perf_counter() - start
             stats["env_steps_per_s"] = (env_steps - steps_at_start) / max(elapsed, 1e-9)
-            if buf.metrics:
-                for key in ("success_rate", "fairness", "time_fraction", "total_distance"):
-                    stats[f"episode/{key}"] = float(np.mean([m[key] for m in buf.metrics]))
+            stats.update(episode_stats(buf.metrics))
 
             # ---------------------------------------------------------------- eval, log, save
             if book.after_update(updates_done, env_steps, elapsed, stats):

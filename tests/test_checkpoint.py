@@ -14,8 +14,10 @@ from typer.testing import CliRunner
 from agents.checkpoint import CheckpointError, checkpoint_scenario, load_checkpoint
 from agents.cli import app
 from agents.config import train_config
-from agents.policy import build_model, check_policy_fits, load_policy
-from agents.train import RunningMeanStd, restore_training_state, train
+from agents.modeling import build_model
+from agents.policy import check_policy_fits, load_policy
+from agents.running_stats import RunningMeanStd
+from agents.train import restore_training_state, train
 from pymunk_fair.scenario import load_scenario
 
 SHIPPED = Path(__file__).resolve().parents[1] / "models" / "nav3-fafr.pt"

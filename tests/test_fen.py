@@ -25,8 +25,9 @@ from agents.fen import (
     load_fen_policy,
     train_fen,
 )
-from agents.policy import flat_agents_to_torch
-from agents.train import RunningMeanStd, TrainingError
+from agents.modeling import flat_agents_to_torch
+from agents.running_stats import RunningMeanStd
+from agents.train import TrainingError
 from pymunk_fair.vector import make_vector_env
 
 torch.set_num_threads(1)
@@ -252,15 +253,15 @@ def test_tiny_training_checkpoints_resume_and_evaluation(tmp_path):
     assert set(result) >= {"wall_time_s", "env_steps_per_s", "last_eval", "checkpoint"}
 
     # Another config or scenario is refused in one line.
-    with pytest.raises(TrainingError, match="different scenario or FEN config") as err:
+    with pytest.raises(TrainingError, match="different scenario or train config") as err:
         train_fen(sc, FenConfig(**{**cfg.model_dump(), "period": 5}), out, resume=True)
     assert "\n" not in str(err.value)
 
     # The checkpoint as a greedy policy, evaluated in full, with more agents than trained.
     policy, payload = load_fen_policy(out)
     assert payload["path"].endswith("ckpt-0000003.pt") and policy.period == cfg.period
-    assert not policy.training
-    ev = evaluate_policy(policy.model, sc, episodes=3, seed=0, n_agents=3)
+    assert not policy.networks.training
+    ev = evaluate_policy(policy, sc, episodes=3, seed=0, n_agents=3)
     assert ev["protocol"]["agents"] == 3 and len(ev["episodes"]) == 3
     assert all(math.isfinite(v) for v in ev["summary"].values())
     assert 0.0 <= ev["summary"]["success_mean"] <= 1.0
@@ -302,3 +303,18 @@ def test_config_rejects_unknown_fields():
     with pytest.raises(ValueError, match="extra"):
         FenConfig(budget={"steps": 3})
     assert FenConfig().budget.torch_threads == 1
+
+
+def test_non_finite_loss_names_the_network_and_the_last_checkpoint(tmp_path, monkeypatch):
+    import agents.ppo as ppo_mod
+
+    real = ppo_mod.huber
+
+    def poisoned(x, delta):  # NaN once the first update is checkpointed
+        return real(x, delta) * (float("nan") if any(tmp_path.glob("ckpt-*.pt")) else 1.0)
+
+    monkeypatch.setattr(ppo_mod, "huber", poisoned)
+    with pytest.raises(TrainingError, match=r"non-finite (sub-policy \d|controller) loss at "
+                       r"update \d+ \(policy .*, value nan\); last good checkpoint: ") as err:
+        train_fen(pymunk_fair.load_scenario("nav2-open"), tiny(total_steps=400), tmp_path)
+    assert "\n" not in str(err.value) and "ckpt-" in str(err.value)

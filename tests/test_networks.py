@@ -6,7 +6,8 @@ import torch
 
 import pymunk_fair
 from agents.config import TrainConfig
-from agents.policy import TrainedPolicy, build_model, obs_to_torch
+from agents.modeling import build_model, obs_to_torch
+from agents.policy import TrainedPolicy
 
 
 def _batch(name, seed=0, steps=5):

@@ -15,7 +15,7 @@ pytest.importorskip("ray")
 
 import pymunk_fair  # noqa: E402
 from agents.config import train_config  # noqa: E402
-from agents.policy import build_model  # noqa: E402
+from agents.modeling import build_model  # noqa: E402
 from agents.ray_workers import RayCollector, RolloutWorker, sampling_seed  # noqa: E402
 from agents.rollout import collect_rollout, concat_buffers  # noqa: E402
 from pymunk_fair.vector import make_vector_env  # noqa: E402

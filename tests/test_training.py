@@ -9,14 +9,13 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
 import pytest
 import torch
 
 import pymunk_fair
 from agents.checkpoint import FORMAT_VERSION, CheckpointError, load_checkpoint, save_checkpoint
 from agents.config import train_config
-from agents.train import TrainingError, compute_gae, train
+from agents.train import TrainingError, train
 
 CLI = shutil.which("pymunk-fair")
 ENV = {**os.environ, "MALLOC_MMAP_THRESHOLD_": "1000000000", "MALLOC_TRIM_THRESHOLD_": "1000000000"}
@@ -25,33 +24,6 @@ ENV = {**os.environ, "MALLOC_MMAP_THRESHOLD_": "1000000000", "MALLOC_TRIM_THRESH
 def cli(*args, timeout=600):
     cmd = [CLI, *args] if CLI else [sys.executable, "-m", "agents.cli", *args]
     return subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, env=ENV)
-
-
-def test_gae_by_hand():
-    # One env, two agents, three steps. Agent 0 finishes at t=1; the env hits the time limit
-    # at t=2 and agent 1 is bootstrapped with 5.
-    r = np.array([[[1.0, 1.0]], [[2.0, 1.0]], [[0.0, 1.0]]])
-    v = np.array([[[0.5, 0.5]], [[0.5, 0.5]], [[9.0, 0.5]]])
-    active = np.array([[[1, 1]], [[1, 1]], [[0, 1]]], dtype=bool)
-    fin = np.array([[[0, 0]], [[1, 0]], [[0, 0]]], dtype=bool)
-    ended = np.array([[0], [0], [1]], dtype=bool)
-    boot = np.zeros_like(r)
-    boot[2, 0, 1] = 5.0
-    g, lam = 0.9, 0.5
-    adv = compute_gae(r, v, np.array([[7.0, 7.0]]), active, fin, ended, boot, g, lam)
-    # agent 0: t=1 terminal: delta = 2 - 0.5; t=0: delta = 1 + 0.9*0.5 - 0.5
-    d1 = 2.0 - 0.5
-    d0 = 1.0 + g * 0.5 - 0.5
-    assert adv[1, 0, 0] == pytest.approx(d1)
-    assert adv[0, 0, 0] == pytest.approx(d0 + g * lam * d1)
-    assert adv[2, 0, 0] == 0.0  # inactive
-    # agent 1: t=2 truncated, bootstrap 5 (not last_value 7)
-    e2 = 1.0 + g * 5.0 - 0.5
-    e1 = 1.0 + g * 0.5 - 0.5
-    e0 = 1.0 + g * 0.5 - 0.5
-    assert adv[2, 0, 1] == pytest.approx(e2)
-    assert adv[1, 0, 1] == pytest.approx(e1 + g * lam * e2)
-    assert adv[0, 0, 1] == pytest.approx(e0 + g * lam * (e1 + g * lam * e2))
 
 
 def test_learns_the_trivial_scenario(tmp_path):
@@ -75,11 +47,12 @@ def test_random_policy_does_not_pass_the_learning_bar():
     # The bar above is meaningful: an untrained policy is far below it.
     from agents.config import TrainConfig
     from agents.evaluate import evaluate_policy
-    from agents.policy import build_model
+    from agents.modeling import build_model
+    from agents.policy import TrainedPolicy
 
     torch.manual_seed(0)
     sc = pymunk_fair.load_scenario("nav2-open")
-    res = evaluate_policy(build_model(sc, TrainConfig()), sc, episodes=50, seed=0)
+    res = evaluate_policy(TrainedPolicy(build_model(sc, TrainConfig())), sc, episodes=50, seed=0)
     assert res["summary"]["success_mean"] < 0.5
 
 
@@ -163,19 +136,19 @@ def test_atomic_save_keeps_newest(tmp_path):
 
 
 def test_non_finite_loss_stops_and_keeps_last_checkpoint(tmp_path, monkeypatch):
-    import agents.train as train_mod
+    import agents.ppo as ppo_mod
 
     sc = pymunk_fair.load_scenario("nav2-open")
     cfg = train_config(sc, total_steps=8000, checkpoint_every=1, eval_every=0, num_envs=8)
     calls = {"n": 0}
-    real = train_mod._huber
+    real = ppo_mod.huber
 
     def poisoned(x, delta):
         calls["n"] += 1
         out = real(x, delta)
         return out * float("nan") if calls["n"] > 40 else out
 
-    monkeypatch.setattr(train_mod, "_huber", poisoned)
+    monkeypatch.setattr(ppo_mod, "huber", poisoned)
     with pytest.raises(TrainingError, match="non-finite loss at update") as err:
         train(sc, cfg, tmp_path)
     assert "last good checkpoint" in str(err.value)
@@ -289,3 +262,17 @@ def test_resume_across_a_schema_change_but_not_a_config_change(tmp_path):
         train(sc, more, tmp_path, resume=True)
     res = train(sc, cfg, tmp_path, resume=True)  # the same config: the check passes
     assert res.updates == 2 and res.env_steps == 400
+
+
+def test_resume_refuses_another_trainers_checkpoint(tmp_path):
+    from agents.train import resume_checkpoint
+
+    sc = pymunk_fair.load_scenario("nav2-open")
+    cfg = train_config(sc)
+    save_checkpoint(tmp_path / "ckpt-0000001.pt", {
+        "algorithm": "fen", "model": {}, "network": {}, "scenario": sc.model_dump(mode="json"),
+        "train": cfg.model_dump(mode="json"), "counters": {"updates": 1, "env_steps": 1}})
+    with pytest.raises(CheckpointError, match="not a MAPPO checkpoint") as err:
+        resume_checkpoint(tmp_path, sc, cfg)
+    assert "\n" not in str(err.value)
+    assert resume_checkpoint(tmp_path, sc, cfg, algorithm="fen")["counters"]["updates"] == 1

@@ -196,7 +196,6 @@ def evaluate_run(plan: RunPlan, evals: list[EvalSpec] | None = None) -> None:
 
     ckpt = plan.folder / "final.pt"
     policy, payload = load_policy(ckpt)  # MAPPO or FEN
-    model = policy.model
     trained_on = Scenario.model_validate(payload["scenario"])
     for spec in evals if evals is not None else plan.missing_evals():
         if spec.kind == "example":
@@ -217,7 +216,7 @@ def evaluate_run(plan: RunPlan, evals: list[EvalSpec] | None = None) -> None:
         results = []
         for m in spec.agents:
             res = evaluate_policy(
-                model, base, episodes=spec.episodes, seed=spec.seed, n_agents=m,
+                policy, base, episodes=spec.episodes, seed=spec.seed, n_agents=m,
                 world_size=spec.world_size_for(m, base.world.size),
                 episode_length=spec.episode_length,
             )
