@@ -18,6 +18,7 @@ from typing import Any
 import torch
 
 from .files import write_json
+from .shipped import resolve_checkpoint
 
 __all__ = ["CheckpointError", "FORMAT_VERSION", "checkpoint_scenario",
            "latest_checkpoint", "load_checkpoint", "restoring",
@@ -66,17 +67,22 @@ def latest_checkpoint(folder: Path) -> Path | None:
 
 
 def load_checkpoint(path: str | Path) -> dict[str, Any]:
-    """Load and check a checkpoint; a directory means its newest checkpoint.
+    """Load and check a checkpoint; a directory means its newest checkpoint, and a name that is
+    no file or folder a shipped model's (``nav3-fafr``, see :mod:`agents.shipped`).
 
     Raises
     ------
     CheckpointError
-        ``FILE: no such checkpoint`` / ``is not a checkpoint`` / ``is truncated or not a
+        ``FILE: no such checkpoint file or run folder, nor a shipped model name (shipped:
+        ...)`` / ``is not a checkpoint`` / ``is truncated or not a
         checkpoint`` / ``refused: it holds the Python object X`` / ``format version X,
         expected 1`` / ``missing field F`` / a field or weight of the wrong type, dtype or
         value; always one line naming the file.
     """
-    path = Path(path)
+    try:
+        path = resolve_checkpoint(path)
+    except FileNotFoundError as exc:
+        raise CheckpointError(str(exc)) from None
     if path.is_dir():
         newest = latest_checkpoint(path)
         if newest is None:

@@ -6,10 +6,12 @@ from pathlib import Path
 
 import pytest
 
+from agents.shipped import shipped_model
+
 os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
 os.environ.setdefault("SDL_AUDIODRIVER", "dummy")
 
-SHIPPED_CHECKPOINT = Path(__file__).resolve().parents[1] / "models" / "nav3-fafr.pt"
+SHIPPED_CHECKPOINT = shipped_model("nav3-fafr")
 
 
 @pytest.fixture(scope="module")

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 import pymunk_fair
+from agents.shipped import shipped_model_names
 from pymunk_fair.video import VideoWriter
 
 CLI = shutil.which("pymunk-fair")
@@ -160,7 +161,8 @@ def test_cli_render_writes_video_and_trajectory(tmp_path):
     "args, line",
     [
         (["--checkpoint", "c.pt", "--out", "a.mp4"],
-         "c.pt: no such checkpoint"),
+         "c.pt: no such checkpoint file or run folder, nor a shipped model name (shipped: "
+         f"{', '.join(shipped_model_names())})"),
         (["--out", "a.avi"], "--out a.avi: expected a .mp4 or .gif file"),
         ([], "render: nothing to write; give --out FILE.mp4|FILE.gif and/or --trajectory FILE.png"),
     ],
