@@ -83,7 +83,7 @@ BUDGETS: list[tuple[str, str, str, str]] = [
     ("python benchmarks/assignment_speed.py", "--repeats", "5", "500 timed calls per size"),
     ("python benchmarks/render_speed.py", "--frames", "5", "200 frames per measurement"),
     ("python benchmarks/render_speed.py", "--repeats", "1", "best of 3"),
-    ("python benchmarks/learner_speed.py", "--repeats", "1", "9 interleaved timings"),
+    ("python benchmarks/learner_speed.py", "--repeats", "1", "9 timings per network"),
     ("python benchmarks/learner_speed.py", "--envs", "2", "32 envs x 25 steps of rollouts"),
     ("python benchmarks/learner_speed.py", "--scenarios", "nav3", "nav10 minibatches take seconds"),
     ("python benchmarks/learner_speed.py", "--configs", "trainer", "the 3-layer network is slower"),
@@ -91,12 +91,6 @@ BUDGETS: list[tuple[str, str, str, str]] = [
     ("python benchmarks/reset_speed.py", "--repeats", "1", "7 interleaved rounds"),
     ("python benchmarks/overlap_speed.py", "--updates", "1", "40 updates per training run"),
     ("python benchmarks/overlap_speed.py", "--rounds", "1", "3 rounds of 2 training runs"),
-    ("python benchmarks/shared_space.py", "--envs", "2,4", "up to 1,024 envs"),
-    ("python benchmarks/shared_space.py", "--env-steps", "20", "8,000 env steps per measurement"),
-    ("python benchmarks/shared_space.py", "--repeats", "1", "median of 3"),
-    ("python benchmarks/numba_observation.py", "--steps", "30", "2,000 recorded env steps"),
-    ("python benchmarks/numba_observation.py", "--repeats", "1", "median of 5"),
-    ("python benchmarks/numba_observation.py", "--scenarios", "nav3", "three scenarios"),
     ("tensorboard", "--inspect", "", "serving TensorBoard never ends; --inspect reads the "
      "same logs, prints what they hold and exits"),
 ]
@@ -121,7 +115,6 @@ EXTRAS: list[tuple[str, tuple[str, ...], str]] = [
     (r"PPOConfig|ray\.rllib", ("ray.rllib",), "rllib"),
     (r"torchrl|PettingZooWrapper", ("torchrl", "tensordict"), "torchrl"),
     (r"--workers", ("ray",), "ray"),
-    (r"numba_observation", ("numba",), "bench"),
 ]
 
 
