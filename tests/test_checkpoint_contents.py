@@ -176,12 +176,27 @@ def test_files_that_are_not_checkpoints_get_one_clear_line_each(tmp_path, good):
     assert [n for n, m in EXPECTED.items() if "run code" in m] == ["code"]
 
 
+#: ``pymunk-fair eval FILE`` for each FILE given, in one process (one import of torch instead
+#: of one per file), each call's exit code written to stderr after what it printed there.
+EVAL_EACH = """
+import sys
+from agents.cli import main
+for path in sys.argv[1:]:
+    sys.argv = ["pymunk-fair", "eval", path, "--agents", "3", "--episodes", "1"]
+    try:
+        main()
+    except SystemExit as exc:
+        print(f"exit {exc.code}", file=sys.stderr, flush=True)
+"""
+
+
 def test_the_cli_prints_only_our_line_for_a_refused_pickle(tmp_path, good):
     files = _files(tmp_path, good)
-    for name in ("code4", "pickle", "random"):
-        res = subprocess.run(
-            [sys.executable, "-c", "from agents.cli import main; main()", "eval",
-             str(files[name]), "--agents", "3", "--episodes", "1"],
-            capture_output=True, text=True, timeout=300, cwd=tmp_path)
-        assert res.returncode == 2
-        assert res.stderr.strip().splitlines() == [f"{files[name]}: {EXPECTED[name]}"], name
+    names = ("code4", "pickle", "random")
+    # The first call is the one a fresh process makes: a warning torch prints once per
+    # process would show there, before our line, and fail the comparison.
+    res = subprocess.run([sys.executable, "-c", EVAL_EACH, *(str(files[n]) for n in names)],
+                         capture_output=True, text=True, timeout=300, cwd=tmp_path)
+    assert res.returncode == 0, res.stderr
+    expected = [line for n in names for line in (f"{files[n]}: {EXPECTED[n]}", "exit 2")]
+    assert res.stderr.strip().splitlines() == expected

@@ -106,6 +106,5 @@ def test_eval_and_render_take_a_shipped_name_anywhere(tmp_path):
                "--out", "a.gif", cwd=tmp_path)
     assert out.returncode == 0, out.stderr
     assert (tmp_path / "a.gif").stat().st_size > 0
-    out = _cli("eval", "nav3-fafrr", "--agents", "3", "--episodes", "1", cwd=tmp_path)
-    assert out.returncode == 2
-    assert out.stderr.strip().startswith("nav3-fafrr: no such checkpoint file or run folder")
+    # (A name that is no shipped model: test_load_checkpoint_takes_a_shipped_name, and the
+    # CLI's one line for it: tests/test_video.py's test_cli_render_bad_input.)
