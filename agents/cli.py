@@ -101,6 +101,20 @@ def _fail_scenario(scenario: object, exc: Exception) -> None:
     _fail(str(scenario_error(scenario, exc)))
 
 
+def _need_learning(command: str) -> None:
+    """Exit 2 with one line where the learning side (the ``train`` extra) is not installed:
+    the env installs alone, and these commands need torch and torch-geometric."""
+    import importlib
+
+    for name in ("torch", "torch_geometric"):
+        try:
+            importlib.import_module(name)
+        except ImportError:
+            _fail(f"{command} needs the learning side, which is not installed ({name}): "
+                  "pip install 'pymunk-fair[train]' (on CPU machines install torch from "
+                  "PyTorch's CPU index first, as the README shows)")
+
+
 def _check_seed(seed: int | None, option: str = "--seed") -> None:
     if seed is not None and seed < 0:
         _fail(f"{option} {seed}: expected 0 or more (numpy seeds are non-negative)")
@@ -290,6 +304,8 @@ def render(
     """
     from .api import InputError, render_episode
 
+    if checkpoint is not None:
+        _need_learning("render --checkpoint")
     if out is None and trajectory is None:
         _fail("render: nothing to write; give --out FILE.mp4|FILE.gif and/or --trajectory FILE.png")
     if out is not None and out.suffix.lower() not in (".mp4", ".gif"):
@@ -369,6 +385,7 @@ def train(
 
     --workers N collects the rollouts on N Ray actors (docs/scaling.md).
     """
+    _need_learning("train")
     from .api import InputError, prepare_training
 
     if device is not None and device not in ("cpu", "cuda"):
@@ -524,6 +541,7 @@ def eval_(
         TimeRemainingColumn,
     )
 
+    _need_learning("eval")
     from .api import InputError, prepare_evaluation
 
     counts = _agent_counts(agents)
@@ -621,6 +639,7 @@ def reproduce(
     Rerunning skips finished runs and resumes unfinished ones. --report writes the results
     page (tables beside the paper's, figures).
     """
+    _need_learning("reproduce")
     from pymunk_fair.scenario import ScenarioError
 
     from .files import FolderBusy

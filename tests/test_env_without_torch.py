@@ -36,11 +36,11 @@ ENV_USE = textwrap.dedent("""
     aec = pymunk_fair.env("nav3")
     aec.reset(seed=1)
     aec.step(0)
-    for batched in (False, True):
-        vec = make_vector_env("nav3", 4, seed=0, batched=batched)
+    for num_envs in (1, 4):
+        vec = make_vector_env("nav3", num_envs, seed=0)
         vec.reset()
-        step = vec.step(np.zeros((4, 3), dtype=np.int64))
-        assert step.reward.shape == (4, 3), step.reward.shape
+        step = vec.step(np.zeros((num_envs, 3), dtype=np.int64))
+        assert step.reward.shape == (num_envs, 3), step.reward.shape
         vec.close()
     print(",".join(m for m in LEARNING if m in sys.modules))
 """).replace("LEARNING", repr(LEARNING))
@@ -85,9 +85,21 @@ def test_the_cli_env_commands_run_without_torch(tmp_path, args, wrote):
         assert (tmp_path / wrote).stat().st_size > 0
 
 
-def test_blocking_torch_is_noticed(tmp_path):
-    """The check above can fail: a command that needs torch fails in the same set-up."""
-    out = _python(CLI_WITHOUT_TORCH, "eval", "nav3-fafr", "--agents", "3", "--episodes", "1",
-                  cwd=tmp_path)
-    assert out.returncode != 0
-    assert "torch" in out.stderr
+@pytest.mark.parametrize(
+    "args",
+    [
+        ["eval", "nav3-fafr", "--agents", "3", "--episodes", "1"],
+        ["train", "nav3", "--steps", "10", "--out", "run"],
+        ["render", "nav3", "--checkpoint", "nav3-fafr", "--out", "a.gif"],
+        ["reproduce", "nav", "--steps", "10", "--out", "sweep"],
+    ],
+)
+def test_learning_commands_without_torch_say_what_to_install(tmp_path, args):
+    """The check above can fail (a command that needs torch fails in the same set-up), and
+    that command ends with one line naming the extra to install, writing nothing."""
+    out = _python(CLI_WITHOUT_TORCH, *args, cwd=tmp_path)
+    assert out.returncode == 2, out.stderr
+    lines = out.stderr.strip().splitlines()
+    assert len(lines) == 1, out.stderr
+    assert "needs the learning side" in lines[0] and "pymunk-fair[train]" in lines[0], lines[0]
+    assert list(tmp_path.iterdir()) == []
