@@ -29,7 +29,6 @@ from dataclasses import dataclass
 
 import torch
 from torch import Tensor, nn
-from torch_geometric.nn import TransformerConv
 
 __all__ = ["ActorCritic", "GraphEncoder", "NetworkConfig"]
 
@@ -76,6 +75,10 @@ class GraphEncoder(nn.Module):
         self.embed_norm1 = nn.LayerNorm(d)
         self.embed_hidden = nn.Linear(d, d)
         self.embed_norm2 = nn.LayerNorm(d)
+        # Imported here: importing torch-geometric takes about 3 s (it loads torch._dynamo and
+        # its datasets), which a command that fails on its options should not wait for.
+        from torch_geometric.nn import TransformerConv
+
         self.convs = nn.ModuleList(
             TransformerConv(d, d, heads=cfg.heads, concat=False, edge_dim=1, root_weight=True)
             for _ in range(cfg.attention_layers)
