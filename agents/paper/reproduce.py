@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import json
 import multiprocessing as mp
+import multiprocessing.connection as mp_connection
 import os
 import shlex
 import shutil
@@ -287,6 +288,19 @@ def _child(folder: str, plan_data: dict[str, Any], evals: list[dict]) -> None:
 # ------------------------------------------------------------------------------- the sweep
 
 
+def _run_context() -> Any:
+    """Where the runs' processes come from. A fork server that has imported torch and
+    torch-geometric once, where the platform has one: each run then starts in a fraction of a
+    second instead of importing them again (about 5 s a run on a 2-core machine), which is
+    most of a short run. Elsewhere fresh interpreters ("spawn"). Either way each run sets its
+    own seeds and torch threads, so the results are the same."""
+    if "forkserver" not in mp.get_all_start_methods():
+        return mp.get_context("spawn")
+    ctx = mp.get_context("forkserver")
+    ctx.set_forkserver_preload(["agents.paper.reproduce", "agents.train", "torch_geometric.nn"])
+    return ctx
+
+
 def run_sweep(
     plans: list[RunPlan],
     jobs: int = 1,
@@ -310,7 +324,7 @@ def run_sweep(
     todo = [p for p in plans if not p.done()]
     total = len(plans)
     done = total - len(todo)
-    ctx = mp.get_context("spawn")
+    ctx = _run_context()
     active: list[tuple[RunPlan, Any]] = []
     failures: list[str] = []
     try:
@@ -329,7 +343,8 @@ def run_sweep(
                 )
                 proc.start()
                 active.append((plan, proc))
-            time.sleep(poll_s)
+            # Back as soon as a run ends (or after poll_s, for the status line).
+            mp_connection.wait([proc.sentinel for _, proc in active], timeout=poll_s)
             still = []
             for plan, proc in active:
                 if proc.is_alive():
