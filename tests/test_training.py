@@ -61,8 +61,10 @@ def test_random_policy_does_not_pass_the_learning_bar():
 
 def test_kill_and_resume(tmp_path):
     out = tmp_path / "run"
-    args = ["train", "nav2-open", "--steps", "24000", "--out", str(out),
-            "--set", "train.checkpoint_every=3", "--set", "train.eval_every=0"]
+    # 30 updates of 8 envs x 25 steps: the kill lands between checkpoints 6 and 30.
+    args = ["train", "nav2-open", "--steps", "6000", "--out", str(out),
+            "--set", "train.num_envs=8", "--set", "train.checkpoint_every=3",
+            "--set", "train.eval_every=0"]
     cmd = [CLI, *args] if CLI else [sys.executable, "-m", "agents.cli", *args]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=ENV)
     deadline = time.time() + 240
@@ -79,7 +81,7 @@ def test_kill_and_resume(tmp_path):
     result = json.loads((out / "result.json").read_text())
     assert result["resumed_from"]["updates"] == killed_at["counters"]["updates"]
     assert result["resumed_from"]["env_steps"] == killed_at["counters"]["env_steps"]
-    assert result["updates"] == 30 and result["env_steps"] == 24000
+    assert result["updates"] == 30 and result["env_steps"] == 6000
     final = load_checkpoint(out)
     assert final["train"] == killed_at["train"] and final["scenario"] == killed_at["scenario"]
     # Resuming with another config is refused in one line.
