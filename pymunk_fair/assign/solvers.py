@@ -16,10 +16,10 @@ what "minimise the largest cost, fix it, repeat" means.
 
 from __future__ import annotations
 
+import functools
 import operator
 
 import numpy as np
-from scipy.optimize import linear_sum_assignment
 
 __all__ = [
     "assignment_costs",
@@ -27,6 +27,21 @@ __all__ = [
     "optimal_assignment",
     "random_assignment",
 ]
+
+
+def linear_sum_assignment(cost: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """scipy's min-sum assignment of a (N, G) cost matrix: (rows, columns) of the optimum."""
+    return _scipy_linear_sum_assignment()(cost)
+
+
+@functools.cache
+def _scipy_linear_sum_assignment():
+    # Imported at the first assignment, not with the package: importing scipy.optimize takes
+    # about 0.5 s (it loads scipy.linalg and the linear programming solvers), which every
+    # process that imports pymunk_fair would pay, most of them never assigning.
+    from scipy.optimize import linear_sum_assignment as solve
+
+    return solve
 
 
 def _validated_cost(cost: np.ndarray, *, require_finite: bool) -> np.ndarray:
