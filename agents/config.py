@@ -1,7 +1,8 @@
 """The trainer's typed configuration: the scenario's ``train:`` block.
 
-Defaults follow the reference MAPPO settings (DESIGN.md "Learning") except where a measured
-choice on a 2-core CPU says otherwise; each such field says so. Unknown keys are rejected.
+Defaults follow the reference MAPPO implementation's settings (its field descriptions give
+the reference value) except where a measured choice on a 2-core CPU says otherwise; each such
+field says so. Unknown keys are rejected.
 """
 
 from __future__ import annotations

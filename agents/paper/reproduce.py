@@ -412,12 +412,6 @@ def reproduce(
             raise ReproduceError(
                 f"--variants {','.join(chosen)}: {bad[0]!r} is not a model of "
                 f"{', '.join(names)} (expected {', '.join(sorted(known))})")
-    if "fen" in names:
-        import importlib.util
-
-        if importlib.util.find_spec("agents.fen") is None:
-            raise ReproduceError(
-                "reproduce fen: the FEN baseline (agents/fen.py) is not in this install")
     out = Path(out)
     with folder_lock(out, holder):  # one sweep per folder
         plans = plan_runs(names, out, seeds, sets, steps,
