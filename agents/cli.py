@@ -103,12 +103,12 @@ def _fail_scenario(scenario: object, exc: Exception) -> None:
 
 def _need_learning(command: str) -> None:
     """Exit 2 with one line where the learning side (the ``train`` extra) is not installed:
-    the env installs alone, and these commands need torch and torch-geometric."""
+    the env installs alone, and these commands need torch."""
     from importlib.util import find_spec
 
-    # find_spec, not an import: importing torch and torch-geometric takes seconds, and an
-    # error in the options should not wait for it.
-    for name in ("torch", "torch_geometric"):
+    # find_spec, not an import: importing torch takes seconds, and an error in the options
+    # should not wait for it.
+    for name in ("torch",):
         if find_spec(name) is None:
             _fail(f"{command} needs the learning side, which is not installed ({name}): "
                   "pip install 'pymunk-fair[train]' (on CPU machines install torch from "

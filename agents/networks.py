@@ -1,8 +1,9 @@
-"""GNN actor and critic on torch-geometric ``TransformerConv`` (InforMARL style).
+"""GNN actor and critic on graph transformer layers (InforMARL style).
 
 Encoder: an embedding layer (a message MLP of [sender features, distance], summed at the
-receiver) followed by ``torch_geometric.nn.TransformerConv`` layers with the distance as edge
-attribute. The batch graph is built straight from the env's padded arrays (flat node indices of
+receiver) followed by graph transformer layers (:class:`agents.graph_attention.
+GraphTransformerLayer`: what torch-geometric's ``TransformerConv`` computes, same parameters,
+same numbers) with the distance as edge attribute. The batch graph is built straight from the env's padded arrays (flat node indices of
 the real edges), never from per-sample ``Data`` objects. (A dense ``nodes x nodes`` attention
 with the same weights was measured 2x slower than PyG's message passing on 2 CPU cores, so it
 was dropped.)
@@ -30,6 +31,8 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor, nn
 
+from .graph_attention import GraphTransformerLayer
+
 __all__ = ["ActorCritic", "GraphEncoder", "NetworkConfig"]
 
 
@@ -46,9 +49,9 @@ class NetworkConfig:
     embed_dim: int = 16
     """Width of the embedding layer and of every attention layer."""
     heads: int = 3
-    """Attention heads per TransformerConv layer (averaged, concat=False)."""
+    """Attention heads per graph transformer layer (averaged)."""
     attention_layers: int = 3
-    """Number of TransformerConv layers after the embedding layer."""
+    """Number of graph transformer layers after the embedding layer."""
     hidden: int = 64
     """Width of the actor and critic MLPs."""
     share_encoder: bool = False
@@ -62,7 +65,7 @@ class NetworkConfig:
 
 
 class GraphEncoder(nn.Module):
-    """Embedding layer + TransformerConv layers; returns node embeddings ``(S, M, embed_dim)``."""
+    """Embedding layer + graph transformer layers; returns node embeddings ``(S, M, embed_dim)``."""
 
     def __init__(self, cfg: NetworkConfig) -> None:
         super().__init__()
@@ -75,13 +78,8 @@ class GraphEncoder(nn.Module):
         self.embed_norm1 = nn.LayerNorm(d)
         self.embed_hidden = nn.Linear(d, d)
         self.embed_norm2 = nn.LayerNorm(d)
-        # Imported here: importing torch-geometric takes about 3 s (it loads torch._dynamo and
-        # its datasets), which a command that fails on its options should not wait for.
-        from torch_geometric.nn import TransformerConv
-
         self.convs = nn.ModuleList(
-            TransformerConv(d, d, heads=cfg.heads, concat=False, edge_dim=1, root_weight=True)
-            for _ in range(cfg.attention_layers)
+            GraphTransformerLayer(d, cfg.heads) for _ in range(cfg.attention_layers)
         )
 
     # -- embedding layer ----------------------------------------------------------------------

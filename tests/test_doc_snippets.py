@@ -21,7 +21,7 @@
   with that reason; those are blocks that cannot run in a test (installing the package or an
   extra, the test suite itself, a Ray cluster, a timing recipe). A block that needs an optional extra
   (:data:`EXTRAS`) is skipped when the extra is not installed, like the rest of the suite.
-* **Speed.** Starting ``pymunk-fair`` costs about 5 s of imports (torch, torch-geometric), and
+* **Speed.** Starting ``pymunk-fair`` costs about 2 s of imports (torch), and
   the snippets call it about 25 times. So, on POSIX, the ``pymunk-fair`` on the snippets'
   PATH is a small client of a server that imported ``agents.cli`` once: for each command the
   server forks, the child takes over the client's working directory, environment, stdin,
@@ -228,7 +228,7 @@ def console_steps(text: str) -> list[tuple[str, list[str]]]:
 
 SERVER = r"""
 import atexit, json, os, runpy, signal, socket, sys, traceback
-import torch, torch_geometric  # the slow imports, done once
+import torch  # the slow import, done once
 import agents.cli, agents.evaluate, agents.paper.reproduce, agents.paper.results_page, agents.train
 import pymunk_fair
 

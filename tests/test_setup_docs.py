@@ -97,6 +97,6 @@ def test_the_env_installs_without_the_learning_side():
     extras = project["optional-dependencies"]
     train = " ".join(extras["train"])
     assert "torch>=" in train and "<" in train  # a range, which the CPU wheel satisfies
-    assert "torch-geometric" in train and "tensorboard" in train and "pymunk-fair[fast]" in train
+    assert "tensorboard" in train and "pymunk-fair[fast]" in train
     assert any(d.startswith("numba") for d in extras["fast"])
     assert any(d.startswith("pytest-xdist") for d in extras["test"])

@@ -39,7 +39,7 @@ EPISODE_KEYS = ("fairness", "success_rate", "time_fraction", "total_distance",
                 "collisions_total", "shape_success", "shape_time_fraction",
                 "first_pass_distance", "first_pass_time_fraction", "first_pass_fairness")
 
-#: glibc settings that make torch-geometric on CPU up to 3.5x faster (fewer page faults).
+#: glibc settings that make the graph network on CPU up to 3.5x faster (fewer page faults).
 MALLOC_ENV = {"MALLOC_MMAP_THRESHOLD_": "1000000000", "MALLOC_TRIM_THRESHOLD_": "1000000000"}
 
 
@@ -289,15 +289,14 @@ def _child(folder: str, plan_data: dict[str, Any], evals: list[dict]) -> None:
 
 
 def _run_context() -> Any:
-    """Where the runs' processes come from. A fork server that has imported torch and
-    torch-geometric once, where the platform has one: each run then starts in a fraction of a
-    second instead of importing them again (about 5 s a run on a 2-core machine), which is
-    most of a short run. Elsewhere fresh interpreters ("spawn"). Either way each run sets its
+    """Where the runs' processes come from. A fork server that has imported torch and the
+    trainer once, where the platform has one: each run then starts in a fraction of a second
+    instead of importing them again (about 2 s a run on a 2-core machine). Elsewhere fresh interpreters ("spawn"). Either way each run sets its
     own seeds and torch threads, so the results are the same."""
     if "forkserver" not in mp.get_all_start_methods():
         return mp.get_context("spawn")
     ctx = mp.get_context("forkserver")
-    ctx.set_forkserver_preload(["agents.paper.reproduce", "agents.train", "torch_geometric.nn"])
+    ctx.set_forkserver_preload(["agents.paper.reproduce", "agents.train"])
     return ctx
 
 
