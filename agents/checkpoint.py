@@ -1,6 +1,6 @@
 """Checkpoints: weights, optimiser, value normaliser, RNG states, counters and the resolved
 config, written atomically (temporary file + rename) so a kill or a full disk never leaves a
-torn file; :func:`write_json` does the same for the JSON files of a run."""
+torn file (:func:`agents.files.write_json` does the same for the JSON files of a run)."""
 
 from __future__ import annotations
 
@@ -17,12 +17,11 @@ from typing import Any
 
 import torch
 
-from .files import write_json
 from .shipped import resolve_checkpoint
 
 __all__ = ["CheckpointError", "FORMAT_VERSION", "checkpoint_scenario",
            "latest_checkpoint", "load_checkpoint", "restoring",
-           "save_checkpoint", "write_json"]
+           "save_checkpoint"]
 
 #: Bumped whenever the layout of a checkpoint changes incompatibly.
 FORMAT_VERSION = 1

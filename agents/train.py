@@ -29,10 +29,10 @@ import torch
 from pymunk_fair.scenario import Scenario
 from pymunk_fair.vector import make_vector_env
 
-from .checkpoint import CheckpointError, load_checkpoint, restoring, save_checkpoint, write_json
+from .checkpoint import CheckpointError, load_checkpoint, restoring, save_checkpoint
 from .config import TrainConfig, config_conflict
 from .evaluate import evaluate_policy
-from .files import folder_lock, named_os_error
+from .files import folder_lock, named_os_error, write_json
 from .modeling import build_model
 from .overlap import CollectorError, OverlapCollector
 from .policy import TrainedPolicy

@@ -27,9 +27,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from ..checkpoint import write_json
 from ..config import config_conflict
-from ..files import folder_lock
+from ..files import folder_lock, write_json
 from .experiments import EXPERIMENTS, EvalSpec, Experiment, RunSpec
 
 __all__ = ["ReproduceError", "RunPlan", "evaluate_run", "plan_runs", "reproduce", "run_sweep"]
