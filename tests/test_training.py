@@ -28,12 +28,13 @@ def cli(*args, timeout=600):
 
 def test_learns_the_trivial_scenario(tmp_path):
     """Trains nav2-open with its own train block until its greedy evaluation during training
-    reaches S 95 % (checked every 5 updates; about 85k of the block's 200k steps, 35 s on one
-    core), then checks S >= 90 % on 100 evaluation episodes of their own."""
+    reaches S 95 % (checked every 15 updates of 800 steps; on the 2-core CI machine it stops at
+    update 105, 84k of the block's 200k steps, 32 s on one core), then checks S >= 90 % on 100
+    evaluation episodes of their own."""
     out = tmp_path / "run"
     started = time.perf_counter()
     res = cli("train", "nav2-open", "--out", str(out), "--json", str(tmp_path / "train.json"),
-              "--set", "train.target_success=0.95", "--set", "train.eval_every=5")
+              "--set", "train.target_success=0.95", "--set", "train.eval_every=15")
     assert res.returncode == 0, res.stderr[-2000:]
     took = time.perf_counter() - started
     ev = cli("eval", str(out), "--agents", "2", "--episodes", "100", "--json",
