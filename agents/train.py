@@ -565,10 +565,10 @@ def _train(
             updates_done += 1
             elapsed = time.perf_counter() - start
             stats["env_steps_per_s"] = (env_steps - steps_at_start) / max(elapsed, 1e-9)
-            # Resets whose placement gave up and was redrawn (the batched env counts them).
-            retries = getattr(envs, "placement_retries", None)
-            if retries is not None:
-                stats["placement_retries"] = float(retries)
+            # Resets whose placement gave up and was redrawn (every vector env counts them;
+            # the Ray and overlap collectors step envs of their own).
+            if envs is not None:
+                stats["placement_retries"] = float(envs.placement_retries)
             stats.update(episode_stats(recent))
             recent = []
 
