@@ -108,11 +108,10 @@ def _need_learning(command: str) -> None:
 
     # find_spec, not an import: importing torch takes seconds, and an error in the options
     # should not wait for it.
-    for name in ("torch",):
-        if find_spec(name) is None:
-            _fail(f"{command} needs the learning side, which is not installed ({name}): "
-                  "pip install 'pymunk-fair[train]' (on CPU machines install torch from "
-                  "PyTorch's CPU index first, as the README shows)")
+    if find_spec("torch") is None:
+        _fail(f"{command} needs the learning side, which is not installed (torch): "
+              "pip install 'pymunk-fair[train]' (on CPU machines install torch from "
+              "PyTorch's CPU index first, as the README shows)")
 
 
 def _check_seed(seed: int | None, option: str = "--seed") -> None:
