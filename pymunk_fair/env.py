@@ -27,10 +27,12 @@ from pettingzoo.utils.conversions import parallel_to_aec_wrapper
 from pettingzoo.utils.wrappers import OrderEnforcingWrapper
 
 from .core import DIRECTIONS, MASKS, N_ACTIONS, Core, CoreField
-from .observation import NODE_DIM, ObservationBatch, ego_size
+from .observation import NODE_DIM, GraphSizes, ObservationBatch, ego_size
 from .scenario import Scenario, load_scenario
 
-__all__ = ["FairNavEnv", "env", "parallel_env", "FORMATION_INFO_KEYS", "INFO_KEYS"]
+__all__ = [
+    "FairNavEnv", "env", "parallel_env", "dict_observation_space", "FORMATION_INFO_KEYS", "INFO_KEYS",
+]
 
 #: Keys every agent's info dict carries at reset and at every step (numeric values only).
 INFO_KEYS = (
@@ -58,6 +60,28 @@ FORMATION_INFO_KEYS = (
     "shape_success", "shape_time_fraction",
     "first_pass_distance", "first_pass_time_fraction", "first_pass_fairness",
 )
+
+
+def dict_observation_space(scenario: Scenario, sizes: GraphSizes) -> spaces.Dict:
+    """One agent's dict observation space (``observation.mode: dict``) for ``scenario`` with
+    padded graph sizes ``sizes``: float32 ``ego``, ``nodes``, ``edge_attr``, int64
+    ``edge_index``, int8 ``node_mask``, ``edge_mask`` and, for discrete actions,
+    ``action_mask``. The PettingZoo env's spaces and the Gymnasium vector env's
+    (:mod:`pymunk_fair.gym_vector`) are both built here."""
+    ego = ego_size(scenario.observation.ego_goals)
+    m, emax = sizes.max_nodes, sizes.max_edges
+    parts: dict[str, gymnasium.Space] = {
+        "ego": spaces.Box(-np.inf, np.inf, (ego,), np.float32),
+        "nodes": spaces.Box(-np.inf, np.inf, (m, NODE_DIM), np.float32),
+        "node_mask": spaces.MultiBinary(m),
+        "edge_index": spaces.Box(0, max(m - 1, 0), (2, emax), np.int64),
+        "edge_attr": spaces.Box(0.0, np.float32(scenario.observation.sensing_radius), (emax, 1),
+                                np.float32),
+        "edge_mask": spaces.MultiBinary(emax),
+    }
+    if scenario.agents.action == "discrete":
+        parts["action_mask"] = spaces.MultiBinary(N_ACTIONS)
+    return spaces.Dict(parts)
 
 
 class FairNavEnv(ParallelEnv):
@@ -172,23 +196,9 @@ class FairNavEnv(ParallelEnv):
 
     # ------------------------------------------------------------------------------ spaces
     def _make_obs_space(self) -> gymnasium.Space:
-        sc = self.scenario
-        ego = ego_size(sc.observation.ego_goals)
-        m, emax = self.sizes.max_nodes, self.sizes.max_edges
-        if sc.observation.mode == "flat":
+        if self.scenario.observation.mode == "flat":
             return spaces.Box(-np.inf, np.inf, (self.flat_size,), np.float32)
-        parts: dict[str, gymnasium.Space] = {
-            "ego": spaces.Box(-np.inf, np.inf, (ego,), np.float32),
-            "nodes": spaces.Box(-np.inf, np.inf, (m, NODE_DIM), np.float32),
-            "node_mask": spaces.MultiBinary(m),
-            "edge_index": spaces.Box(0, max(m - 1, 0), (2, emax), np.int64),
-            "edge_attr": spaces.Box(0.0, np.float32(sc.observation.sensing_radius), (emax, 1),
-                                    np.float32),
-            "edge_mask": spaces.MultiBinary(emax),
-        }
-        if not self.continuous:
-            parts["action_mask"] = spaces.MultiBinary(N_ACTIONS)
-        return spaces.Dict(parts)
+        return dict_observation_space(self.scenario, self.sizes)
 
     def _make_action_space(self) -> gymnasium.Space:
         if self.continuous:
