@@ -1,8 +1,8 @@
 """The environment installs and runs without the learning side: `pymunk_fair` (single env,
-vector env, rendering, scenario loading) never imports torch, torch-geometric or tensorboard,
-and the CLI's env commands (validate, scenarios, render without a checkpoint, bench) run where
-torch cannot be imported at all. Each check runs in a fresh interpreter, so that no other
-test's imports hide an import of torch."""
+vector env, Gymnasium vector env, rendering, scenario loading) never imports torch,
+torch-geometric or tensorboard, and the CLI's env commands (validate, scenarios, render
+without a checkpoint, bench) run where torch cannot be imported at all. Each check runs in a
+fresh interpreter, so that no other test's imports hide an import of torch."""
 
 from __future__ import annotations
 
@@ -42,6 +42,12 @@ ENV_USE = textwrap.dedent("""
         step = vec.step(np.zeros((num_envs, 3), dtype=np.int64))
         assert step.reward.shape == (num_envs, 3), step.reward.shape
         vec.close()
+    import gymnasium
+    gym_vec = gymnasium.make_vec("pymunk_fair/nav3-v0", num_envs=2)
+    gym_vec.reset(seed=0)
+    _, reward, *_ = gym_vec.step(gym_vec.action_space.sample())
+    assert reward.shape == (2,), reward.shape
+    gym_vec.close()
     print(",".join(m for m in LEARNING if m in sys.modules))
 """).replace("LEARNING", repr(LEARNING))
 
