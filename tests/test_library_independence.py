@@ -58,3 +58,28 @@ def test_importing_the_library_loads_no_paper_module():
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          check=True)
     assert res.stdout.strip() == "[]"
+
+
+def test_every_module_of_the_package_imports():
+    """Every module of ``agents`` and ``pymunk_fair`` imports: a relative import left pointing
+    at a module that moved fails here, not first in a user's command."""
+    import importlib
+    import pkgutil
+
+    import agents
+    import pymunk_fair
+
+    names = [info.name for pkg in (agents, pymunk_fair)
+             for info in pkgutil.walk_packages(pkg.__path__, pkg.__name__ + ".")]
+    assert "agents.paper.fen_readings" in names and "pymunk_fair.assign.batch" in names
+    failed = []
+    for name in names:
+        if name == "agents.cli" or name.endswith("__main__"):
+            continue  # entry points: imported by the CLI tests
+        try:
+            importlib.import_module(name)
+        except ImportError as exc:
+            if "ray" in str(exc) or "numba" in str(exc):
+                continue  # optional extras
+            failed.append(f"{name}: {exc}")
+    assert not failed, "\n".join(failed)

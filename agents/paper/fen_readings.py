@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from .modeling import obs_to_torch
+from ..modeling import obs_to_torch
 
 __all__ = ["READINGS_SEED", "fen_readings"]
 
