@@ -340,3 +340,50 @@ def test_results_page_names_the_shipped_models_found_in_the_models_folder(
     text = write_results_page(out, tmp_path / "b.md", models=empty).page.read_text()
     assert "`models/nav3-fafr.pt`" not in text
     assert f"`{(out / 'nav' / 'fafr-s0' / 'final.pt').as_posix()}`" in text
+
+
+def test_second_set_interval_covers_a_second_set_of_episodes() -> None:
+    """Simulated cells: three seeds evaluated on one set of 100 episodes whose starts make
+    every seed's episode k alike in difficulty (a shared factor), then on a second,
+    independent set. The second-set interval of the first set contains the second set's cell
+    about 95 % of the time; the 95 % interval of the mean over one seed's episodes contains
+    it only about 80 % of the time (why the page reports both); and resampling each seed's
+    episodes on its own, as if the seeds had separate episodes, covers less (about 81 %)."""
+    import numpy as np
+
+    from agents.paper import results_page
+    from agents.paper.results_page import bootstrap_interval, second_set_interval
+
+    def episode_set(rng: np.random.Generator) -> list[list[float]]:
+        difficulty = rng.lognormal(0.0, 0.5, 100)  # the same starts for every seed
+        return [list(difficulty * rng.lognormal(0.0, 0.2, 100)) for _ in range(3)]
+
+    def independent(per_seed: list[list[float]]) -> tuple[float, float]:
+        values = np.asarray(per_seed)
+        rng = np.random.default_rng(0)
+        idx = rng.integers(100, size=(2, 400, 3, 100))
+        draws = [np.median(values[np.arange(3)[None, :, None], i], axis=2).mean(axis=1)
+                 for i in idx]
+        lo, hi = np.percentile(draws[0] - draws[1], [2.5, 97.5])
+        value = float(np.median(values, axis=1).mean())
+        return value + lo, value + hi
+
+    rng = np.random.default_rng(7)
+    trials, in_second, in_mean, in_independent = 150, 0, 0, 0
+    for t in range(trials):
+        first, again = episode_set(rng), episode_set(rng)
+        value2 = float(np.mean([np.median(x) for x in again]))
+        value, lo, hi = second_set_interval(first, "median", resamples=400, seed=t)
+        assert lo < value < hi
+        in_second += lo <= value2 <= hi
+        _, lo1, hi1 = bootstrap_interval(first[:1], "median", resamples=400, seed=t)
+        in_mean += lo1 <= float(np.median(again[0])) <= hi1
+        lo_i, hi_i = independent(first)
+        in_independent += lo_i <= value2 <= hi_i
+    assert 0.90 <= in_second / trials <= 0.99
+    assert in_mean / trials < 0.90
+    assert in_independent / trials < 0.87
+    # Deterministic, and a constant statistic has a zero-width interval.
+    assert second_set_interval(first, "mean") == second_set_interval(first, "mean")
+    assert second_set_interval([[1.0] * 50] * 3, "mean") == (1.0, 1.0, 1.0)
+    assert results_page.BOOTSTRAP_RESAMPLES >= 1000

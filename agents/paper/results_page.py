@@ -107,12 +107,16 @@ def bootstrap_interval(per_seed: list[list[float]], reducer: str,
                        seed: int = BOOTSTRAP_SEED) -> tuple[float, float, float]:
     """The cell's value and a 95 % interval from a two-level bootstrap over seeds x episodes.
 
-    ``per_seed``: each training seed's per-episode values (equal counts); ``reducer``:
-    ``median`` or ``mean``, the statistic taken per seed. The value is the mean over seeds of
-    each seed's statistic. Each resample draws the seeds with replacement, then each drawn
-    seed's episodes with replacement, and takes the same mean of statistics; the interval is
-    the 2.5th and 97.5th percentile of the resamples. It spans both what another set of
-    training seeds and what another set of episodes would give (with one seed, episodes only).
+    ``per_seed``: each training seed's per-episode values (equal counts, episode k of every
+    seed played from the same start: the page evaluates every model on one episode set);
+    ``reducer``: ``median`` or ``mean``, the statistic taken per seed. The value is the mean
+    over seeds of each seed's statistic. Each resample draws the seeds with replacement and
+    one set of episode indices with replacement, the same for every drawn seed (because the
+    seeds share their episodes, an easy episode is easy for all of them: drawing episodes
+    independently per seed would average that away and give too narrow an interval), and
+    takes the same mean of statistics; the interval is the 2.5th and 97.5th percentile of
+    the resamples. It spans both what another set of training seeds and what another set of
+    episodes would give (with one seed, episodes only).
     """
     import numpy as np
 
@@ -122,10 +126,40 @@ def bootstrap_interval(per_seed: list[list[float]], reducer: str,
     rng = np.random.default_rng(seed)
     n_seeds, n_episodes = values.shape
     seeds = rng.integers(n_seeds, size=(resamples, n_seeds))
-    episodes = rng.integers(n_episodes, size=(resamples, n_seeds, n_episodes))
-    stats = reduce(values[seeds[..., None], episodes], axis=2).mean(axis=1)
+    episodes = rng.integers(n_episodes, size=(resamples, n_episodes))
+    stats = reduce(values[seeds[..., None], episodes[:, None, :]], axis=2).mean(axis=1)
     lo, hi = np.percentile(stats, [2.5, 97.5])
     return value, float(lo), float(hi)
+
+
+def second_set_interval(per_seed: list[list[float]], reducer: str,
+                        resamples: int = BOOTSTRAP_RESAMPLES,
+                        seed: int = BOOTSTRAP_SEED) -> tuple[float, float, float]:
+    """The cell's value and a 95 % interval for the same cell measured again on a second,
+    independent set of episodes of the same models (the same training seeds).
+
+    That is a prediction interval, not the interval of :func:`bootstrap_interval`: two sets
+    of episodes each carry their own sampling noise, so their cells differ by the difference
+    of two independent draws, about sqrt(2) times one draw's spread, while a 95 % interval
+    for the mean contains a second estimate only about 83 % of the time when episodes are
+    the only noise (P(|Z1 - Z2| < 1.96) for independent standard normals). Each of
+    ``resamples`` pairs draws two sets of episode indices with replacement (each set the same
+    for every seed, as in :func:`bootstrap_interval`; the seeds held fixed); the interval is
+    the value plus the 2.5th and 97.5th percentiles of the pairs' differences. A statistic
+    that is constant over a seed's episodes (S of 100 %) gets a zero-width interval: no
+    resample can show the rare miss a second set may have.
+    """
+    import numpy as np
+
+    values = np.asarray(per_seed, dtype=np.float64)  # (S, E)
+    reduce = np.median if reducer == "median" else np.mean
+    value = float(reduce(values, axis=1).mean())
+    rng = np.random.default_rng(seed)
+    n_episodes = values.shape[1]
+    draws = [reduce(values[:, rng.integers(n_episodes, size=(resamples, n_episodes))],
+                    axis=2).mean(axis=0) for _ in range(2)]  # (S, R, E) -> (R,)
+    lo, hi = np.percentile(draws[0] - draws[1], [2.5, 97.5])
+    return value, value + float(lo), value + float(hi)
 
 
 def _fmt_interval(value: float, lo: float, hi: float, digits: int) -> str:
@@ -144,14 +178,16 @@ def _episode_values(entries: list[dict[str, Any]], eval_name: str, m: int,
 
 
 def cell_interval(entries: list[dict[str, Any]], eval_name: str, m: int, key: str,
-                  scale: float) -> tuple[float, float, float] | None:
-    """A table cell: the mean over seeds of ``key`` and its bootstrap interval, scaled; None
-    when no seed has the episodes (or their counts differ)."""
+                  scale: float, interval: str = "bootstrap") -> tuple[float, float, float] | None:
+    """A table cell: the mean over seeds of ``key`` and its interval, scaled; None when no
+    seed has the episodes (or their counts differ). ``interval``: ``bootstrap`` (over seeds
+    x episodes, :func:`bootstrap_interval`) or ``second_set`` (:func:`second_set_interval`)."""
     metric, reducer = EPISODE_STAT[key]
     per_seed = _episode_values(entries, eval_name, m, metric)
     if not per_seed or len({len(v) for v in per_seed}) != 1:
         return None
-    value, lo, hi = bootstrap_interval(per_seed, reducer)
+    compute = second_set_interval if interval == "second_set" else bootstrap_interval
+    value, lo, hi = compute(per_seed, reducer)
     return value * scale, lo * scale, hi * scale
 
 
@@ -224,11 +260,12 @@ def _paper_index(key: str) -> int | None:
 def coverage(by_variant: dict[str, list[dict]], eval_name: str, check_name: str,
              counts: tuple[int, ...], stats: tuple = STATS) -> dict[str, tuple[int, int, int]]:
     """How often the second episode set's cell (``check_name``: the same models on other
-    episodes) lies inside the interval of ``eval_name``'s cell, per statistic's column name:
-    (inside the bootstrap interval, inside the t-interval over seeds, cells compared)."""
-    out: dict[str, tuple[int, int, int]] = {}
+    episodes) lies inside an interval of ``eval_name``'s cell, per statistic's column name:
+    (inside the bootstrap interval, inside the t-interval over seeds, inside the second-set
+    interval of :func:`second_set_interval`, cells compared)."""
+    out: dict[str, tuple[int, int, int, int]] = {}
     for key, name, scale in stats:
-        inside = inside_t = total = 0
+        inside = inside_t = inside_2 = total = 0
         for entries in by_variant.values():
             for m in counts:
                 cell = cell_interval(entries, eval_name, m, key, scale)
@@ -239,8 +276,10 @@ def coverage(by_variant: dict[str, list[dict]], eval_name: str, check_name: str,
                 inside += cell[1] <= check[0] <= cell[2]
                 mean, half = seed_interval(_cell_values(entries, eval_name, m, key, scale))
                 inside_t += half is not None and abs(check[0] - mean) <= half
+                _, lo2, hi2 = cell_interval(entries, eval_name, m, key, scale, "second_set")
+                inside_2 += lo2 <= check[0] <= hi2
         if total:
-            out[name] = (inside, inside_t, total)
+            out[name] = (inside, inside_t, inside_2, total)
     return out
 
 
@@ -637,12 +676,14 @@ def _write_page(out: Path, page: Path, media: Path, models: Path) -> None:
         "each seed we take the statistic the paper reports: the median F, the mean S, the "
         "median T and the median D over the episodes. A cell shows the mean of that statistic "
         "over the training seeds and, in brackets, its 95 % bootstrap interval over seeds × "
-        "episodes: each of 2,000 resamples draws the training seeds with replacement, then "
-        "each drawn seed's 100 episodes with replacement, and takes the same mean of "
-        "statistics. The interval therefore covers both another set of training seeds and "
-        "another set of evaluation episodes. Each experiment also evaluates every model on a "
-        "second episode set (episodes seeded `500000 + 1000 k`, m = 3 to 10), and says how "
-        "often that set's cell falls inside the first set's interval. Evaluation follows the "
+        "episodes: each of 2,000 resamples draws the training seeds with replacement and "
+        "one set of 100 episode indices with replacement, the same indices for every drawn "
+        "seed (every model plays the same 100 episodes, so an easy start is easy for all of "
+        "them), and takes the same mean of statistics. The interval therefore covers both "
+        "another set of training seeds and another set of evaluation episodes. Each "
+        "experiment also evaluates every model on a second episode set (episodes seeded "
+        "`500000 + 1000 k`, m = 3 to 10), and says how often that set's cell falls inside "
+        "the first set's intervals. Evaluation follows the "
         "paper: no assignment, an agent finishes and is frozen on reaching any free goal, "
         "greedy actions.",
         "",
@@ -778,17 +819,27 @@ def _coverage_line(by_variant: dict[str, list[dict]], counts: tuple[int, ...],
     per = coverage(by_variant, "paper", "check", counts, stats)
     if not per:
         return None
-    inside, inside_t, total = (sum(v[i] for v in per.values()) for i in range(3))
-    by_stat = "; ".join(f"{name} {a} of {n}" for name, (a, _, n) in per.items())
+    inside, inside_t, inside_2, total = (sum(v[i] for v in per.values()) for i in range(4))
+    by_stat = "; ".join(f"{name} {a} of {n}" for name, (a, _, _, n) in per.items())
+    by_stat_2 = "; ".join(f"{name} {c} of {n}" for name, (_, _, c, n) in per.items())
     return (f"**Intervals against a second episode set** (the same models on episodes seeded "
             f"`500000 + 1000 k`, m = {', '.join(map(str, counts))}): {inside} of {total} cells "
             f"({100 * inside / total:.0f} %) of the second set lie inside the bootstrap "
             f"intervals above ({by_stat}); {inside_t} of {total} "
             f"({100 * inside_t / total:.0f} %) would lie inside a 95 % t-interval over the "
-            "training seeds on the first set alone. Where fewer than 95 % lie inside, the "
-            "intervals understate how much another set of episodes moves a cell; we have not "
-            "established why (the misses are not only the zero-width intervals of saturated "
-            "statistics).")
+            "training seeds on the first set alone. Those intervals are for the mean: they "
+            "say where the cell's value lies, not where a second measurement of it falls. A "
+            "second set of episodes carries noise of its own, so it lands inside a 95 % "
+            "interval for the mean only about 80 % of the time when the episodes are most of "
+            "the noise. The interval to check a second set against is the second-set "
+            "interval (two sets of episode indices drawn for the same seeds, their "
+            "resamples' differences added to the value): "
+            f"{inside_2} of {total} ({100 * inside_2 / total:.0f} %) second-set cells lie "
+            f"inside it ({by_stat_2}). The cells are not independent draws: every model of "
+            "a row's m plays the same episodes, so a set of easier or harder starts moves all "
+            "its models the same way, and misses come in blocks of one m. A statistic that "
+            "every episode of a seed gives alike (S of 100 %) has a zero-width interval, so "
+            "a second set's rare miss always lands outside it.")
 
 
 def _fen_readings_section(out: Path) -> list[str]:
