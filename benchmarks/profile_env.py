@@ -21,6 +21,7 @@ from typing import Any
 
 import numpy as np
 
+from pymunk_fair.assign import load_fair_kernel
 from pymunk_fair.env import parallel_env
 from pymunk_fair.scenario import parse_set_option
 
@@ -53,6 +54,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                         "pyinstrument is installed")
     args = parser.parse_args(argv)
     overrides = dict(parse_set_option(text) for text in args.set)
+    load_fair_kernel()  # profile the steady state, not the first seconds' enumeration
     env = parallel_env(args.scenario, **overrides)
     run_steps(env, 200, args.seed)  # warm-up: imports, caches, first-call costs
 

@@ -15,6 +15,7 @@ import argparse
 import numpy as np
 from pyinstrument import Profiler
 
+from pymunk_fair.assign import load_fair_kernel
 from pymunk_fair.vector import make_vector_env
 
 
@@ -25,6 +26,7 @@ def main() -> None:
     parser.add_argument("--env-steps", type=int, default=8000)
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
+    load_fair_kernel()  # profile the steady state, not the first seconds' enumeration
     envs = make_vector_env(args.scenario, args.envs, seed=args.seed)
     envs.reset()
     steps = max(1, args.env_steps // args.envs)

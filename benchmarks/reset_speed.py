@@ -18,6 +18,7 @@ import time
 
 import numpy as np
 
+from pymunk_fair.assign import load_fair_kernel
 from pymunk_fair.core import Core
 from pymunk_fair.placement import place
 from pymunk_fair.scenario import load_scenario
@@ -33,6 +34,7 @@ def _per_call(fn, calls: int) -> float:
 
 def reset_parts(name: str, calls: int, repeats: int, seed: int) -> dict[str, float]:
     """Median µs per call of placement, world build and the core's whole reset."""
+    load_fair_kernel()  # time the steady state, not the first seconds' enumeration
     sc = load_scenario(name)
     rng = np.random.default_rng(seed)
     layouts = [place(sc, rng) for _ in range(64)]

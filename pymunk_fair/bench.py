@@ -50,6 +50,9 @@ def parse_counts(text: str, option: str) -> list[int]:
 
 def _time_loop(make_env: Callable[[], Any], steps: int, seed: int) -> float:
     """Steps per second of a ParallelEnv under uniform random actions (resets included)."""
+    from .assign import load_fair_kernel
+
+    load_fair_kernel()  # time the steady state, not the first seconds' enumeration
     env = make_env()
     env.reset(seed=seed)
     spaces = {a: env.action_space(a) for a in env.possible_agents}
@@ -241,8 +244,10 @@ def vector_speed(
     Ended episodes are reset inside the timing, as in training. About ``env_steps`` env steps
     are timed (at least 20 vector steps).
     """
+    from .assign import load_fair_kernel
     from .vector import make_vector_env
 
+    load_fair_kernel()  # time the steady state, not the first seconds' enumeration
     envs = make_vector_env(scenario, num_envs, seed=seed)
     envs.reset()
     steps = max(20, env_steps // num_envs)

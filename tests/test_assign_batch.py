@@ -67,3 +67,39 @@ def test_bad_kind_and_random_without_its_map_are_refused():
         assign_goals("greedy", cost)
     with pytest.raises(ValueError, match="'random' needs the episode's fixed assignment"):
         assign_goals("random", cost)
+
+
+def test_small_problems_are_enumerated_until_the_budget_then_solved_by_the_kernel(monkeypatch):
+    """A new process enumerates small problems (numba's load is not worth it for a short run)
+    until ENUMERATION_BUDGET is spent, then uses the compiled kernel; both give the reference
+    answer, so the switch never changes a result."""
+    from pymunk_fair.assign import _kernel, batch
+
+    if not _kernel.AVAILABLE:
+        pytest.skip("numba is not installed or PYMUNK_FAIR_NUMBA=0")
+    kernel_calls = []
+    real = _kernel.fair_assignment_distinct
+
+    def counting(*args):
+        kernel_calls.append(args[0].shape)
+        return real(*args)
+
+    monkeypatch.setattr(_kernel, "fair_assignment_distinct", counting)
+    monkeypatch.setattr(_kernel, "loaded", lambda: False)  # as in a process that just started
+    monkeypatch.setattr(batch, "_enumeration_spent", 0)
+    per_call = 32 * 6 * 3 + 2000  # (32 problems x 6 maps x 3 agents) + a call's fixed cost
+    monkeypatch.setattr(batch, "ENUMERATION_BUDGET", 3 * per_call)
+    rng = np.random.default_rng(3)
+    used_kernel = []
+    for _ in range(6):
+        cost = rng.random((32, 3, 3))
+        got = batch.fair_assignment_batch(cost)
+        used_kernel.append(bool(kernel_calls))
+        for k in range(32):
+            np.testing.assert_array_equal(got[k], fair_assignment(cost[k].copy()))
+    assert used_kernel == [False, False, False, True, True, True]
+    # Problems too large to enumerate go to the kernel at once.
+    kernel_calls.clear()
+    monkeypatch.setattr(batch, "_enumeration_spent", 0)
+    batch.fair_assignment_batch(rng.random((2, 8, 8)))
+    assert kernel_calls == [(2, 8, 8)]

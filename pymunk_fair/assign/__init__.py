@@ -10,10 +10,12 @@
 
 The batch runs the fair assignment of all problems in one compiled numba kernel (a private
 module) where numba is installed; without it, or with ``PYMUNK_FAIR_NUMBA=0``, a Python path
-gives the same results.
+gives the same results. A process enumerates small problems until it has spent about 0.5 s
+on them, so that a short one never pays numba's load (about 0.8 s); the trainer and the
+benchmarks call :func:`load_fair_kernel` first.
 """
 
-from .batch import KINDS, assign_goals, fair_assignment_batch
+from .batch import KINDS, assign_goals, fair_assignment_batch, load_fair_kernel
 from .claim import claim_free_goals
 from .solvers import assignment_costs, fair_assignment, optimal_assignment, random_assignment
 
@@ -24,6 +26,7 @@ __all__ = [
     "claim_free_goals",
     "fair_assignment",
     "fair_assignment_batch",
+    "load_fair_kernel",
     "optimal_assignment",
     "random_assignment",
 ]

@@ -24,7 +24,8 @@ be installed, or with the environment variable ``PYMUNK_FAIR_NUMBA=0``, :data:`A
 False and the callers use the Python path (the reference solver, or an enumeration of every
 injective map up to 6 agents), with the same results. The first call in a process compiles
 the kernel (a few seconds) and caches the machine code next to this file, so later processes
-load it in a fraction of a second.
+load it in about 0.8 s of CPU (numba's import included); the batch enumerates small problems
+until a process has spent about that much on them, so that short runs skip that load.
 """
 
 from __future__ import annotations
@@ -35,7 +36,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["AVAILABLE", "DISABLED", "MAX_GOALS", "fair_assignment_distinct"]
+__all__ = ["AVAILABLE", "DISABLED", "MAX_GOALS", "fair_assignment_distinct", "loaded"]
 
 # Bit masks are int64 and bit 63 is the sign: 62 goals keep every mask positive.
 MAX_GOALS = 62
@@ -149,6 +150,11 @@ def _solve_batch(cost, active, free, out, solved):
                     break
         for i in range(n_rows):
             out[b, rows[i]] = cols[col_of_row[i]]
+
+
+def loaded() -> bool:
+    """Whether this process has compiled or loaded the kernel already (numba imported)."""
+    return _compiled is not None
 
 
 def _kernel() -> Any:

@@ -18,7 +18,8 @@ import numpy as np
 from . import _kernel
 from .solvers import fair_assignment, optimal_assignment
 
-__all__ = ["KINDS", "assign_goals", "fair_assignment_batch", "fair_goals"]
+__all__ = ["ENUMERATION_BUDGET", "KINDS", "assign_goals", "fair_assignment_batch", "fair_goals",
+           "load_fair_kernel"]
 
 #: The assignments a scenario may ask for (``reward.assignment``).
 KINDS = ("random", "optimal", "fair", "none")
@@ -48,9 +49,31 @@ def _injective_maps(n_agents: int, n_goals: int) -> tuple[np.ndarray, np.ndarray
     return maps, np.arange(n_agents, dtype=np.int64)[None, :] * n_goals + maps
 
 
+# Where both the kernel and the enumeration can solve a problem, a process enumerates until
+# it has done about this much work, counted as (problems x maps x agents) plus 2,000 per call
+# (a call's fixed cost, about 30 us, at about 16 ns per unit on the 2-core reference machine):
+# about 0.5 s. Importing numba and loading the cached kernel costs about 0.8 s of CPU in a new
+# process, which a short one (validate, a few evaluation episodes, a test) never wins back;
+# a training run passes the budget within seconds and then runs on the kernel, which is 2-3x
+# faster per call at 3 agents and 30x at 6. Both give exactly the reference solver's answer,
+# so which one ran never changes a result.
+ENUMERATION_BUDGET = 30_000_000
+_enumeration_spent = 0
+
 # Largest (problems x maps) whose lexicographic minimum is found with one np.lexsort; above
 # it the column-by-column elimination is cheaper (both give the first minimal map).
 MAX_LEXSORT = 1024
+
+
+def load_fair_kernel() -> bool:
+    """Load the compiled fair-assignment kernel now (numba's import and its cached machine
+    code, about 0.8 s of CPU) instead of enumerating small problems first: for runs that will
+    outlast :data:`ENUMERATION_BUDGET` anyway and for timings of the steady state (the
+    trainer and the benchmarks call it). Returns whether the kernel is available; results
+    are the same either way."""
+    if _kernel.AVAILABLE:
+        _kernel._kernel()
+    return _kernel.AVAILABLE
 
 
 def fair_assignment_batch(cost: np.ndarray, allowed: np.ndarray | None = None) -> np.ndarray:
@@ -64,9 +87,11 @@ def fair_assignment_batch(cost: np.ndarray, allowed: np.ndarray | None = None) -
     The answer is always exactly :func:`~pymunk_fair.assign.solvers.fair_assignment` of each problem
     restricted to its free rows and columns. Problems whose allowed costs are pairwise distinct
     (then the optimum is unique) are solved together: by the compiled kernel of
-    :mod:`~pymunk_fair.assign._kernel` when numba is installed, else, up to a few agents, by
-    enumerating every injective map at once. The rest (equal costs, or too many agents to
-    enumerate without numba) are solved one by one with the reference solver itself.
+    :mod:`~pymunk_fair.assign._kernel` when numba is installed (after the first
+    :data:`ENUMERATION_BUDGET` of small problems, or at once after :func:`load_fair_kernel`),
+    else, up to a few agents, by enumerating every injective map at once. The rest (equal
+    costs, or too many agents to enumerate without numba) are solved one by one with the
+    reference solver itself.
     """
     cost = np.asarray(cost, dtype=np.float64)
     b, n, g = cost.shape
@@ -86,12 +111,17 @@ def fair_goals(
     (B, N) the rows to assign and ``free`` (B, G) the goals they may take (None: all);
     ``goals`` (B, N) int64 holds the goals of the other rows and receives the answer (it is
     returned)."""
+    global _enumeration_spent
     b, n, g = cost.shape
-    if _kernel.AVAILABLE and g <= _kernel.MAX_GOALS:
+    maps_x_agents = math.perm(g, n) * n
+    enumerable = maps_x_agents <= MAX_ENUMERATION
+    if _kernel.AVAILABLE and g <= _kernel.MAX_GOALS and not (
+            enumerable and not _kernel.loaded() and _enumeration_spent < ENUMERATION_BUDGET):
         if active is None:
             active, free = _all_true(b, n), _all_true(b, g)
         unsolved = ~_kernel.fair_assignment_distinct(cost, active, free, goals)
-    elif math.perm(g, n) * n <= MAX_ENUMERATION:
+    elif enumerable:
+        _enumeration_spent += b * maps_x_agents + 2000
         unsolved = _enumerated_fair(cost, active, free, goals)
     else:
         unsolved = np.ones(b, dtype=bool)
