@@ -247,11 +247,11 @@ def render_episode(
 
 
 def check_training_config(cfg: Any) -> None:
-    """:func:`agents.train.check_training_config` (the trainer's own checks), as
+    """:func:`agents.config.check_training_config` (the trainer's own checks), as
     :class:`InputError`: called before ``--out`` is created, so that a train block that cannot
     run on this machine writes nothing."""
-    from .train import TrainingError
-    from .train import check_training_config as trainer_checks
+    from .config import check_training_config as trainer_checks
+    from .errors import TrainingError
 
     try:
         trainer_checks(cfg)
@@ -536,13 +536,21 @@ def prepare_evaluation(
     override either. :class:`InputError` naming the checkpoint, scenario or count at fault."""
     from pymunk_fair.scenario import ScenarioError, load_scenario
 
-    from .checkpoint import CheckpointError, checkpoint_scenario
-    from .evaluate import eval_scenario, with_observation_of
-    from .policy import check_policy_fits, load_policy
+    from .shipped import resolve_checkpoint
 
     if protocol not in ("scenario", "paper"):
         raise InputError(f"--protocol {protocol}: expected scenario or paper")
     names = row_labels(checkpoints, labels)
+    for ck in checkpoints:  # a missing file is refused before torch is imported (2 s)
+        try:
+            resolve_checkpoint(ck)
+        except FileNotFoundError as exc:
+            raise InputError(str(exc)) from None
+
+    from .checkpoint import CheckpointError, checkpoint_scenario
+    from .evaluate import eval_scenario, with_observation_of
+    from .policy import check_policy_fits, load_policy
+
     counts = tuple(agents)
     _one_torch_thread()
     loaded = []

@@ -7,14 +7,22 @@ field says so. Unknown keys are rejected.
 
 from __future__ import annotations
 
+import importlib.util
 from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from pymunk_fair.scenario import Scenario, ScenarioError, apply_overrides
 
-__all__ = ["NetworkFields", "PpoLossFields", "PpoOptimiserFields", "RolloutFields", "RunFields",
-           "TrainConfig", "config_conflict", "train_config"]
+from .errors import TrainingError
+
+__all__ = ["RAY_MISSING", "NetworkFields", "PpoLossFields", "PpoOptimiserFields",
+           "RolloutFields", "RunFields", "TrainConfig", "check_training_config",
+           "config_conflict", "split_envs", "train_config"]
+
+RAY_MISSING = (
+    "train.workers > 0 needs Ray, which is not installed: pip install 'pymunk-fair[ray]'"
+)
 
 
 class NetworkFields(BaseModel):
@@ -178,3 +186,44 @@ def config_conflict(old: Any, new: Any, path: str = "") -> str | None:
                     return found
         return None
     return None if old == new else path
+
+
+def split_envs(num_envs: int, workers: int) -> int:
+    """Envs per Ray worker; ValueError with one line if ``num_envs`` does not split evenly."""
+    if workers < 1:
+        raise ValueError(f"train.workers: expected at least 1 Ray worker, got {workers}")
+    if num_envs % workers:
+        raise ValueError(
+            f"train.num_envs {num_envs} is not divisible by train.workers {workers}; "
+            "pick num_envs a multiple of workers"
+        )
+    return num_envs // workers
+
+
+def check_training_config(cfg: TrainConfig) -> None:
+    """Refuse a train block that cannot run on this machine, before anything is written: Ray
+    workers without Ray, ``num_envs`` not split evenly over the workers, Ray workers with env
+    workers, overlap with either, CUDA where there is none. :class:`TrainingError` with one
+    line naming the field. :func:`agents.train.train` calls it first; the CLI calls it before
+    ``--out`` exists. It imports neither torch (unless the device is CUDA) nor Ray, so a bad
+    train block is refused in a fraction of a second."""
+    if cfg.workers:
+        if importlib.util.find_spec("ray") is None:
+            raise TrainingError(RAY_MISSING)
+        try:
+            split_envs(cfg.num_envs, cfg.workers)
+        except ValueError as exc:
+            raise TrainingError(str(exc)) from None
+    if cfg.workers and cfg.env_workers:
+        raise TrainingError(
+            f"train.env_workers {cfg.env_workers} with train.workers {cfg.workers}: Ray workers "
+            "step their envs in-process; set train.env_workers=0")
+    if cfg.overlap and (cfg.workers or cfg.env_workers):
+        raise TrainingError(
+            f"train.overlap with train.workers {cfg.workers} and train.env_workers "
+            f"{cfg.env_workers}: overlap collects in one subprocess of its own; set both to 0")
+    if cfg.device == "cuda":
+        import torch
+
+        if not torch.cuda.is_available():
+            raise TrainingError("--device cuda: CUDA is not available on this machine")

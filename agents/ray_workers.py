@@ -26,7 +26,7 @@ import torch
 from pymunk_fair.scenario import Scenario
 from pymunk_fair.vector import make_vector_env
 
-from .config import TrainConfig
+from .config import RAY_MISSING, TrainConfig, split_envs
 from .modeling import build_model
 from .rollout import RolloutBuffer, collect_rollout, concat_buffers
 from .running_stats import RunningMeanStd
@@ -36,24 +36,7 @@ try:
 except ImportError:  # the [ray] extra is optional
     ray = None
 
-__all__ = ["RAY_MISSING", "RayCollector", "RolloutWorker", "sampling_seed", "split_envs"]
-
-RAY_MISSING = (
-    "train.workers > 0 needs Ray, which is not installed: pip install 'pymunk-fair[ray]'"
-)
-
-
-def split_envs(num_envs: int, workers: int) -> int:
-    """Envs per worker; ValueError with one line if ``num_envs`` does not split evenly."""
-    if workers < 1:
-        raise ValueError(f"train.workers: expected at least 1 Ray worker, got {workers}")
-    if num_envs % workers:
-        raise ValueError(
-            f"train.num_envs {num_envs} is not divisible by train.workers {workers}; "
-            "pick num_envs a multiple of workers"
-        )
-    return num_envs // workers
-
+__all__ = ["RayCollector", "RolloutWorker", "sampling_seed"]
 
 def sampling_seed(seed: int, worker: int, update: int) -> int:
     """Seed of worker ``worker``'s action sampling at update ``update`` of a run seeded ``seed``."""

@@ -30,7 +30,8 @@ from pymunk_fair.scenario import Scenario
 from pymunk_fair.vector import make_vector_env
 
 from .checkpoint import CheckpointError, load_checkpoint, restoring, save_checkpoint
-from .config import TrainConfig, config_conflict
+from .config import TrainConfig, check_training_config, config_conflict
+from .errors import TrainingError
 from .evaluate import evaluate_policy
 from .files import folder_lock, named_os_error, write_json
 from .modeling import build_model
@@ -51,10 +52,6 @@ from .running_stats import RunningMeanStd
 
 __all__ = ["TensorBoardLog", "TrainResult", "TrainingError", "check_training_config",
            "finish_run", "resumed_line", "train"]
-
-
-class TrainingError(RuntimeError):
-    """Training cannot go on (non-finite loss, incompatible resume); one-line message."""
 
 
 def resume_checkpoint(out_dir: Path, scenario: Scenario, cfg: Any,
@@ -365,35 +362,6 @@ def episode_stats(metrics: list[dict[str, float]]) -> dict[str, float]:
         return {}
     return {f"episode/{key}": float(np.mean([m[key] for m in metrics]))
             for key in ("success_rate", "fairness", "time_fraction", "total_distance")}
-
-
-def check_training_config(cfg: TrainConfig) -> None:
-    """Refuse a train block that cannot run on this machine, before anything is written: Ray
-    workers without Ray, ``num_envs`` not split evenly over the workers, Ray workers with env
-    workers, overlap with either, CUDA where there is none. :class:`TrainingError` with one
-    line naming the field. :func:`train` calls it first; the CLI calls it before ``--out``
-    exists."""
-    if cfg.workers:
-        from .ray_workers import RAY_MISSING, split_envs
-
-        try:
-            import ray  # noqa: F401
-        except ImportError:
-            raise TrainingError(RAY_MISSING) from None
-        try:
-            split_envs(cfg.num_envs, cfg.workers)
-        except ValueError as exc:
-            raise TrainingError(str(exc)) from None
-    if cfg.workers and cfg.env_workers:
-        raise TrainingError(
-            f"train.env_workers {cfg.env_workers} with train.workers {cfg.workers}: Ray workers "
-            "step their envs in-process; set train.env_workers=0")
-    if cfg.overlap and (cfg.workers or cfg.env_workers):
-        raise TrainingError(
-            f"train.overlap with train.workers {cfg.workers} and train.env_workers "
-            f"{cfg.env_workers}: overlap collects in one subprocess of its own; set both to 0")
-    if cfg.device == "cuda" and not torch.cuda.is_available():
-        raise TrainingError("--device cuda: CUDA is not available on this machine")
 
 
 def train(
