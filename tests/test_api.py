@@ -2,6 +2,8 @@
 and refuses bad input with one line naming it. Small runs only (one update, a few episodes)."""
 
 import json
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -118,3 +120,29 @@ def test_render_episode_writes_the_trajectory(tmp_path):
 def test_render_episode_names_a_bad_agent_count():
     with pytest.raises(InputError, match="^--agents 0: "):
         render_episode("nav3", trajectory=Path("never.png"), agents=0)
+
+
+def test_bad_input_is_refused_before_torch_is_imported(tmp_path):
+    """A train block that cannot run and a missing checkpoint are refused in a fresh
+    interpreter without importing torch (which takes about 2 s), and write nothing."""
+    code = f"""
+import sys
+from agents.api import InputError, prepare_evaluation, prepare_training
+for call in (lambda: prepare_training("nav2-open", {str(tmp_path / "r")!r},
+                                      sets={{"train.overlap": True, "train.env_workers": 2}}),
+             lambda: prepare_evaluation([{str(tmp_path / "missing.pt")!r}])):
+    try:
+        call()
+    except InputError as exc:
+        print(str(exc).splitlines()[0])
+    else:
+        raise SystemExit("not refused")
+assert "torch" not in sys.modules, "torch was imported"
+"""
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=120)
+    assert res.returncode == 0, res.stderr
+    first, second = res.stdout.splitlines()
+    assert "train.overlap with train.workers 0 and train.env_workers 2" in first
+    assert "missing.pt: no such checkpoint file or run folder" in second
+    assert not (tmp_path / "r").exists()
