@@ -1,18 +1,13 @@
 """The real console script: validate and bench (exit codes and one-line messages)."""
 
 import json
-import shutil
-import subprocess
-import sys
 
 import pytest
-
-CLI = shutil.which("pymunk-fair")
+from cli_server import run_cli
 
 
 def run(*args, cwd=None):
-    cmd = [CLI, *args] if CLI else [sys.executable, "-m", "agents.cli", *args]
-    return subprocess.run(cmd, capture_output=True, text=True, cwd=cwd, timeout=300)
+    return run_cli(*args, cwd=cwd, timeout=300)
 
 
 @pytest.mark.parametrize("name", ["nav3", "nav10-walls", "formation-infinity", "scenarios/nav7.yaml"])

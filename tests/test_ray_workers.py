@@ -2,7 +2,6 @@
 
 import json
 import os
-import shutil
 import subprocess
 import sys
 import time
@@ -10,6 +9,7 @@ import time
 import numpy as np
 import pytest
 import torch
+from cli_server import run_cli
 
 pytest.importorskip("ray")
 
@@ -20,15 +20,13 @@ from agents.ray_workers import RayCollector, RolloutWorker, sampling_seed  # noq
 from agents.rollout import collect_rollout, concat_buffers  # noqa: E402
 from pymunk_fair.vector import make_vector_env  # noqa: E402
 
-CLI = shutil.which("pymunk-fair")
 ENV = {**os.environ, "SDL_VIDEODRIVER": "dummy", "SDL_AUDIODRIVER": "dummy"}
 TINY = ["--set", "train.num_envs=4", "--set", "train.rollout_steps=10",
         "--set", "train.eval_every=0", "--set", "train.checkpoint_every=2"]
 
 
 def cli(*args, timeout=480):  # a bound, not a speed check: Ray starts slowly on a busy machine
-    cmd = [CLI, *args] if CLI else [sys.executable, "-m", "agents.cli", *args]
-    return subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, env=ENV)
+    return run_cli(*args, env=ENV, timeout=timeout)
 
 
 def _fields(buf):

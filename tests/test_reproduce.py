@@ -5,21 +5,19 @@ from __future__ import annotations
 import json
 import math
 import subprocess
-import sys
 from pathlib import Path
 
 import pytest
+from cli_server import run_cli
 
 from agents.paper.experiments import EXPERIMENTS, EvalSpec, variant_slug
 from agents.paper.reproduce import ReproduceError, plan_runs
 from agents.paper.results_page import load_sweep, seed_interval, write_results_page
 from pymunk_fair.scenario import load_scenario
 
-CLI = [sys.executable, "-c", "from agents.cli import main; main()"]
-
 
 def _cli(*args: str, cwd: Path) -> subprocess.CompletedProcess:
-    return subprocess.run([*CLI, *args], cwd=cwd, capture_output=True, text=True, timeout=600)
+    return run_cli(*args, cwd=cwd, timeout=600)
 
 
 # ------------------------------------------------------------------------------- data

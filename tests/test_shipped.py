@@ -4,11 +4,11 @@
 from __future__ import annotations
 
 import subprocess
-import sys
 from fnmatch import fnmatch
 from pathlib import Path
 
 import pytest
+from cli_server import run_cli
 
 from agents.checkpoint import CheckpointError, load_checkpoint
 from agents.shipped import SHIPPED_MODELS, resolve_checkpoint, shipped_model, shipped_model_names
@@ -93,8 +93,7 @@ def test_load_checkpoint_takes_a_shipped_name(tmp_path, monkeypatch):
 
 
 def _cli(*args: str, cwd: Path) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "agents.cli", *args], capture_output=True,
-                          text=True, cwd=cwd, timeout=300)
+    return run_cli(*args, cwd=cwd, timeout=300)
 
 
 def test_eval_and_render_take_a_shipped_name_anywhere(tmp_path):

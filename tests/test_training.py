@@ -11,6 +11,7 @@ from pathlib import Path
 
 import pytest
 import torch
+from cli_server import run_cli
 
 import pymunk_fair
 from agents.checkpoint import FORMAT_VERSION, CheckpointError, load_checkpoint, save_checkpoint
@@ -22,8 +23,7 @@ ENV = {**os.environ, "MALLOC_MMAP_THRESHOLD_": "1000000000", "MALLOC_TRIM_THRESH
 
 
 def cli(*args, timeout=600):
-    cmd = [CLI, *args] if CLI else [sys.executable, "-m", "agents.cli", *args]
-    return subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, env=ENV)
+    return run_cli(*args, env=ENV, timeout=timeout)
 
 
 def test_learns_the_trivial_scenario(tmp_path):

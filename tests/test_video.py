@@ -1,19 +1,15 @@
 """Videos (mp4, gif), the recording wrapper, the trajectory figure and `pymunk-fair render`."""
 
-import shutil
-import subprocess
-import sys
 
 import imageio.v3 as iio
 import imageio_ffmpeg
 import numpy as np
 import pytest
+from cli_server import run_cli
 
 import pymunk_fair
 from agents.shipped import shipped_model_names
 from pymunk_fair.video import VideoWriter
-
-CLI = shutil.which("pymunk-fair")
 
 
 def _decode(path):
@@ -27,8 +23,7 @@ def _decode(path):
 
 
 def _cli(*args, cwd=None):
-    cmd = [CLI, *args] if CLI else [sys.executable, "-m", "agents.cli", *args]
-    return subprocess.run(cmd, capture_output=True, text=True, cwd=cwd, timeout=300)
+    return run_cli(*args, cwd=cwd, timeout=300)
 
 
 # ------------------------------------------------------------------------------------ videos

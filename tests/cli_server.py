@@ -1,0 +1,218 @@
+"""``pymunk-fair`` commands for the tests, run in forked children of one warm process.
+
+Starting ``pymunk-fair`` costs about 2 s of CPU in imports (torch above all), and the tests
+run it well over a hundred times. :func:`run_cli` sends the command to a server process that
+imported ``agents.cli`` once (one per test process, started at the first call): for each
+command the server forks a waiter, the waiter forks the child, and the child takes the
+caller's working directory, environment and pipes as its stdin, stdout and stderr, sets
+``sys.argv = ["pymunk-fair", *args]`` and calls ``agents.cli.main()``, the function the
+installed console script calls. The waiter sends the child's pid (so that a timeout can kill
+it) and then its exit status, including death by a signal. The result is a
+:class:`subprocess.CompletedProcess`, as ``subprocess.run(..., capture_output=True,
+text=True)`` gives.
+
+A child is a real process, but it starts from the server's imports, so what a fresh
+interpreter reads only at start-up must already be right in the server: environment
+variables that modules read when imported (``PYMUNK_FAIR_*``), torch's and glibc's
+(``OMP_*``, ``MALLOC_*``, ``PYTHON*``). So there is one server per set of values of these
+variables, started with them. Where fork or descriptor passing is missing, or with
+``CLI_SERVER=0``, every call runs a fresh ``pymunk-fair``. Tests that need a fresh interpreter on purpose (two processes compared bit
+for bit, a process killed with SIGKILL, an interpreter without torch, the console script
+itself) keep using ``subprocess`` directly.
+"""
+
+from __future__ import annotations
+
+import atexit
+import json
+import os
+import re
+import selectors
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Mapping
+from pathlib import Path
+
+__all__ = ["run_cli"]
+
+#: Environment variables read when a process starts or a module is imported: a call that
+#: changes one of them runs a fresh process.
+START_UP_VARS = re.compile(r"^(PYMUNK_FAIR_|OMP_|MKL_|MALLOC_|PYTHON|LD_|CUDA|TORCH|NUMBA_)")
+
+_SERVER_CODE = r"""
+import atexit, json, os, signal, socket, sys, traceback
+import torch  # the slow import, done once
+import agents.cli, agents.api, agents.evaluate, agents.train, agents.paper.reproduce
+import pymunk_fair
+
+signal.signal(signal.SIGCHLD, signal.SIG_IGN)  # waiters are reaped by the kernel
+srv = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+srv.bind(sys.argv[1])
+srv.listen(16)
+print("ready", flush=True)
+while True:
+    conn, _ = srv.accept()
+    head, fds, _, _ = socket.recv_fds(conn, 8, 3)
+    size, data = int.from_bytes(head, "big"), b""
+    while len(data) < size:
+        data += conn.recv(size - len(data))
+    if os.fork() != 0:  # the server: back to accepting
+        conn.close()
+        for fd in fds:
+            os.close(fd)
+        continue
+    # The waiter: fork the command, report its pid, then its exit status.
+    srv.close()
+    signal.signal(signal.SIGCHLD, signal.SIG_DFL)
+    req = json.loads(data)
+    pid = os.fork()
+    if pid == 0:
+        code = 1
+        try:
+            conn.close()
+            for target, fd in enumerate(fds):
+                os.dup2(fd, target)
+                os.close(fd)
+            os.chdir(req["cwd"])
+            os.environ.clear()
+            os.environ.update(req["env"])
+            signal.alarm(int(req["timeout"]))
+            sys.argv = ["pymunk-fair", *req["argv"]]
+            agents.cli.main()
+            code = 0
+        except SystemExit as exc:
+            if exc.code is None or isinstance(exc.code, int):
+                code = exc.code or 0
+            else:
+                print(exc.code, file=sys.stderr)
+        except BaseException:
+            traceback.print_exc()
+        finally:
+            try:
+                atexit._run_exitfuncs()
+                sys.stdout.flush()
+                sys.stderr.flush()
+            finally:
+                os._exit(code)
+    for fd in fds:
+        os.close(fd)
+    conn.sendall(pid.to_bytes(4, "big"))
+    _, status = os.waitpid(pid, 0)
+    conn.sendall(os.waitstatus_to_exitcode(status).to_bytes(4, "big", signed=True))
+    conn.close()
+    os._exit(0)
+"""
+
+_servers: dict[tuple[tuple[str, str], ...], tuple[subprocess.Popen, str]] = {}
+
+
+def _fresh_command() -> list[str]:
+    found = shutil.which("pymunk-fair")
+    return [found] if found else [sys.executable, "-m", "agents.cli"]
+
+
+def _wanted() -> bool:
+    return (os.environ.get("CLI_SERVER", "1") != "0" and hasattr(os, "fork")
+            and hasattr(socket, "send_fds"))
+
+
+def _server_for(env: Mapping[str, str]) -> str:
+    """The socket of the server started with ``env``'s start-up variables (started now if
+    there is none yet, or if it died)."""
+    key = tuple(sorted((k, v) for k, v in env.items() if START_UP_VARS.match(k)))
+    found = _servers.get(key)
+    if found is not None and found[0].poll() is None:
+        return found[1]
+    folder = tempfile.mkdtemp(prefix="pf-cli-")
+    sock = os.path.join(folder, "s")
+    proc = subprocess.Popen([sys.executable, "-c", _SERVER_CODE, sock], stdout=subprocess.PIPE,
+                            stdin=subprocess.DEVNULL, env=dict(env), cwd=folder,
+                            start_new_session=True)
+    line = proc.stdout.readline().strip()
+    if line != b"ready":
+        proc.kill()
+        raise RuntimeError(f"the pymunk-fair test server did not start (it said {line!r})")
+    _servers[key] = (proc, sock)
+
+    def stop() -> None:
+        try:
+            os.killpg(proc.pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+        proc.wait()
+        shutil.rmtree(folder, ignore_errors=True)
+
+    atexit.register(stop)
+    return sock
+
+
+def run_cli(*args: str, cwd: str | Path | None = None, env: Mapping[str, str] | None = None,
+            timeout: float = 600) -> subprocess.CompletedProcess:
+    """``pymunk-fair *args`` with its output captured as text: ``returncode`` (negative for
+    death by a signal), ``stdout``, ``stderr``; :class:`subprocess.TimeoutExpired` after
+    ``timeout`` seconds (the command is killed)."""
+    env = dict(os.environ if env is None else env)
+    argv = [str(a) for a in args]
+    if not _wanted():
+        return subprocess.run([*_fresh_command(), *argv], capture_output=True, text=True,
+                              cwd=cwd, env=env, timeout=timeout, stdin=subprocess.DEVNULL)
+    sock = _server_for(env)
+    msg = json.dumps({"argv": argv, "cwd": os.path.abspath(cwd or os.getcwd()), "env": env,
+                      "timeout": int(timeout) + 5}).encode()
+    out_r, out_w = os.pipe()
+    err_r, err_w = os.pipe()
+    null = os.open(os.devnull, os.O_RDONLY)
+    conn = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    try:
+        conn.connect(sock)
+        socket.send_fds(conn, [len(msg).to_bytes(8, "big")], [null, out_w, err_w])
+        conn.sendall(msg)
+    finally:
+        for fd in (null, out_w, err_w):
+            os.close(fd)
+    deadline = time.monotonic() + timeout
+    reply = b""
+    chunks: dict[int, list[bytes]] = {out_r: [], err_r: []}
+    sel = selectors.DefaultSelector()
+    for fd in (out_r, err_r):
+        sel.register(fd, selectors.EVENT_READ)
+    sel.register(conn, selectors.EVENT_READ)
+    try:
+        while sel.get_map():  # until both pipes are at EOF and the status has come
+            left = deadline - time.monotonic()
+            if left <= 0:
+                if len(reply) >= 4:
+                    try:
+                        os.kill(int.from_bytes(reply[:4], "big"), signal.SIGKILL)
+                    except ProcessLookupError:
+                        pass
+                raise subprocess.TimeoutExpired(["pymunk-fair", *argv], timeout)
+            for key, _ in sel.select(min(left, 1.0)):
+                if key.fileobj is conn:
+                    data = conn.recv(8 - len(reply))
+                    reply += data
+                    if not data or len(reply) == 8:
+                        sel.unregister(conn)
+                    continue
+                data = os.read(key.fd, 65536)
+                if data:
+                    chunks[key.fd].append(data)
+                else:
+                    sel.unregister(key.fd)
+    finally:
+        sel.close()
+        conn.close()
+        os.close(out_r)
+        os.close(err_r)
+    if len(reply) < 8:
+        raise RuntimeError("the pymunk-fair test server went away")
+    code = int.from_bytes(reply[4:], "big", signed=True)
+    return subprocess.CompletedProcess(
+        ["pymunk-fair", *argv], code,
+        b"".join(chunks[out_r]).decode(errors="replace"),
+        b"".join(chunks[err_r]).decode(errors="replace"))
