@@ -12,6 +12,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from cli_server import run_cli
 from typer.testing import CliRunner
 
 from agents.cli import app
@@ -94,14 +95,12 @@ def test_a_lock_nests_in_one_process_and_is_gone_afterwards(tmp_path):
 
 
 def test_reproduce_locks_its_sweep_and_its_run_folders(tmp_path, holder):
-    cli = [sys.executable, "-c", "from agents.cli import main; main()"]
     out = tmp_path / "sweep"
     quick = ["--seeds", "1", "--variants", "OA", "--steps", "100", "--agents", "3",
              "--episodes", "1", "--set", "train.num_envs=4", "--set", "train.eval_every=0",
              "--out", str(out)]
     proc = holder(out, "pymunk-fair reproduce")
-    res = subprocess.run([*cli, "reproduce", "nav", *quick], capture_output=True, text=True,
-                         timeout=300, cwd=tmp_path)
+    res = run_cli("reproduce", "nav", *quick, timeout=300, cwd=tmp_path)
     assert res.returncode == 2
     assert res.stderr.strip().splitlines() == [
         f"--out {out}: in use by another process (pid {proc.pid}, pymunk-fair reproduce); "
@@ -111,8 +110,7 @@ def test_reproduce_locks_its_sweep_and_its_run_folders(tmp_path, holder):
     # A run folder held by a training of its own: the sweep does not train into it.
     run = out / "nav" / "oa-s0"
     other = holder(run, "pymunk-fair train")
-    res = subprocess.run([*cli, "reproduce", "nav", *quick], capture_output=True, text=True,
-                         timeout=300, cwd=tmp_path)
+    res = run_cli("reproduce", "nav", *quick, timeout=300, cwd=tmp_path)
     assert res.returncode == 1
     assert f"nav/oa-s0: {run}: in use by another process (pid {other.pid}, pymunk-fair train)" \
         in res.stderr
