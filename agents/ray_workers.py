@@ -136,7 +136,9 @@ class RayCollector:
                 _check_reachable(address)
                 ray.init(address=address, **kwargs)
             else:
-                ray.init(num_cpus=workers, **kwargs)
+                # "local": a Ray of our own even where a cluster started with `ray start` runs
+                # on this machine (ray.init() would join it and refuse num_cpus).
+                ray.init(address="local", num_cpus=workers, **kwargs)
             self.started_ray = True
         # One CPU each, spread over the cluster's nodes where there are several.
         actor_cls = ray.remote(num_cpus=1, scheduling_strategy="SPREAD")(RolloutWorker)
