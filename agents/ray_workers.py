@@ -17,7 +17,6 @@ from torch's global RNG).
 from __future__ import annotations
 
 import pickle
-import socket
 from typing import Any
 
 import numpy as np
@@ -28,6 +27,8 @@ from pymunk_fair.vector import make_vector_env
 
 from .config import TrainConfig
 from .modeling import build_model
+from .ray_cluster import RAY_INSTALL
+from .ray_cluster import check_reachable as _check_reachable
 from .rollout import RolloutBuffer, collect_rollout, concat_buffers
 from .running_stats import RunningMeanStd
 
@@ -38,9 +39,7 @@ except ImportError:  # the [ray] extra is optional
 
 __all__ = ["RAY_MISSING", "RayCollector", "RolloutWorker", "sampling_seed", "split_envs"]
 
-RAY_MISSING = (
-    "train.workers > 0 needs Ray, which is not installed: pip install 'pymunk-fair[ray]'"
-)
+RAY_MISSING = f"train.workers > 0 needs Ray, which is not installed: {RAY_INSTALL}"
 
 
 def split_envs(num_envs: int, workers: int) -> int:
@@ -59,20 +58,6 @@ def sampling_seed(seed: int, worker: int, update: int) -> int:
     """Seed of worker ``worker``'s action sampling at update ``update`` of a run seeded ``seed``."""
     words = np.random.SeedSequence([seed % 2**64, worker, update]).generate_state(2)
     return int(words[0]) << 32 | int(words[1])
-
-
-def _check_reachable(address: str, timeout: float = 5.0) -> None:
-    """A HOST:PORT address that nothing listens on fails fast here; Ray itself keeps retrying
-    for minutes. Other forms (``auto``, ``ray://...``) are left to Ray."""
-    host, sep, port = address.rpartition(":")
-    if not sep or not host or "/" in address or not port.isdigit():
-        return
-    try:
-        socket.create_connection((host.strip("[]"), int(port)), timeout=timeout).close()
-    except OSError as exc:
-        raise RuntimeError(
-            f"--ray-address {address}: no Ray cluster answers there ({exc.strerror or exc})"
-        ) from None
 
 
 def _denormaliser(value_norm: dict[str, float] | None):
