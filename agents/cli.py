@@ -599,7 +599,18 @@ def reproduce(
     ] = None,
     jobs: Annotated[
         Optional[int],  # noqa: UP045
-        typer.Option(help="Runs trained at once, one process each; default 2."),
+        typer.Option(help="Runs trained at once, one process each; default 2 (with "
+                     "--ray-address: as many as the cluster's CPUs allow)."),
+    ] = None,
+    ray_address: Annotated[
+        Optional[str],  # noqa: UP045
+        typer.Option(help="Train each run as a Ray task: HOST:PORT or auto (a running "
+                     "cluster; --out on a filesystem all nodes see) or local (a Ray on this "
+                     "machine); docs/reproduce.md."),
+    ] = None,
+    cpus_per_run: Annotated[
+        Optional[int],  # noqa: UP045
+        typer.Option(help="CPUs each run's Ray task reserves (with --ray-address); default 1."),
     ] = None,
     out: Annotated[Path, typer.Option(help="Sweep folder: one sub-folder per run.")] = Path(
         "runs/reproduce"),
@@ -637,6 +648,9 @@ def reproduce(
 
     Rerunning skips finished runs and resumes unfinished ones. --report writes the results
     page (tables beside the paper's, figures).
+
+    --ray-address trains the runs as Ray tasks on a cluster, with the same folders, resuming
+    and progress display (docs/reproduce.md).
     """
     _need_learning("reproduce")
     from pymunk_fair.scenario import ScenarioError
@@ -650,6 +664,8 @@ def reproduce(
               "or pass --report")
     if not names:  # --report alone reads --out: options that train or evaluate do nothing
         given = [flag for flag, value in (("--seeds", seeds), ("--jobs", jobs),
+                                          ("--ray-address", ray_address),
+                                          ("--cpus-per-run", cpus_per_run),
                                           ("--steps", steps), ("--agents", agents),
                                           ("--episodes", episodes), ("--variants", variants),
                                           ("--set", set_)) if value is not None]
@@ -657,11 +673,15 @@ def reproduce(
             _fail(f"{given[0]}: has no effect with --report alone (it only reads --out); "
                   "name the experiments to train or evaluate them first")
     seeds = 3 if seeds is None else seeds
-    jobs = 2 if jobs is None else jobs
+    if ray_address is None and jobs is None:
+        jobs = 2
     if seeds < 1:
         _fail(f"--seeds {seeds}: expected at least 1")
-    if jobs < 1:
+    if jobs is not None and jobs < 1:
         _fail(f"--jobs {jobs}: expected at least 1")
+    if cpus_per_run is not None and ray_address is None:
+        _fail(f"--cpus-per-run {cpus_per_run}: needs --ray-address (local runs are one "
+              "process each, --jobs of them at once)")
     if steps is not None and steps < 1:
         _fail(f"--steps {steps}: expected at least 1")
     if episodes is not None and episodes < 1:
@@ -675,8 +695,10 @@ def reproduce(
             failures = reproduce_experiments(
                 names, out, seeds=seeds, jobs=jobs, sets=_overrides(set_), steps=steps,
                 agents=counts, episodes=episodes, variants=chosen,
-                holder="pymunk-fair reproduce",
-                progress=lambda plans: _sweep_progress(plans, jobs))
+                holder="pymunk-fair reproduce", ray_address=ray_address,
+                cpus_per_run=1 if cpus_per_run is None else cpus_per_run,
+                progress=lambda plans: _sweep_progress(plans, jobs, ray_address,
+                                                       cpus_per_run or 1))
         except FolderBusy as exc:
             _fail(f"--out {exc}")
         except (ReproduceError, ScenarioError) as exc:
@@ -701,9 +723,10 @@ def reproduce(
 
 
 @contextmanager
-def _sweep_progress(plans: list, jobs: int) -> Iterator[Callable[[dict], None] | None]:
-    """The sweep's progress display (stderr): first a line of what is to do, then runs done,
-    each active run's steps and the ETA; yields the sweep's status callback."""
+def _sweep_progress(plans: list, jobs: int | None, ray_address: str | None = None,
+                    cpus_per_run: int = 1) -> Iterator[Callable[[dict], None] | None]:
+    """The sweep's progress display (stderr): first a line of what is to do and where, then
+    runs done, each active run's steps and the ETA; yields the sweep's status callback."""
     from rich.progress import BarColumn, TextColumn, TimeRemainingColumn
 
     pending = [p for p in plans if not p.done()]
@@ -712,8 +735,14 @@ def _sweep_progress(plans: list, jobs: int) -> Iterator[Callable[[dict], None] |
     todo = ", ".join(part for part in (f"{to_train} to train" if to_train else "",
                                         f"{to_eval} trained, to evaluate" if to_eval else "")
                      if part) or "nothing to do"
+    if ray_address is None:
+        where = f"{jobs} at once"
+    else:
+        cluster = "a local Ray" if ray_address == "local" else f"the Ray cluster at {ray_address}"
+        where = (f"Ray tasks on {cluster}, {cpus_per_run} CPU{'s' if cpus_per_run > 1 else ''} "
+                 f"each{f', {jobs} at most at once' if jobs else ''}")
     typer.echo(f"{len(plans)} runs, {len(plans) - len(pending)} done already, {todo}"
-               f"{f' ({jobs} at once)' if pending else ''}", err=True)
+               f"{f' ({where})' if pending else ''}", err=True)
     if not pending:
         yield None
         return

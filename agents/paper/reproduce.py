@@ -6,9 +6,11 @@ resolved scenario and train config), the trainer's checkpoints and ``result.json
 sweep again skips finished runs and evaluations, resumes unfinished runs from their newest
 checkpoint, and refuses a folder whose ``run.json`` says it trains something else.
 
-Runs train in separate processes (``jobs`` at once, one torch thread each). Every process
-writes ``progress.json`` after each update; the parent reads those files to draw one progress
-display for the sweep.
+Runs train in separate processes (``jobs`` at once, one torch thread each), or, with
+``ray_address``, as Ray tasks on a cluster whose nodes all see the sweep folder; either way
+each run is one call of the same function (:func:`_train_and_evaluate`). Every run writes
+``progress.json`` after each update; the sweep's process reads those files to draw one
+progress display for the sweep.
 """
 
 from __future__ import annotations
@@ -21,17 +23,19 @@ import shlex
 import shutil
 import time
 import traceback
-from collections.abc import Callable, Sequence
-from contextlib import AbstractContextManager
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import AbstractContextManager, ExitStack, contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from ..config import config_conflict
-from ..files import folder_lock, write_json
+from ..files import FolderBusy, folder_lock, write_json
+from ..ray_cluster import RAY_INSTALL, check_reachable
 from .experiments import EXPERIMENTS, EvalSpec, Experiment, RunSpec
 
-__all__ = ["ReproduceError", "RunPlan", "evaluate_run", "plan_runs", "reproduce", "run_sweep"]
+__all__ = ["RAY_MAX_RETRIES", "RAY_MISSING", "ReproduceError", "RunPlan", "evaluate_run",
+           "plan_runs", "reproduce", "run_sweep"]
 
 #: Per-episode metrics kept in the eval JSON (for violins and intervals); the rest is summary.
 EPISODE_KEYS = ("fairness", "success_rate", "time_fraction", "total_distance",
@@ -40,6 +44,22 @@ EPISODE_KEYS = ("fairness", "success_rate", "time_fraction", "total_distance",
 
 #: glibc settings that make the graph network on CPU up to 3.5x faster (fewer page faults).
 MALLOC_ENV = {"MALLOC_MMAP_THRESHOLD_": "1000000000", "MALLOC_TRIM_THRESHOLD_": "1000000000"}
+#: Their ``mallopt`` parameters (M_MMAP_THRESHOLD, M_TRIM_THRESHOLD), for a process already
+#: running.
+_MALLOPT = {"MALLOC_MMAP_THRESHOLD_": -3, "MALLOC_TRIM_THRESHOLD_": -1}
+
+RAY_MISSING = f"--ray-address needs Ray, which is not installed: {RAY_INSTALL}"
+
+#: How many times Ray starts a run's task again when the process or the node running it dies;
+#: the new attempt resumes the run from its newest checkpoint, like a rerun of the sweep. An
+#: exception raised by the run itself is not retried (it would fail again): it is reported as
+#: a failed run, as with ``jobs``.
+RAY_MAX_RETRIES = 2
+
+#: Seconds a Ray task waits for its run folder's lock before giving up: a retried task can
+#: start before the process of the attempt that died has let go of it (on NFS the lock of a
+#: dead client lasts until its lease expires, 90 s by default).
+RAY_LOCK_WAIT_S = 120.0
 
 
 class ReproduceError(ValueError):
@@ -229,8 +249,11 @@ def evaluate_run(plan: RunPlan, evals: list[EvalSpec] | None = None) -> None:
         })
 
 
-def _train_and_evaluate(folder: str, plan_data: dict[str, Any], evals: list[dict]) -> None:
-    """Child-process entry: train (or resume) the run, then evaluate it."""
+def _train_and_evaluate(folder: str, plan_data: dict[str, Any], evals: list[dict],
+                        lock_wait_s: float = 0.0) -> None:
+    """One run of the sweep, in the process that trains it (a local child process or a Ray
+    task): train (or resume) the run, then evaluate it, holding the run folder's lock (waiting
+    up to ``lock_wait_s`` for it)."""
     import torch
 
     torch.set_num_threads(1)
@@ -245,8 +268,25 @@ def _train_and_evaluate(folder: str, plan_data: dict[str, Any], evals: list[dict
             "last_eval": info.get("last_eval"),
         })
 
-    with folder_lock(path, "pymunk-fair reproduce run"):  # one process per run folder
+    with _run_lock(path, lock_wait_s):  # one process per run folder
         _train_then_evaluate(plan, plan_data, progress)
+
+
+@contextmanager
+def _run_lock(folder: Path, wait_s: float) -> Iterator[None]:
+    """The run folder's lock; while another process holds it, tried again every second for
+    up to ``wait_s`` (then :class:`FolderBusy`)."""
+    deadline = time.monotonic() + wait_s
+    with ExitStack() as stack:
+        while True:
+            try:
+                stack.enter_context(folder_lock(folder, "pymunk-fair reproduce run"))
+                break
+            except FolderBusy:
+                if time.monotonic() >= deadline:
+                    raise
+                time.sleep(1.0)
+        yield
 
 
 def _train_then_evaluate(plan: RunPlan, plan_data: dict[str, Any],
@@ -275,13 +315,51 @@ def _train_then_evaluate(plan: RunPlan, plan_data: dict[str, Any],
     evaluate_run(plan)
 
 
+def _record_failure(folder: str) -> str:
+    """Keep the traceback of the exception being handled in the run's ``error.txt``; returns
+    its last line (what the sweep reports)."""
+    text = traceback.format_exc()
+    (Path(folder) / "error.txt").write_text(text)
+    return text.strip().splitlines()[-1]
+
+
 def _child(folder: str, plan_data: dict[str, Any], evals: list[dict]) -> None:
+    """A local run's process (``jobs``)."""
     try:
         _train_and_evaluate(folder, plan_data, evals)
     except BaseException as exc:  # the parent reports it in one line; the traceback is kept
-        (Path(folder) / "error.txt").write_text(traceback.format_exc())
+        _record_failure(folder)
         first = (str(exc).splitlines() or [type(exc).__name__])[0]
         raise SystemExit(f"{folder}: {first}") from None
+
+
+def _ray_task(folder: str, plan_data: dict[str, Any], evals: list[dict]) -> str | None:
+    """A run's Ray task (``ray_address``): None when the run is trained and evaluated, else
+    the last line of its ``error.txt``. Returned rather than raised, so that Ray does not
+    retry a run that fails by itself; a task whose process dies is retried
+    (:data:`RAY_MAX_RETRIES`)."""
+    _set_malloc_options()
+    try:
+        _train_and_evaluate(folder, plan_data, evals, lock_wait_s=RAY_LOCK_WAIT_S)
+    except Exception:
+        return _record_failure(folder)
+    return None
+
+
+def _set_malloc_options() -> None:
+    """:data:`MALLOC_ENV` applied to this process with glibc's ``mallopt`` (a Ray worker is
+    started by its node, not by the sweep; a per-task ``runtime_env`` with these variables
+    would add seconds to every run's start). Settings in the node's environment win; without
+    glibc nothing is done."""
+    import ctypes
+
+    try:
+        mallopt = ctypes.CDLL(None).mallopt
+    except (OSError, AttributeError):  # not glibc
+        return
+    for key, param in _MALLOPT.items():
+        if key not in os.environ:
+            mallopt(param, int(MALLOC_ENV[key]))
 
 
 # ------------------------------------------------------------------------------- the sweep
@@ -299,72 +377,207 @@ def _run_context() -> Any:
     return ctx
 
 
+class _LocalRuns:
+    """``jobs`` runs at once, each in a process of its own (:func:`_child`)."""
+
+    def __init__(self, jobs: int | None) -> None:
+        for key, value in MALLOC_ENV.items():  # inherited by the child processes
+            os.environ.setdefault(key, value)
+        self.jobs = max(1, jobs or 2)
+        self.ctx = _run_context()
+
+    def capacity(self) -> int:
+        return self.jobs
+
+    def start(self, plan: RunPlan, evals: list[dict]) -> Any:
+        proc = self.ctx.Process(target=_child, name=plan.label,
+                                args=(str(plan.folder), plan.config, evals))
+        proc.start()
+        return proc
+
+    def wait(self, handles: list[Any], timeout: float) -> list[Any]:
+        mp_connection.wait([proc.sentinel for proc in handles], timeout=timeout)
+        return [proc for proc in handles if not proc.is_alive()]
+
+    def outcome(self, plan: RunPlan, proc: Any) -> str | None:
+        proc.join()
+        if proc.exitcode == 0 and plan.done():
+            return None
+        err = plan.folder / "error.txt"
+        return err.read_text().strip().splitlines()[-1] if err.is_file() else \
+            f"exit code {proc.exitcode}"
+
+    def stop(self, handles: list[Any]) -> None:
+        for proc in handles:  # Ctrl-C: stop the children; their checkpoints stay
+            if proc.is_alive():
+                proc.terminate()
+                proc.join(10)
+
+
+class _RayRuns:
+    """Each run a Ray task (:func:`_ray_task`) of ``cpus_per_run`` CPUs, in a fresh worker
+    process (``max_calls=1``, as a local run has a process of its own), spread over the nodes;
+    as many at once as the cluster has CPUs for (``jobs`` at most when given)."""
+
+    def __init__(self, cpus_per_run: int, jobs: int | None) -> None:
+        import ray
+
+        self.ray = ray
+        self.cpus_per_run = cpus_per_run
+        self.jobs = jobs
+        self.task = ray.remote(
+            num_cpus=cpus_per_run, max_calls=1, max_retries=RAY_MAX_RETRIES,
+            retry_exceptions=False, scheduling_strategy="SPREAD")(_ray_task)
+
+    def capacity(self) -> int:
+        if self.jobs:
+            return self.jobs
+        cpus = self.ray.cluster_resources().get("CPU", 0.0)  # the nodes alive now
+        return max(1, int(cpus // self.cpus_per_run))
+
+    def start(self, plan: RunPlan, evals: list[dict]) -> Any:
+        # Absolute: a task's working directory is its node's, not this process's.
+        return self.task.remote(str(plan.folder.absolute()), plan.config, evals)
+
+    def wait(self, handles: list[Any], timeout: float) -> list[Any]:
+        self.ray.wait(handles, num_returns=1, timeout=timeout)
+        ready, _ = self.ray.wait(handles, num_returns=len(handles), timeout=0)
+        return ready
+
+    def outcome(self, plan: RunPlan, ref: Any) -> str | None:
+        try:
+            return self.ray.get(ref)
+        except self.ray.exceptions.RayTaskError as exc:  # raised past _ray_task's own handler
+            return f"its Ray task failed: {str(exc).strip().splitlines()[-1]}"
+        except self.ray.exceptions.RayError as exc:  # its process died on every attempt
+            return (f"its Ray task's process died ({type(exc).__name__}), on each of "
+                    f"{RAY_MAX_RETRIES + 1} attempts; the run resumes when the sweep runs again")
+
+    def stop(self, handles: list[Any]) -> None:
+        for ref in handles:  # Ctrl-C: end the tasks' processes; their checkpoints stay
+            try:
+                self.ray.cancel(ref, force=True)
+            except Exception:  # noqa: BLE001 - finished or gone already
+                pass
+
+
+def _first_line(exc: BaseException) -> str:
+    return (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+
+
+@contextmanager
+def _ray_session(address: str, cpus_per_run: int = 1,
+                 jobs: int | None = None) -> Iterator[None]:
+    """Ray connected for a sweep: to the cluster at ``address`` (``HOST:PORT`` or ``auto``), or
+    a Ray of ``jobs`` x ``cpus_per_run`` CPUs started on this machine (``local``); a Ray
+    already initialised in this process is used as it is. Disconnects at the end if it
+    connected. :class:`ReproduceError` (one line) when Ray is missing, nothing answers at
+    ``address``, or no node has ``cpus_per_run`` CPUs."""
+    try:
+        import ray
+    except ImportError:
+        raise ReproduceError(RAY_MISSING) from None
+    started = False
+    if not ray.is_initialized():
+        kwargs: dict[str, Any] = {"include_dashboard": False, "log_to_driver": False,
+                                  "configure_logging": False}
+        if address != "local":
+            try:
+                check_reachable(address)
+            except RuntimeError as exc:  # one line naming --ray-address
+                raise ReproduceError(str(exc)) from None
+        try:
+            if address == "local":
+                ray.init(num_cpus=max(1, jobs or 2) * cpus_per_run, **kwargs)
+            else:
+                ray.init(address=address, **kwargs)
+        except ConnectionError as exc:  # Ray found no cluster
+            if address == "auto":
+                raise ReproduceError(
+                    "--ray-address auto: no running Ray cluster on this machine (start one "
+                    "with ray start --head, or give HOST:PORT)") from None
+            raise ReproduceError(f"--ray-address {address}: {_first_line(exc)}") from None
+        except Exception as exc:  # noqa: BLE001 - Ray's error, in one line
+            raise ReproduceError(f"--ray-address {address}: {_first_line(exc)}") from None
+        started = True
+    try:
+        largest = max((n["Resources"].get("CPU", 0.0) for n in ray.nodes() if n["Alive"]),
+                      default=0.0)
+        if largest < cpus_per_run:
+            raise ReproduceError(
+                f"--cpus-per-run {cpus_per_run}: no node of the Ray cluster at {address} has "
+                f"{cpus_per_run} CPUs (the largest has {largest:g})")
+        yield
+    finally:
+        if started and ray.is_initialized():
+            ray.shutdown()
+
+
 def run_sweep(
     plans: list[RunPlan],
-    jobs: int = 1,
+    jobs: int | None = None,
     on_status: Callable[[dict[str, Any]], None] | None = None,
     poll_s: float = 1.0,
+    *,
+    ray_address: str | None = None,
+    cpus_per_run: int = 1,
 ) -> list[str]:
-    """Train and evaluate every plan that is not done, ``jobs`` processes at a time.
+    """Train and evaluate every plan that is not done: ``jobs`` processes at a time (default
+    2), or, with ``ray_address``, as Ray tasks of ``cpus_per_run`` CPUs each (as in
+    :func:`reproduce`).
 
     ``on_status`` is called about every ``poll_s`` with ``{"done", "total", "active": [{label,
     env_steps, total_steps, env_steps_per_s}]}``. Returns one line per failed run (empty when
     all succeeded); a failed run keeps its checkpoints and ``error.txt`` and resumes next time.
     """
-    for key, value in MALLOC_ENV.items():  # inherited by the child processes
-        os.environ.setdefault(key, value)
     import signal
     import threading
 
-    if threading.current_thread() is threading.main_thread():
-        # A plain `kill` stops the sweep like Ctrl-C does: children are stopped, not orphaned.
-        signal.signal(signal.SIGTERM, signal.default_int_handler)
     todo = [p for p in plans if not p.done()]
     total = len(plans)
     done = total - len(todo)
-    ctx = _run_context()
-    active: list[tuple[RunPlan, Any]] = []
     failures: list[str] = []
-    try:
-        while todo or active:
-            while todo and len(active) < max(1, jobs):
-                plan = todo.pop(0)
-                plan.folder.mkdir(parents=True, exist_ok=True)
-                if not (plan.folder / "run.json").is_file():  # it records what was trained
-                    _write_json(plan.folder / "run.json", plan.config)
-                (plan.folder / "error.txt").unlink(missing_ok=True)
-                proc = ctx.Process(
-                    target=_child, name=plan.label,
-                    args=(str(plan.folder), plan.config,
-                          [e.__dict__ for e in plan.missing_evals()] if plan.trained()
-                          else [e.__dict__ for e in plan.evals]),
-                )
-                proc.start()
-                active.append((plan, proc))
-            # Back as soon as a run ends (or after poll_s, for the status line).
-            mp_connection.wait([proc.sentinel for _, proc in active], timeout=poll_s)
-            still = []
-            for plan, proc in active:
-                if proc.is_alive():
-                    still.append((plan, proc))
-                    continue
-                proc.join()
-                if proc.exitcode == 0 and plan.done():
-                    done += 1
-                else:
-                    err = plan.folder / "error.txt"
-                    last = err.read_text().strip().splitlines()[-1] if err.is_file() else \
-                        f"exit code {proc.exitcode}"
-                    failures.append(f"{plan.label}: {last}")
-            active = still
-            if on_status is not None:
-                on_status({"done": done, "total": total, "failed": len(failures),
-                           "active": [_active_status(p) for p, _ in active]})
-    finally:
-        for _, proc in active:  # Ctrl-C: stop the children; their checkpoints stay
-            if proc.is_alive():
-                proc.terminate()
-                proc.join(10)
+    if not todo:
+        return failures
+    if threading.current_thread() is threading.main_thread():
+        # A plain `kill` stops the sweep like Ctrl-C does: children are stopped, not orphaned.
+        signal.signal(signal.SIGTERM, signal.default_int_handler)
+    with ExitStack() as stack:
+        runs: _LocalRuns | _RayRuns
+        if ray_address is None:
+            runs = _LocalRuns(jobs)
+        else:
+            stack.enter_context(_ray_session(ray_address, cpus_per_run, jobs))
+            runs = _RayRuns(cpus_per_run, jobs)
+        active: list[tuple[RunPlan, Any]] = []
+        try:
+            while todo or active:
+                while todo and len(active) < runs.capacity():
+                    plan = todo.pop(0)
+                    plan.folder.mkdir(parents=True, exist_ok=True)
+                    if not (plan.folder / "run.json").is_file():  # it records what was trained
+                        _write_json(plan.folder / "run.json", plan.config)
+                    (plan.folder / "error.txt").unlink(missing_ok=True)
+                    evals = plan.missing_evals() if plan.trained() else plan.evals
+                    active.append((plan, runs.start(plan, [e.__dict__ for e in evals])))
+                # Back as soon as a run ends (or after poll_s, for the status line).
+                ended = runs.wait([handle for _, handle in active], poll_s)
+                still = []
+                for plan, handle in active:
+                    if handle not in ended:
+                        still.append((plan, handle))
+                        continue
+                    error = runs.outcome(plan, handle)
+                    if error is None:
+                        done += 1
+                    else:
+                        failures.append(f"{plan.label}: {error}")
+                active = still
+                if on_status is not None:
+                    on_status({"done": done, "total": total, "failed": len(failures),
+                               "active": [_active_status(p) for p, _ in active]})
+        finally:
+            runs.stop([handle for _, handle in active])
     return failures
 
 
@@ -379,7 +592,7 @@ def reproduce(
     out: Path | str = Path("runs/reproduce"),
     *,
     seeds: int = 3,
-    jobs: int = 2,
+    jobs: int | None = None,
     sets: dict[str, Any] | None = None,
     steps: int | None = None,
     agents: Sequence[int] | None = None,
@@ -387,20 +600,41 @@ def reproduce(
     variants: Sequence[str] | None = None,
     holder: str = "reproduce",
     progress: SweepProgress | None = None,
+    ray_address: str | None = None,
+    cpus_per_run: int = 1,
 ) -> list[str]:
     """Train and evaluate the paper's ``experiments`` (names of :data:`EXPERIMENTS`, or
     ``["all"]``) into the sweep folder ``out``, as ``pymunk-fair reproduce`` does; finished
     runs are skipped and unfinished ones resumed.
 
-    ``seeds`` training seeds per model, ``jobs`` runs at once; ``sets``, ``steps``,
-    ``agents``, ``episodes`` and ``variants`` as in :func:`plan_runs`. The sweep folder is
-    locked while it runs (its lock file names ``holder``; :class:`agents.files.FolderBusy`
-    when another live process holds it). Returns one line per failed run (empty when all
-    succeeded). :class:`ReproduceError` for an unknown experiment or model, or a folder that
-    trained another configuration.
-    """
-    from ..files import folder_lock
+    ``seeds`` training seeds per model; ``sets``, ``steps``, ``agents``, ``episodes`` and
+    ``variants`` as in :func:`plan_runs`. The sweep folder is locked while it runs (its lock
+    file names ``holder``; :class:`agents.files.FolderBusy` when another live process holds
+    it). Returns one line per failed run (empty when all succeeded). :class:`ReproduceError`
+    for an unknown experiment or model, a folder that trained another configuration, or a bad
+    ``jobs``, ``ray_address`` or ``cpus_per_run``.
 
+    Without ``ray_address`` the runs train in ``jobs`` local processes at once (default 2).
+    With ``ray_address`` each run is a Ray task reserving ``cpus_per_run`` CPUs: ``HOST:PORT``
+    or ``auto`` join a running cluster (every node must see ``out`` at the same path) and run
+    as many at once as its CPUs allow, ``jobs`` at most when given; ``local`` starts a Ray of
+    ``jobs`` (default 2) x ``cpus_per_run`` CPUs on this machine. A Ray already initialised in
+    this process is used as it is. Folders, resuming and progress are those of local runs.
+    """
+    from importlib.util import find_spec
+
+    if jobs is not None and jobs < 1:
+        raise ReproduceError(f"--jobs {jobs}: expected at least 1")
+    if cpus_per_run < 1:
+        raise ReproduceError(f"--cpus-per-run {cpus_per_run}: expected at least 1")
+    if ray_address is None and cpus_per_run != 1:
+        raise ReproduceError(f"--cpus-per-run {cpus_per_run}: needs --ray-address (local runs "
+                             "are one process each, --jobs of them at once)")
+    if ray_address is not None:
+        if not ray_address.strip():
+            raise ReproduceError("--ray-address: expected HOST:PORT, auto or local")
+        if find_spec("ray") is None:  # before planning: the error comes at once
+            raise ReproduceError(RAY_MISSING)
     names = list(EXPERIMENTS) if list(experiments) == ["all"] else list(experiments)
     chosen = tuple(variants) if variants is not None else None
     if chosen is not None and names and all(n in EXPERIMENTS for n in names):
@@ -414,10 +648,13 @@ def reproduce(
     with folder_lock(out, holder):  # one sweep per folder
         plans = plan_runs(names, out, seeds, sets, steps,
                           tuple(agents) if agents is not None else None, episodes, chosen)
-        if progress is None:
-            return run_sweep(plans, jobs)
-        with progress(plans) as on_status:
-            return run_sweep(plans, jobs, on_status)
+        with ExitStack() as stack:
+            if ray_address is not None and not all(p.done() for p in plans):
+                # Connected before the progress display starts: its errors are one line.
+                stack.enter_context(_ray_session(ray_address, cpus_per_run, jobs))
+            on_status = None if progress is None else stack.enter_context(progress(plans))
+            return run_sweep(plans, jobs, on_status, ray_address=ray_address,
+                             cpus_per_run=cpus_per_run)
 
 
 def total_steps(config: dict[str, Any]) -> int:
