@@ -38,6 +38,7 @@ def save_payload(tmp_path: Path, payload: dict, name: str) -> Path:
 SLOW_FIRST = (
     "tests/test_training.py::test_learns_the_trivial_scenario",
     "tests/test_reproduce.py::test_sweep_runs_end_to_end_skips_done_runs_and_resumes",
+    "tests/test_ray_reproduce.py::test_a_sweep_on_a_two_node_cluster",
     "tests/test_training.py::test_kill_and_resume",
     "tests/test_reproducibility.py::test_the_default_recipe_is_bit_for_bit_in_two_processes",
     "tests/test_doc_snippets.py::test_snippet[docs/reproduce.md",
