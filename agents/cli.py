@@ -740,7 +740,7 @@ def _sweep_progress(plans: list, jobs: int | None, ray_address: str | None = Non
     else:
         cluster = "a local Ray" if ray_address == "local" else f"the Ray cluster at {ray_address}"
         where = (f"Ray tasks on {cluster}, {cpus_per_run} CPU{'s' if cpus_per_run > 1 else ''} "
-                 f"each{f', {jobs} at most at once' if jobs else ''}")
+                 f"each{f', at most {jobs} at once' if jobs else ''}")
     typer.echo(f"{len(plans)} runs, {len(plans) - len(pending)} done already, {todo}"
                f"{f' ({where})' if pending else ''}", err=True)
     if not pending:

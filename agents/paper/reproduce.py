@@ -487,8 +487,8 @@ def _ray_session(address: str, cpus_per_run: int = 1,
             except RuntimeError as exc:  # one line naming --ray-address
                 raise ReproduceError(str(exc)) from None
         try:
-            if address == "local":
-                ray.init(num_cpus=max(1, jobs or 2) * cpus_per_run, **kwargs)
+            if address == "local":  # a new Ray, even where this machine runs a cluster
+                ray.init(address="local", num_cpus=max(1, jobs or 2) * cpus_per_run, **kwargs)
             else:
                 ray.init(address=address, **kwargs)
         except ConnectionError as exc:  # Ray found no cluster
