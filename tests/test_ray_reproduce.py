@@ -9,6 +9,7 @@ import os
 import shutil
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -23,7 +24,6 @@ from agents.cli import app  # noqa: E402
 from agents.paper.reproduce import _train_and_evaluate, plan_runs  # noqa: E402
 
 CLI = [sys.executable, "-c", "from agents.cli import main; main()"]
-ENV = {**os.environ, "SDL_VIDEODRIVER": "dummy", "SDL_AUDIODRIVER": "dummy"}
 #: Two nav runs of 5 updates of 4 envs x 25 steps, a checkpoint after each update (all kept:
 #: the test compares them), one episode per evaluation.
 SETS = {"train.num_envs": 4, "train.eval_every": 0, "train.eval_episodes": 1,
@@ -34,8 +34,9 @@ RUNS = ("oa-s0", "fafr-s0")
 
 
 def _popen(*args: str, cwd: Path | None = None) -> subprocess.Popen:
+    env = {**os.environ, "SDL_VIDEODRIVER": "dummy", "SDL_AUDIODRIVER": "dummy"}
     return subprocess.Popen([*CLI, "reproduce", *TINY, *args], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, env=ENV, cwd=cwd)
+                            stderr=subprocess.PIPE, text=True, env=env, cwd=cwd)
 
 
 def _tensors(value, path: str = "") -> dict[str, torch.Tensor]:
@@ -87,10 +88,17 @@ def _wait(condition, what: str, *procs: subprocess.Popen) -> None:
 
 
 @pytest.mark.skipif(not Path("/proc/self/stat").is_file(), reason="reads processes from /proc")
-def test_a_sweep_on_a_two_node_cluster_matches_jobs_and_survives_a_lost_node(tmp_path):
+def test_a_sweep_on_a_two_node_cluster_matches_jobs_and_survives_a_lost_node(tmp_path,
+                                                                            monkeypatch):
     from ray.cluster_utils import Cluster
 
     started = time.perf_counter()
+    # Ray's files in a folder of this test's own: a cluster writes its address to
+    # RAY_TMPDIR/ray/ray_current_cluster, where any ray.init() without an address on this
+    # machine (another test's local Ray) would find it and join it. Short: Ray's sockets
+    # live there.
+    ray_tmp = Path(tempfile.mkdtemp(prefix="ray-", dir="/tmp"))
+    monkeypatch.setenv("RAY_TMPDIR", str(ray_tmp))
     jobs_out, ray_out = tmp_path / "jobs", tmp_path / "ray"
     reference = _popen("--jobs", "2", "--out", str(jobs_out))  # meanwhile the cluster starts
     # The head has a CPU to spare: the lost run's retry starts there at once.
@@ -129,6 +137,7 @@ def test_a_sweep_on_a_two_node_cluster_matches_jobs_and_survives_a_lost_node(tmp
         _, err = sweep.communicate(timeout=300)
     finally:
         cluster.shutdown()
+        shutil.rmtree(ray_tmp, ignore_errors=True)
     assert sweep.returncode == 0, err
     assert err.splitlines()[0] == (f"2 runs, 0 done already, 2 to train (Ray tasks on the Ray "
                                    f"cluster at {address}, 1 CPU each)")
