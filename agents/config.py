@@ -15,14 +15,13 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 from pymunk_fair.scenario import Scenario, ScenarioError, apply_overrides
 
 from .errors import TrainingError
+from .ray_cluster import RAY_INSTALL
 
 __all__ = ["RAY_MISSING", "NetworkFields", "PpoLossFields", "PpoOptimiserFields",
            "RolloutFields", "RunFields", "TrainConfig", "check_training_config",
            "config_conflict", "split_envs", "train_config"]
 
-RAY_MISSING = (
-    "train.workers > 0 needs Ray, which is not installed: pip install 'pymunk-fair[ray]'"
-)
+RAY_MISSING = f"train.workers > 0 needs Ray, which is not installed: {RAY_INSTALL}"
 
 
 class NetworkFields(BaseModel):
