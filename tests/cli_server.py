@@ -46,7 +46,8 @@ START_UP_VARS = re.compile(r"^(PYMUNK_FAIR_|OMP_|MKL_|MALLOC_|PYTHON|LD_|CUDA|TO
 
 _SERVER_CODE = r"""
 import atexit, json, os, signal, socket, sys, traceback
-import torch  # the slow import, done once
+import torch  # the slow imports, done once (torch._dynamo: torch imports it at the first
+import torch._dynamo  # optimiser a process makes, about 2 s)
 import agents.cli, agents.api, agents.evaluate, agents.train, agents.paper.reproduce
 import pymunk_fair
 

@@ -228,7 +228,8 @@ def console_steps(text: str) -> list[tuple[str, list[str]]]:
 
 SERVER = r"""
 import atexit, json, os, runpy, signal, socket, sys, traceback
-import torch  # the slow import, done once
+import torch  # the slow imports, done once (torch._dynamo: torch imports it at the first
+import torch._dynamo  # optimiser a process makes, about 2 s)
 import agents.cli, agents.evaluate, agents.paper.reproduce, agents.paper.results_page, agents.train
 import pymunk_fair
 

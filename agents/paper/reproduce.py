@@ -368,12 +368,14 @@ def _set_malloc_options() -> None:
 def _run_context() -> Any:
     """Where the runs' processes come from. A fork server that has imported torch and the
     trainer once, where the platform has one: each run then starts in a fraction of a second
-    instead of importing them again (about 2 s a run on a 2-core machine). Elsewhere fresh interpreters ("spawn"). Either way each run sets its
-    own seeds and torch threads, so the results are the same."""
+    instead of importing them again (about 2 s a run on a 2-core machine, and as much again
+    for ``torch._dynamo``, which torch imports when the first optimiser is made). Elsewhere
+    fresh interpreters ("spawn"). Either way each run sets its own seeds and torch threads,
+    so the results are the same."""
     if "forkserver" not in mp.get_all_start_methods():
         return mp.get_context("spawn")
     ctx = mp.get_context("forkserver")
-    ctx.set_forkserver_preload(["agents.paper.reproduce", "agents.train"])
+    ctx.set_forkserver_preload(["agents.paper.reproduce", "agents.train", "torch._dynamo"])
     return ctx
 
 
