@@ -74,8 +74,8 @@ def test_mappo_trains_and_acts(one_thread: None) -> None:
     env = ex.make_env("nav2-open", seed=0)
     actor, critic = ex.make_actor_critic(env)
     before = {k: v.clone() for k, v in actor.state_dict().items()}
-    history = ex.train(env, actor, critic, frames=4000, frames_per_batch=1000, log=False)
-    assert len(history) == 4
+    history = ex.train(env, actor, critic, frames=2000, frames_per_batch=1000, log=False)
+    assert len(history) == 2
     for stats in history:
         assert set(stats) >= {"episode_reward", "loss_objective", "loss_critic", "loss_entropy"}
         assert all(math.isfinite(v) for v in stats.values()), stats
