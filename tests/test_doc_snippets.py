@@ -90,6 +90,11 @@ BUDGETS: list[tuple[str, str, str, str]] = [
     ("python benchmarks/reset_speed.py", "--calls", "5", "200 calls per measurement"),
     ("python benchmarks/reset_speed.py", "--repeats", "1", "7 interleaved rounds"),
     ("python benchmarks/overlap_speed.py", "--updates", "1", "40 updates per training run"),
+    ("python benchmarks/update_profile.py", "--updates", "1", "50 updates of 3,200 env steps"),
+    ("python benchmarks/update_profile.py", "--set train.num_envs", "4",
+     "100 env steps per update"),
+    ("python benchmarks/update_profile.py", "--set train.eval_episodes", "2",
+     "the final greedy evaluation plays 100 episodes"),
     ("python benchmarks/overlap_speed.py", "--rounds", "1", "3 rounds of 2 training runs"),
     ("tensorboard", "--inspect", "", "serving TensorBoard never ends; --inspect reads the "
      "same logs, prints what they hold and exits"),
