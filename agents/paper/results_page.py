@@ -14,6 +14,7 @@ import json
 import math
 from collections import defaultdict
 from dataclasses import dataclass
+from functools import lru_cache
 from pathlib import Path
 from typing import Any
 
@@ -96,10 +97,10 @@ def seed_interval(values: list[float]) -> tuple[float, float | None]:
     mean = sum(values) / n
     if n < 2:
         return mean, None
-    from scipy.stats import t
+    from scipy.special import stdtrit  # the t quantile (scipy.stats takes 1 s to import)
 
     sd = math.sqrt(sum((v - mean) ** 2 for v in values) / (n - 1))
-    return mean, float(t.ppf(0.975, n - 1) * sd / math.sqrt(n))
+    return mean, float(stdtrit(n - 1, 0.975) * sd / math.sqrt(n))
 
 
 def bootstrap_interval(per_seed: list[list[float]], reducer: str,
@@ -186,9 +187,31 @@ def cell_interval(entries: list[dict[str, Any]], eval_name: str, m: int, key: st
     per_seed = _episode_values(entries, eval_name, m, metric)
     if not per_seed or len({len(v) for v in per_seed}) != 1:
         return None
-    compute = second_set_interval if interval == "second_set" else bootstrap_interval
-    value, lo, hi = compute(per_seed, reducer)
+    value, lo, hi = _interval(tuple(map(tuple, per_seed)), reducer, interval)
     return value * scale, lo * scale, hi * scale
+
+
+@lru_cache(maxsize=4096)
+def _interval(per_seed: tuple[tuple[float, ...], ...], reducer: str,
+              interval: str) -> tuple[float, float, float]:
+    """:func:`bootstrap_interval` or :func:`second_set_interval` of the same values computed
+    once per page (the tables and the coverage line ask for the same cells)."""
+    compute = second_set_interval if interval == "second_set" else bootstrap_interval
+    return compute([list(v) for v in per_seed], reducer)
+
+
+def cell_value(entries: list[dict[str, Any]], eval_name: str, m: int, key: str,
+               scale: float) -> float | None:
+    """A table cell's value alone (the mean over seeds of each seed's statistic), scaled; None
+    as for :func:`cell_interval`."""
+    import numpy as np
+
+    metric, reducer = EPISODE_STAT[key]
+    per_seed = _episode_values(entries, eval_name, m, metric)
+    if not per_seed or len({len(v) for v in per_seed}) != 1:
+        return None
+    reduce = np.median if reducer == "median" else np.mean
+    return float(reduce(np.asarray(per_seed, dtype=np.float64), axis=1).mean()) * scale
 
 
 def _fmt(mean: float, half: float | None, digits: int) -> str:
@@ -269,15 +292,15 @@ def coverage(by_variant: dict[str, list[dict]], eval_name: str, check_name: str,
         for entries in by_variant.values():
             for m in counts:
                 cell = cell_interval(entries, eval_name, m, key, scale)
-                check = cell_interval(entries, check_name, m, key, scale)
+                check = cell_value(entries, check_name, m, key, scale)
                 if cell is None or check is None:
                     continue
                 total += 1
-                inside += cell[1] <= check[0] <= cell[2]
+                inside += cell[1] <= check <= cell[2]
                 mean, half = seed_interval(_cell_values(entries, eval_name, m, key, scale))
-                inside_t += half is not None and abs(check[0] - mean) <= half
+                inside_t += half is not None and abs(check - mean) <= half
                 _, lo2, hi2 = cell_interval(entries, eval_name, m, key, scale, "second_set")
-                inside_2 += lo2 <= check[0] <= hi2
+                inside_2 += lo2 <= check <= hi2
         if total:
             out[name] = (inside, inside_t, inside_2, total)
     return out
