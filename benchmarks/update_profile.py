@@ -128,9 +128,8 @@ def main() -> None:
     for item in args.set:
         key, _, value = item.partition("=")
         overrides[key.removeprefix("train.")] = json.loads(value)
-    cfg0 = train_config(sc)
-    overrides["total_steps"] = args.updates * cfg0.steps_per_update
-    cfg = train_config(sc, **overrides)
+    per_update = train_config(sc, **overrides).steps_per_update
+    cfg = train_config(sc, **overrides, total_steps=args.updates * per_update)
     _install()
     _wrap_forward()
     with tempfile.TemporaryDirectory() as out:

@@ -38,14 +38,14 @@ import time
 from collections.abc import Mapping
 from pathlib import Path
 
-__all__ = ["run_cli"]
+__all__ = ["SERVER_CODE", "run_cli", "start_server"]
 
 #: Environment variables read when a process starts or a module is imported: a call that
 #: changes one of them runs a fresh process.
 START_UP_VARS = re.compile(r"^(PYMUNK_FAIR_|OMP_|MKL_|MALLOC_|PYTHON|LD_|CUDA|TORCH|NUMBA_)")
 
-_SERVER_CODE = r"""
-import atexit, json, os, signal, socket, sys, traceback
+SERVER_CODE = r"""
+import atexit, json, os, runpy, signal, socket, sys, traceback
 import torch  # the slow imports, done once (torch._dynamo: torch imports it at the first
 import torch._dynamo  # optimiser a process makes, about 2 s)
 import agents.cli, agents.api, agents.evaluate, agents.train, agents.paper.reproduce
@@ -83,8 +83,13 @@ while True:
             os.environ.clear()
             os.environ.update(req["env"])
             signal.alarm(int(req["timeout"]))
-            sys.argv = ["pymunk-fair", *req["argv"]]
-            agents.cli.main()
+            if req.get("kind", "cli") == "cli":
+                sys.argv = ["pymunk-fair", *req["argv"]]
+                agents.cli.main()
+            else:  # "python": run a script file as __main__
+                sys.argv = [req["argv"][0], *req["argv"][1:]]
+                sys.path[0] = os.path.dirname(os.path.abspath(req["argv"][0]))
+                runpy.run_path(req["argv"][0], run_name="__main__")
             code = 0
         except SystemExit as exc:
             if exc.code is None or isinstance(exc.code, int):
@@ -122,6 +127,22 @@ def _wanted() -> bool:
             and hasattr(socket, "send_fds"))
 
 
+def start_server(sock: str, env: Mapping[str, str], cwd: str | Path) -> subprocess.Popen:
+    """A server (its own session: ``os.killpg`` stops it and every command it runs) listening
+    on the Unix socket ``sock``, started with ``env``, once it is ready. A request is 8 bytes
+    of length sent with the descriptors of stdin, stdout and stderr, then the JSON
+    ``{"kind": "cli" | "python", "argv": [...], "cwd": ..., "env": {...}, "timeout": s}``;
+    the reply is the command's pid (4 bytes), then its exit status (4 bytes, signed)."""
+    proc = subprocess.Popen([sys.executable, "-c", SERVER_CODE, sock], stdout=subprocess.PIPE,
+                            stdin=subprocess.DEVNULL, env=dict(env), cwd=cwd,
+                            start_new_session=True)
+    line = proc.stdout.readline().strip()
+    if line != b"ready":
+        proc.kill()
+        raise RuntimeError(f"the pymunk-fair test server did not start (it said {line!r})")
+    return proc
+
+
 def _server_for(env: Mapping[str, str]) -> str:
     """The socket of the server started with ``env``'s start-up variables (started now if
     there is none yet, or if it died)."""
@@ -131,13 +152,7 @@ def _server_for(env: Mapping[str, str]) -> str:
         return found[1]
     folder = tempfile.mkdtemp(prefix="pf-cli-")
     sock = os.path.join(folder, "s")
-    proc = subprocess.Popen([sys.executable, "-c", _SERVER_CODE, sock], stdout=subprocess.PIPE,
-                            stdin=subprocess.DEVNULL, env=dict(env), cwd=folder,
-                            start_new_session=True)
-    line = proc.stdout.readline().strip()
-    if line != b"ready":
-        proc.kill()
-        raise RuntimeError(f"the pymunk-fair test server did not start (it said {line!r})")
+    proc = start_server(sock, env, folder)
     _servers[key] = (proc, sock)
 
     def stop() -> None:

@@ -23,11 +23,12 @@
   (:data:`EXTRAS`) is skipped when the extra is not installed, like the rest of the suite.
 * **Speed.** Starting ``pymunk-fair`` costs about 2 s of imports (torch), and
   the snippets call it about 25 times. So, on POSIX, the ``pymunk-fair`` on the snippets'
-  PATH is a small client of a server that imported ``agents.cli`` once: for each command the
-  server forks, the child takes over the client's working directory, environment, stdin,
-  stdout and stderr, and calls ``agents.cli.main()``, the function the installed console
-  script calls, with the same arguments; the client exits with the child's exit status.
-  Python blocks go through the same server. ``DOC_SNIPPETS_FORK=0`` runs the installed
+  PATH is a small client of a server that imported ``agents.cli`` once (the server of
+  ``tests/cli_server.py``): for each command the server forks, the child takes over the
+  client's working directory, environment, stdin, stdout and stderr, and calls
+  ``agents.cli.main()``, the function the installed console script calls, with the same
+  arguments; the client exits with the child's exit status. Python blocks go through the
+  same server. ``DOC_SNIPPETS_FORK=0`` runs the installed
   ``pymunk-fair`` and a fresh ``python`` instead (same results, minutes slower).
 """
 
@@ -47,6 +48,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
+from cli_server import start_server
 
 ROOT = Path(__file__).resolve().parents[1]
 DOCS = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
@@ -231,66 +233,6 @@ def console_steps(text: str) -> list[tuple[str, list[str]]]:
 
 # --------------------------------------------------------------------------- the runner
 
-SERVER = r"""
-import atexit, json, os, runpy, signal, socket, sys, traceback
-import torch  # the slow imports, done once (torch._dynamo: torch imports it at the first
-import torch._dynamo  # optimiser a process makes, about 2 s)
-import agents.cli, agents.evaluate, agents.paper.reproduce, agents.paper.results_page, agents.train
-import pymunk_fair
-
-srv = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
-srv.bind(sys.argv[1])
-srv.listen(8)
-print("ready", flush=True)
-while True:
-    conn, _ = srv.accept()
-    head, fds, _, _ = socket.recv_fds(conn, 8, 3)
-    size, data = int.from_bytes(head, "big"), b""
-    while len(data) < size:
-        data += conn.recv(size - len(data))
-    req = json.loads(data)
-    pid = os.fork()
-    if pid == 0:
-        code = 1
-        try:
-            conn.close()
-            srv.close()
-            for target, fd in enumerate(fds):
-                os.dup2(fd, target)
-                os.close(fd)
-            os.chdir(req["cwd"])
-            os.environ.clear()
-            os.environ.update(req["env"])
-            signal.alarm(int(req["timeout"]))
-            if req["kind"] == "cli":
-                sys.argv = ["pymunk-fair", *req["argv"]]
-                agents.cli.main()
-            else:
-                sys.argv = [req["argv"][0], *req["argv"][1:]]
-                sys.path[0] = os.path.dirname(os.path.abspath(req["argv"][0]))
-                runpy.run_path(req["argv"][0], run_name="__main__")
-            code = 0
-        except SystemExit as exc:
-            if exc.code is None or isinstance(exc.code, int):
-                code = exc.code or 0
-            else:
-                print(exc.code, file=sys.stderr)
-        except BaseException:
-            traceback.print_exc()
-        finally:
-            try:
-                atexit._run_exitfuncs()
-                sys.stdout.flush()
-                sys.stderr.flush()
-            finally:
-                os._exit(code)
-    for fd in fds:
-        os.close(fd)
-    _, status = os.waitpid(pid, 0)
-    conn.sendall(os.waitstatus_to_exitcode(status).to_bytes(4, "big", signed=True))
-    conn.close()
-"""
-
 CLIENT = r"""#!{python} -S
 import json, os, socket, sys
 kind = {kind!r}
@@ -301,13 +243,13 @@ s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
 s.connect({sock!r})
 socket.send_fds(s, [len(msg).to_bytes(8, "big")], [0, 1, 2])
 s.sendall(msg)
-rc = b""
-while len(rc) < 4:
-    chunk = s.recv(4 - len(rc))
+reply = b""  # the command's pid, then its exit status
+while len(reply) < 8:
+    chunk = s.recv(8 - len(reply))
     if not chunk:
         sys.exit("pymunk-fair: the snippet server went away")
-    rc += chunk
-sys.exit(int.from_bytes(rc, "big", signed=True))
+    reply += chunk
+sys.exit(int.from_bytes(reply[4:], "big", signed=True))
 """
 
 
@@ -330,11 +272,8 @@ def tools(tmp_path_factory):
     sock = str(tmp_path_factory.mktemp("srv") / "s")
     env = {**os.environ, "MPLBACKEND": "Agg", "SDL_VIDEODRIVER": "dummy",
            "SDL_AUDIODRIVER": "dummy", "OMP_NUM_THREADS": "1"}
-    server = subprocess.Popen([sys.executable, "-c", SERVER, sock], stdout=subprocess.PIPE,
-                              env=env, cwd=tmp_path_factory.getbasetemp(),
-                              start_new_session=True)
+    server = start_server(sock, env, tmp_path_factory.getbasetemp())
     try:
-        assert server.stdout.readline().strip() == b"ready", "snippet server did not start"
         for name, kind in (("pymunk-fair", "cli"), ("python-snippet", "python")):
             tool = bin_dir / name
             tool.write_text(CLIENT.format(python=sys.executable, kind=kind, sock=sock,
