@@ -28,11 +28,13 @@ from agents.train import train
 from pymunk_fair.scenario import load_scenario
 
 
-def run(scenario: str, updates: int, overlap: bool, seed: int) -> float:
-    """Env-steps/s of one training run of ``updates`` updates."""
+def run(scenario: str, updates: int, overlap: bool, seed: int, envs: int | None = None) -> float:
+    """Env-steps/s of one training run of ``updates`` updates (``envs``: the recipe's
+    ``train.num_envs`` when None)."""
     sc = load_scenario(scenario)
+    extra = {} if envs is None else {"num_envs": envs}
     cfg = train_config(sc, seed=seed, overlap=overlap, eval_every=0,
-                       checkpoint_every=updates)
+                       checkpoint_every=updates, **extra)
     cfg = cfg.model_copy(update={"total_steps": updates * cfg.steps_per_update})
     with tempfile.TemporaryDirectory() as out:
         return train(sc, cfg, Path(out)).env_steps_per_s
@@ -65,6 +67,8 @@ def main() -> None:
     parser.add_argument("--updates", type=int, default=40)
     parser.add_argument("--rounds", type=int, default=2)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--envs", type=int, default=None,
+                        help="train.num_envs (default: the recipe's)")
     parser.add_argument("--curve", nargs=2, type=Path, metavar=("SYNC_RUN", "OVERLAP_RUN"))
     parser.add_argument("--out", type=Path, default=Path("overlap-curve.png"))
     args = parser.parse_args()
@@ -73,8 +77,8 @@ def main() -> None:
         return
     sync, over = [], []
     for r in range(args.rounds):
-        sync.append(run(args.scenario, args.updates, False, args.seed))
-        over.append(run(args.scenario, args.updates, True, args.seed))
+        sync.append(run(args.scenario, args.updates, False, args.seed, args.envs))
+        over.append(run(args.scenario, args.updates, True, args.seed, args.envs))
         print(f"round {r + 1}: synchronous {sync[-1]:,.0f} env-steps/s, "
               f"overlap {over[-1]:,.0f} env-steps/s", flush=True)
     ratio = statistics.median(o / s for o, s in zip(over, sync, strict=True))

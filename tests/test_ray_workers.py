@@ -4,7 +4,6 @@ import json
 import os
 import subprocess
 import sys
-import time
 
 import numpy as np
 import pytest
@@ -36,25 +35,16 @@ def _fields(buf):
     return arrays
 
 
-def test_cli_train_with_two_workers(tmp_path):
-    """A real run on a local Ray: 3 updates of 4 envs x 10 steps, split over 2 actors."""
-    out = tmp_path / "run"
-    started = time.perf_counter()
-    res = cli("train", "nav2-open", "--workers", "2", "--steps", "120", "--out", str(out),
-              "--json", str(tmp_path / "s.json"), *TINY)
-    took = time.perf_counter() - started
-    assert res.returncode == 0, res.stderr[-2000:]
-    print(f"--workers 2 CLI run: {took:.1f}s")
-    result = json.loads((out / "result.json").read_text())
-    assert result["updates"] == 3 and result["env_steps"] == 3 * 4 * 10
-    assert (out / "ckpt-0000003.pt").exists()
-    ckpt = torch.load(out / "ckpt-0000003.pt", weights_only=False)
-    assert ckpt["train"]["workers"] == 2 and ckpt["counters"]["env_steps"] == 120
-    assert all(torch.isfinite(v).all() for v in ckpt["model"].values())
+def test_ray_collection_matches_local_collection_and_trains(tmp_path):
+    """Two actors on one local Ray, started here so that both halves share it (a Ray start
+    costs seconds; the CLI's own start and stop is run by docs/scaling.md's ``train --workers
+    2`` snippet): the actors' buffers have the shapes and dtypes of local collection, from the
+    same env seeds; a collector leaves running a Ray it did not start; and a real training
+    run (3 updates of 4 envs x 10 steps over 2 actors) writes its counters and weights."""
+    import ray
 
+    from agents.api import prepare_training
 
-def test_ray_buffers_match_local_collection():
-    """Two actors give the shapes and dtypes of local collection, from the same env seeds."""
     sc = pymunk_fair.load_scenario("nav2-open")
     cfg = train_config(sc, num_envs=4, rollout_steps=6, seed=3)
     torch.manual_seed(0)
@@ -62,24 +52,36 @@ def test_ray_buffers_match_local_collection():
     envs = make_vector_env(sc, cfg.num_envs, seed=cfg.seed, workers=0)
     local, _ = collect_rollout(model, envs, envs.reset(), cfg.rollout_steps, lambda v: v)
     envs.close()
-    collector = RayCollector(sc, cfg, workers=2, base_seed=cfg.seed)
+    ray.init(address="local", num_cpus=2, include_dashboard=False, configure_logging=False,
+             log_to_driver=False)
     try:
-        remote = collector.collect(model, {"mean": 0.0, "var": 1.0, "count": 1.0},
-                                   cfg.rollout_steps, update_index=0)
-        again = collector.collect(model, None, cfg.rollout_steps, update_index=1)
-    finally:
-        collector.close()
-    import ray
+        collector = RayCollector(sc, cfg, workers=2, base_seed=cfg.seed)
+        try:
+            remote = collector.collect(model, {"mean": 0.0, "var": 1.0, "count": 1.0},
+                                       cfg.rollout_steps, update_index=0)
+            again = collector.collect(model, None, cfg.rollout_steps, update_index=1)
+        finally:
+            collector.close()
+        assert not collector.started_ray and ray.is_initialized()  # not ours to stop
+        a, b = _fields(local), _fields(remote)
+        assert a.keys() == b.keys()
+        for key in a:
+            assert a[key].shape == b[key].shape and a[key].dtype == b[key].dtype, key
+        assert remote.shape == (6, 4, sc.n_agents) and again.shape == remote.shape
+        for k in local.obs:  # same env seeds: the first observations are the local ones
+            np.testing.assert_array_equal(remote.obs[k][0], local.obs[k][0])
+        assert collector.broadcast_bytes > 0
 
-    assert not ray.is_initialized()  # the collector started Ray, so it stopped it
-    a, b = _fields(local), _fields(remote)
-    assert a.keys() == b.keys()
-    for key in a:
-        assert a[key].shape == b[key].shape and a[key].dtype == b[key].dtype, key
-    assert remote.shape == (6, 4, sc.n_agents) and again.shape == remote.shape
-    for k in local.obs:  # same env seeds: the first observations are the local ones
-        np.testing.assert_array_equal(remote.obs[k][0], local.obs[k][0])
-    assert collector.broadcast_bytes > 0
+        out = tmp_path / "run"
+        sets = dict(item.split("=", 1) for item in TINY[1::2])
+        prepare_training("nav2-open", out, workers=2, steps=120, sets=sets).run()
+    finally:
+        ray.shutdown()
+    result = json.loads((out / "result.json").read_text())
+    assert result["updates"] == 3 and result["env_steps"] == 3 * 4 * 10
+    ckpt = torch.load(out / "ckpt-0000003.pt", weights_only=True)
+    assert ckpt["train"]["workers"] == 2 and ckpt["counters"]["env_steps"] == 120
+    assert all(torch.isfinite(v).all() for v in ckpt["model"].values())
 
 
 def test_worker_sampling_is_reproducible_and_env_slices_match():
