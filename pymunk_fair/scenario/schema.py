@@ -36,6 +36,7 @@ __all__ = [
     "GoalsConfig",
     "MAX_REWARD",
     "MotionConfig",
+    "NoiseConfig",
     "OBSTACLE_TAGS",
     "REWARD_VARIANTS",
     "RenderConfig",
@@ -287,6 +288,34 @@ class WallsConfig(_Strict):
         return self
 
 
+class NoiseConfig(_Strict):
+    """Gaussian sensor noise on the observations: one standard deviation per part (0: off)."""
+
+    ego_position: float = Field(
+        0.0, ge=0, le=_LONG, description="Std of the noise on the ego's own position (world units)."
+    )
+    ego_velocity: float = Field(
+        0.0, ge=0, le=_LONG,
+        description="Std of the noise on the ego's own velocity (world units per second).",
+    )
+    relative_position: float = Field(
+        0.0, ge=0, le=_LONG,
+        description="Std of the noise on every graph node's relative position (world units).",
+    )
+    relative_velocity: float = Field(
+        0.0, ge=0, le=_LONG,
+        description="Std of the noise on every graph node's relative velocity "
+        "(world units per second).",
+    )
+
+    @property
+    def active(self) -> bool:
+        """Whether any part is noisy."""
+        return any(
+            (self.ego_position, self.ego_velocity, self.relative_position, self.relative_velocity)
+        )
+
+
 class ObservationConfig(_Strict):
     sensing_radius: float = Field(
         1.0, gt=0, le=_LONG, description="Entities closer than this are graph nodes."
@@ -303,6 +332,9 @@ class ObservationConfig(_Strict):
     )
     mode: Literal["dict", "flat"] = Field(
         "dict", description="dict: padded graph arrays + ego + action_mask; flat: one Box."
+    )
+    noise: NoiseConfig = Field(
+        default_factory=NoiseConfig, description="Gaussian sensor noise (std per part; 0: off)."
     )
 
 
