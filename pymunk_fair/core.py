@@ -22,6 +22,7 @@ it gives alone (``tests/test_batched.py``).
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -30,7 +31,7 @@ import numpy as np
 from . import formation as formation_mod
 from .assign import assign_goals, claim_free_goals, random_assignment
 from .fairness import fairness_indices, fairness_reward, gini, jain_index
-from .observation import GraphSizes, ObservationBatch, ObservationBuilder
+from .observation import GraphSizes, ObservationBatch, ObservationBuilder, add_noise
 from .placement import Layout, place_episode
 from .scenario import Scenario
 from .world import RecordBank, World, step_worlds
@@ -160,6 +161,13 @@ class Core:
         # observation.formation_target: assigned: slot 1 is a central min-sum assignment.
         self._assigned_target = (
             self.is_formation and sc.observation.formation_target == "assigned"
+        )
+        # observation.noise: (ego position, ego velocity, relative position, relative
+        # velocity) standard deviations, None when all are 0 (nothing drawn).
+        nz = sc.observation.noise
+        self._noise = (
+            (nz.ego_position, nz.ego_velocity, nz.relative_position, nz.relative_velocity)
+            if nz.active else None
         )
         self.pos = np.zeros((b, n, 2))
         self.vel = np.zeros((b, n, 2))
@@ -407,10 +415,24 @@ class Core:
         return newly
 
     # ------------------------------------------------------------------------------ outputs
-    def observe(self, rows: slice = slice(None)) -> ObservationBatch:
-        """Observations of envs ``rows`` in their current state (leading env axis)."""
+    def observe(
+        self, rows: slice = slice(None), rngs: Sequence[np.random.Generator | None] = ()
+    ) -> ObservationBatch:
+        """Observations of envs ``rows`` in their current state (leading env axis).
+
+        With ``observation.noise`` on, ``rngs`` (one generator per env of ``rows``, in order:
+        each env's own) draws the sensor noise (:func:`~pymunk_fair.observation.add_noise`);
+        with it off nothing is drawn and ``rngs`` is not read. Only the observations are
+        noisy: the state, the rewards and everything the step decides stay true."""
         first = self.observed_targets(rows) if self._assigned_target else None
-        return self.builder.build(self.pos[rows], self.vel[rows], self.held[rows], rows, first)
+        batch = self.builder.build(self.pos[rows], self.vel[rows], self.held[rows], rows, first)
+        if self._noise is not None:
+            if len(rngs) != batch.ego.shape[0] or any(r is None for r in rngs):
+                raise ValueError(
+                    "observation.noise is on: observe() needs one generator per env of rows"
+                )
+            add_noise(batch, self._noise, rngs)
+        return batch
 
     def observed_targets(self, rows: slice = slice(None)) -> np.ndarray:
         """Each agent's target under a central min-sum (Hungarian) assignment of the active

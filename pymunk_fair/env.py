@@ -379,7 +379,7 @@ class FairNavEnv(ParallelEnv):
     def _observe(self) -> None:
         """Observations of the current state (the core's distances are up to date: they are
         refreshed after every physics step and at reset)."""
-        self.obs_batch: ObservationBatch = self._core.observe().row(0)
+        self.obs_batch: ObservationBatch = self._core.observe(rngs=(self._rng,)).row(0)
         self.action_masks = MASKS[self.finished.view(np.uint8)]
 
     def _obs_dict(self, names: list[str]) -> dict[str, Any]:

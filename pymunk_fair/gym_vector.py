@@ -152,7 +152,7 @@ class GymVectorEnv(gymnasium.vector.VectorEnv):
             # Continue each env's generator, as its automatic reset does.
             for k in range(self.num_envs):
                 envs._reset_env(k)
-            obs = envs.core.obs_dict(envs.core.observe())
+            obs = envs.core.obs_dict(envs.core.observe(rngs=envs._rngs))
         self._started = True
         return obs, {}
 

@@ -25,6 +25,7 @@ __all__ = [
     "ObservationBatch",
     "GraphSizes",
     "ObservationBuilder",
+    "add_noise",
     "ego_size",
     "goal_occupancy",
 ]
@@ -494,3 +495,35 @@ class ObservationBuilder:
             goal_slots=slots,
             eta=eta,
         )
+
+
+def add_noise(
+    batch: ObservationBatch, std: tuple[float, float, float, float], rngs
+) -> None:
+    """Gaussian sensor noise added in place to ``batch`` (B envs, leading env axis).
+
+    ``std``: the standard deviations of (ego position, ego velocity, relative position,
+    relative velocity) (``observation.noise``); ``rngs``: one ``numpy.random.Generator`` per
+    env of the batch, in order. Env k's draws all come from ``rngs[k]``, part by part in that
+    order, each a fixed-shape ``normal`` draw ((N, 2) for the ego parts, (N, M - 1, 2) for
+    the node parts, padding rows included, so the number of draws does not depend on how many
+    entities are in range), and a part whose std is 0 draws nothing. Padding rows and node 0
+    (the ego itself) stay 0; every other array (rel_goal, eta, types, edges, masks) is
+    unchanged.
+    """
+    s_pos, s_vel, s_rpos, s_rvel = std
+    for j, rng in enumerate(rngs):
+        ego = batch.ego[j]
+        n = ego.shape[0]
+        if s_pos:
+            ego[:, 0:2] += rng.normal(0.0, s_pos, (n, 2))
+        if s_vel:
+            ego[:, 2:4] += rng.normal(0.0, s_vel, (n, 2))
+        if s_rpos or s_rvel:
+            nodes = batch.nodes[j]
+            real = batch.node_mask[j][:, 1:, None].astype(np.float64)
+            shape = (n, nodes.shape[1] - 1, 2)
+            if s_rpos:
+                nodes[:, 1:, 0:2] += rng.normal(0.0, s_rpos, shape) * real
+            if s_rvel:
+                nodes[:, 1:, 2:4] += rng.normal(0.0, s_rvel, shape) * real

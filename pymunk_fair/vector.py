@@ -204,7 +204,7 @@ class VectorEnv:
         for k in range(self.num_envs):
             self._rngs[k] = None
             self._reset_env(k)
-        return self.core.obs_dict(self.core.observe())
+        return self.core.obs_dict(self.core.observe(rngs=self._rngs))
 
     def step(self, actions: Any) -> VectorStep:
         """Step every env with ``actions`` (B, N) ints; ended envs are reset automatically."""
@@ -215,7 +215,7 @@ class VectorEnv:
         out = core.step(forces)
         ended = out.all_done | out.time_up
         truncated = ended & ~out.all_done
-        obs = core.obs_dict(core.observe())
+        obs = core.obs_dict(core.observe(rngs=self._rngs))
         final_obs: dict[str, np.ndarray] = {}
         metrics: list[dict[str, float]] = []
         ended_idx = np.flatnonzero(ended).tolist()
@@ -226,7 +226,8 @@ class VectorEnv:
                 metrics.append(core.metrics(k, fairness[k]))
                 self._reset_env(k)
                 rows = slice(k, k + 1)
-                for key, v in core.obs_dict(core.observe(rows), rows).items():
+                batch = core.observe(rows, self._rngs[k : k + 1])
+                for key, v in core.obs_dict(batch, rows).items():
                     obs[key][k] = v[0]
         return VectorStep(
             obs=obs,
