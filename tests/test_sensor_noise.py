@@ -194,3 +194,19 @@ def test_vector_env_noise_is_per_env_generator():
     for k in range(2):
         o, _ = single.reset(seed=5 + 1000 * k)
         np.testing.assert_array_equal(obs["ego"][k], np.stack([o[a]["ego"] for a in o]))
+
+
+def test_a_copy_mid_episode_continues_with_the_same_noise():
+    import copy
+
+    env = FairNavEnv(load_scenario("nav3", observation__noise=ALL_ON))
+    env.reset(seed=2)
+    for _ in range(3):
+        env.step({a: 1 for a in env.agents})
+    twin = copy.deepcopy(env)
+    for _ in range(3):
+        oa, ra, *_ = env.step({a: 3 for a in env.agents})
+        ob, rb, *_ = twin.step({a: 3 for a in twin.agents})
+        _same_obs(oa, ob)
+        assert ra == rb
+    _same_obs(env.reset()[0], twin.reset()[0])  # the generators continue alike
