@@ -210,3 +210,14 @@ def test_a_copy_mid_episode_continues_with_the_same_noise():
         _same_obs(oa, ob)
         assert ra == rb
     _same_obs(env.reset()[0], twin.reset()[0])  # the generators continue alike
+
+
+def test_dotted_override_and_spaces_hold_noisy_observations():
+    sc = load_scenario("nav3", **{"observation.noise.ego_velocity": 0.5,
+                                  "observation.noise.relative_position": 0.5})
+    assert sc.observation.noise.ego_velocity == 0.5 and sc.observation.noise.active
+    env = FairNavEnv(sc)
+    obs, _ = env.reset(seed=0)
+    for _ in range(5):
+        assert all(env.observation_space(a).contains(obs[a]) for a in obs)
+        obs, *_ = env.step({a: 1 for a in env.agents})
