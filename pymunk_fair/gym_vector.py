@@ -149,10 +149,7 @@ class GymVectorEnv(gymnasium.vector.VectorEnv):
                 envs.seed = int(seed)
             obs = envs.reset()
         else:
-            # Continue each env's generator, as its automatic reset does.
-            for k in range(self.num_envs):
-                envs._reset_env(k)
-            obs = envs.core.obs_dict(envs.core.observe(rngs=envs._rngs))
+            obs = envs.next_episodes()
         self._started = True
         return obs, {}
 

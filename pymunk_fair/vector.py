@@ -201,8 +201,14 @@ class VectorEnv:
 
     def reset(self) -> dict[str, np.ndarray]:
         """Reset every env (env k with seed ``seed + 1000 k``); stacked observations."""
+        self._rngs[:] = [None] * self.num_envs
+        return self.next_episodes()
+
+    def next_episodes(self) -> dict[str, np.ndarray]:
+        """Start a new episode in every env, each continuing its own generator as its
+        automatic reset does (an env not reset yet starts from ``seed + 1000 k``); stacked
+        observations."""
         for k in range(self.num_envs):
-            self._rngs[k] = None
             self._reset_env(k)
         return self.core.obs_dict(self.core.observe(rngs=self._rngs))
 
