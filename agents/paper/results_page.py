@@ -123,7 +123,7 @@ def bootstrap_interval(per_seed: list[list[float]], reducer: str,
 
     values = np.asarray(per_seed, dtype=np.float64)  # (S, E)
     reduce = np.median if reducer == "median" else np.mean
-    value = float(reduce(values, axis=1).mean())
+    value = _mean_of_statistics(values, reducer)
     rng = np.random.default_rng(seed)
     n_seeds, n_episodes = values.shape
     seeds = rng.integers(n_seeds, size=(resamples, n_seeds))
@@ -154,7 +154,7 @@ def second_set_interval(per_seed: list[list[float]], reducer: str,
 
     values = np.asarray(per_seed, dtype=np.float64)  # (S, E)
     reduce = np.median if reducer == "median" else np.mean
-    value = float(reduce(values, axis=1).mean())
+    value = _mean_of_statistics(values, reducer)
     rng = np.random.default_rng(seed)
     n_episodes = values.shape[1]
     draws = [reduce(values[:, rng.integers(n_episodes, size=(resamples, n_episodes))],
@@ -210,8 +210,15 @@ def cell_value(entries: list[dict[str, Any]], eval_name: str, m: int, key: str,
     per_seed = _episode_values(entries, eval_name, m, metric)
     if not per_seed or len({len(v) for v in per_seed}) != 1:
         return None
-    reduce = np.median if reducer == "median" else np.mean
-    return float(reduce(np.asarray(per_seed, dtype=np.float64), axis=1).mean()) * scale
+    return _mean_of_statistics(np.asarray(per_seed, dtype=np.float64), reducer) * scale
+
+
+def _mean_of_statistics(values: Any, reducer: str) -> float:
+    """The mean over seeds of each seed's ``reducer`` (median or mean) of its episodes:
+    ``values`` (S, E). The value of every cell, whichever interval comes with it."""
+    import numpy as np
+
+    return float((np.median if reducer == "median" else np.mean)(values, axis=1).mean())
 
 
 def _fmt(mean: float, half: float | None, digits: int) -> str:
