@@ -715,6 +715,8 @@ def reproduce(
         except ReproduceError as exc:
             _fail(str(exc))
         typer.echo(f"wrote {written.page}")
+        if written.beyond is not None:
+            typer.echo(f"wrote {written.beyond}")
         if written.readme_updated:
             typer.echo(f"updated the navigation table of {readme}")
         elif readme is not None:

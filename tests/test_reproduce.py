@@ -24,8 +24,8 @@ def _cli(*args: str, cwd: Path) -> subprocess.CompletedProcess:
 
 
 def test_experiments_cover_the_paper() -> None:
-    assert set(EXPERIMENTS) == {"nav", "walls", "formation", "formation-nearest", "fen",
-                                "example"}
+    paper_page = {n for n, e in EXPERIMENTS.items() if e.page == "paper"}
+    assert paper_page == {"nav", "walls", "formation", "formation-nearest", "fen", "example"}
     nav = EXPERIMENTS["nav"]
     runs = nav.runs(3)
     assert len(runs) == 12 and {r.variant for r in runs} == {"RA", "OA", "FA", "FA+FR"}

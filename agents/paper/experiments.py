@@ -88,6 +88,14 @@ class EvalSpec:
     kind: str = "metrics"
     """metrics: the paper's statistics over ``episodes`` episodes; example: one recorded
     episode (:data:`agents.paper.reproduce.EXAMPLE_EPISODE`) with its trajectory."""
+    overrides: tuple[tuple[str, object], ...] = ()
+    """Dotted scenario overrides of the evaluation episodes (a noise level, a communication
+    range), applied after the observation block the model was trained with."""
+    axis: str | None = None
+    """For a grid of evaluations: the quantity the grid varies (``noise std``), shown on the
+    page's x axis; None: not part of a grid."""
+    level: float | None = None
+    """This evaluation's value of ``axis``."""
 
     def world_size_for(self, m: int, base: float) -> float:
         """Arena side for m agents; ``base``: the protocol's (or the scenario's) side."""
@@ -103,7 +111,8 @@ class EvalSpec:
         grow = (f"; above {self.density_from} agents the arena grows to keep the density of "
                 f"{self.density_from}") if self.density_from else ""
         on = f" on {self.scenario}" if self.scenario else ""
-        return f"{size}, {steps}{grow}{on}"
+        changed = "".join(f", {k}={v}" for k, v in self.overrides)
+        return f"{size}, {steps}{grow}{on}{changed}"
 
 
 @dataclass(frozen=True)
@@ -127,13 +136,33 @@ class Experiment:
     """Dotted scenario overrides every run of the experiment trains with."""
     ships_models: bool = True
     """Whether its seed-0 models are the ones shipped under ``models/``."""
+    page: str = "paper"
+    """Which generated page shows it: ``paper`` (docs/results.md, the paper's experiments) or
+    ``beyond`` (docs/beyond.md, the experiments the paper left as future work)."""
+    runs_label: str = ""
+    """How the beyond page names this experiment's own runs beside the reused ones
+    (``trained under noise 0.1``; reused runs are ``trained clean``)."""
+    reuses: tuple[tuple[str, tuple[str, ...]], ...] = ()
+    """(experiment, variants): runs of another experiment that get this one's evaluations too
+    (the clean-trained nav models evaluated under noise), trained once for both."""
 
     def runs(self, seeds: int, variants: tuple[str, ...] | None = None) -> list[RunSpec]:
-        """The runs of seeds 0 .. seeds-1 (or the fixed seeds), optionally only ``variants``."""
+        """The runs of seeds 0 .. seeds-1 (or the fixed seeds), optionally only ``variants``:
+        the reused experiments' runs first, then this experiment's own."""
         chosen = self.seeds_override if self.seeds_override is not None else tuple(range(seeds))
         group = self.group or self.name
-        return [RunSpec(group, self.scenario, v, s, self.algorithm, self.overrides)
-                for s in chosen for v in self.variants if variants is None or v in variants]
+        reused = [spec for name, kept in self.reuses
+                  for spec in EXPERIMENTS[name].runs(seeds, kept)
+                  if variants is None or spec.variant in variants]
+        return reused + [RunSpec(group, self.scenario, v, s, self.algorithm, self.overrides)
+                         for s in chosen for v in self.variants
+                         if variants is None or v in variants]
+
+    @property
+    def all_variants(self) -> tuple[str, ...]:
+        """The models of its own runs and of the runs it reuses."""
+        names = [v for _, kept in self.reuses for v in kept] + list(self.variants)
+        return tuple(dict.fromkeys(names))
 
 
 NAV_COUNTS = (3, 5, 7, 10)
@@ -151,6 +180,20 @@ FORMATION_EVALS = (
       for shape in FORMATION_SHAPES),
     EvalSpec("check", NAV_COUNTS, seed=CHECK_SEED, **PAPER_FORMATION),
 )
+
+#: Sensor-noise levels of the ``noise`` experiment: one standard deviation (world units, and
+#: world units per second for velocities) on all four observed parts at once.
+NOISE_LEVELS = (0.0, 0.05, 0.1, 0.2, 0.4)
+#: The level the noise-trained models train at.
+NOISE_TRAINING_LEVEL = 0.1
+NOISE_PARTS = ("ego_position", "ego_velocity", "relative_position", "relative_velocity")
+BEYOND_COUNTS = (3, 10)
+
+
+def noise_overrides(level: float) -> tuple[tuple[str, object], ...]:
+    """Dotted overrides that put ``level`` on every observed part."""
+    return tuple((f"observation.noise.{part}", level) for part in NOISE_PARTS)
+
 
 EXPERIMENTS: dict[str, Experiment] = {
     e.name: e
@@ -221,6 +264,23 @@ EXPERIMENTS: dict[str, Experiment] = {
             evals=(EvalSpec("example", (3,), world_size=3.0, episode_length=50, episodes=1,
                             kind="example"),),
             paper_table="example",
+        ),
+        Experiment(
+            name="noise",
+            description="Sensor noise: the nav OA and FA+FR models trained clean, and the same "
+                        f"trained under noise of {NOISE_TRAINING_LEVEL:g} on every observed "
+                        "part, evaluated over a grid of noise levels with 3 and 10 agents",
+            scenario="nav3",
+            variants=("OA", "FA+FR"),
+            overrides=noise_overrides(NOISE_TRAINING_LEVEL),
+            reuses=(("nav", ("OA", "FA+FR")),),
+            evals=tuple(EvalSpec(f"noise-{level:g}", BEYOND_COUNTS,
+                                 overrides=noise_overrides(level), axis="noise std",
+                                 level=level, **PAPER)
+                        for level in NOISE_LEVELS),
+            runs_label=f"trained under noise {NOISE_TRAINING_LEVEL:g}",
+            ships_models=False,
+            page="beyond",
         ),
     )
 }

@@ -209,7 +209,7 @@ def _write_json(path: Path, data: Any) -> None:
 
 def evaluate_run(plan: RunPlan, evals: list[EvalSpec] | None = None) -> None:
     """Evaluate ``final.pt`` of a trained run under each protocol; writes ``eval-NAME.json``."""
-    from pymunk_fair.scenario import Scenario, load_scenario
+    from pymunk_fair.scenario import Scenario, apply_overrides, load_scenario
 
     from ..evaluate import evaluate_policy, with_observation_of
     from ..policy import load_policy
@@ -233,6 +233,10 @@ def evaluate_run(plan: RunPlan, evals: list[EvalSpec] | None = None) -> None:
             # Another shape: its own world, formation and placement, with the observation the
             # model was trained on.
             base = with_observation_of(trained_on, load_scenario(spec.scenario))
+        if spec.overrides:
+            data = base.model_dump(mode="json")
+            apply_overrides(data, dict(spec.overrides))
+            base = Scenario.model_validate(data)
         results = []
         for m in spec.agents:
             res = evaluate_policy(
@@ -640,7 +644,7 @@ def reproduce(
     names = list(EXPERIMENTS) if list(experiments) == ["all"] else list(experiments)
     chosen = tuple(variants) if variants is not None else None
     if chosen is not None and names and all(n in EXPERIMENTS for n in names):
-        known = {v for n in names for v in EXPERIMENTS[n].variants}
+        known = {v for n in names for v in EXPERIMENTS[n].all_variants}
         bad = [v for v in chosen if v not in known]
         if bad:
             raise ReproduceError(

@@ -26,6 +26,8 @@ __all__ = ["SHIPPED_MODELS", "ResultsPage", "load_sweep", "update_readme", "writ
 #: The folder of the shipped models, beside the packages in the repository. The page names a
 #: shipped model ``models/FILE`` and lists it when the file is in this folder.
 SHIPPED_MODELS = Path(__file__).resolve().parents[2] / "models"
+#: File name of the beyond-the-paper page, written beside the results page.
+BEYOND_PAGE = "beyond.md"
 
 STATS = (("fairness_median", "F", 1.0), ("success_mean", "S %", 100.0),
          ("time_median", "T", 1.0), ("distance_median", "D", 1.0))
@@ -660,6 +662,8 @@ class ResultsPage:
 
     page: Path
     readme_updated: bool | None = None
+    beyond: Path | None = None
+    """The beyond-the-paper page written beside it (:data:`BEYOND_PAGE`)."""
 
 
 def write_results_page(out: Path, page: Path | None = None, media: Path | None = None,
@@ -684,8 +688,13 @@ def write_results_page(out: Path, page: Path | None = None, media: Path | None =
         raise ReproduceError(f"--readme {readme}: no such file")
     page = Path(page) if page is not None else out / "results.md"
     page.parent.mkdir(parents=True, exist_ok=True)
-    _write_page(out, page, Path(media) if media is not None else page.parent / "media", models)
-    return ResultsPage(page, None if readme is None else update_readme(out, Path(readme)))
+    media = Path(media) if media is not None else page.parent / "media"
+    _write_page(out, page, media, models)
+    from .beyond_page import write_beyond_page
+
+    beyond = write_beyond_page(out, page.parent / BEYOND_PAGE, media)
+    return ResultsPage(page, None if readme is None else update_readme(out, Path(readme)),
+                       beyond)
 
 
 def _write_page(out: Path, page: Path, media: Path, models: Path) -> None:
@@ -740,6 +749,8 @@ def _write_page(out: Path, page: Path, media: Path, models: Path) -> None:
     ]
     missing = []
     for name, exp in EXPERIMENTS.items():
+        if exp.page != "paper":
+            continue  # the beyond page (agents.paper.beyond_page) shows it
         by_variant = _runs_of(sweep, exp)
         if not by_variant:
             missing.append(name)

@@ -1,0 +1,129 @@
+"""The beyond-the-paper experiments as data and their generated page (docs/beyond.md)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from agents.paper.beyond_page import model_runs, write_beyond_page
+from agents.paper.experiments import (
+    EXPERIMENTS,
+    NOISE_LEVELS,
+    NOISE_PARTS,
+    noise_overrides,
+    variant_slug,
+)
+from agents.paper.results_page import load_sweep, write_results_page
+from pymunk_fair.scenario import load_scenario
+
+
+def test_noise_experiment_reuses_the_clean_nav_runs_and_trains_its_own() -> None:
+    noise = EXPERIMENTS["noise"]
+    assert noise.page == "beyond" and not noise.ships_models
+    runs = noise.runs(3)
+    folders = [str(r.folder) for r in runs]
+    # The reused clean nav runs come first, then the noise-trained ones.
+    assert folders[:6] == [f"nav/{v}-s{s}" for s in range(3) for v in ("oa", "fafr")]
+    assert folders[6:] == [f"noise/{v}-s{s}" for s in range(3) for v in ("oa", "fafr")]
+    assert noise.all_variants == ("OA", "FA+FR")
+    assert [str(r.folder) for r in noise.runs(1, ("OA",))] == ["nav/oa-s0", "noise/oa-s0"]
+    # Its own runs train under noise on every part; the evaluations form one grid.
+    trained = load_scenario("nav3", **dict(runs[6].scenario_overrides)).observation.noise
+    assert {p: getattr(trained, p) for p in NOISE_PARTS} == dict.fromkeys(NOISE_PARTS, 0.1)
+    assert [e.level for e in noise.evals] == list(NOISE_LEVELS)
+    assert {e.axis for e in noise.evals} == {"noise std"}
+    assert all(e.agents == (3, 10) for e in noise.evals)
+    assert noise.evals[-1].caption.endswith("observation.noise.relative_velocity=0.4")
+
+
+def test_noise_overrides_validate_on_the_scenario() -> None:
+    noisy = load_scenario("nav3", **dict(noise_overrides(0.2))).observation.noise
+    assert {p: getattr(noisy, p) for p in NOISE_PARTS} == dict.fromkeys(NOISE_PARTS, 0.2)
+
+
+# S % falls with the level and is higher for the noise-trained OA at the top level.
+LEVELS = (0.0, 0.4)
+S_OF = {("nav", "OA"): (1.0, 0.7), ("nav", "FA+FR"): (0.98, 0.6),
+        ("noise", "OA"): (0.99, 0.9)}
+
+
+def _write_beyond_fixture(out: Path) -> None:
+    for (group, variant), s_levels in S_OF.items():
+        for seed in (0, 1):
+            folder = out / group / f"{variant_slug(variant)}-s{seed}"
+            folder.mkdir(parents=True)
+            spec = {"group": group, "scenario": "nav3", "variant": variant, "seed": seed,
+                    "algorithm": "mappo"}
+            (folder / "run.json").write_text(json.dumps(
+                {"spec": spec, "scenario": {}, "train": {"total_steps": 1000}}))
+            (folder / "final.pt").write_bytes(b"")
+            (folder / "result.json").write_text(json.dumps(
+                {"env_steps": 1000, "wall_time_s": 60.0, "history": []}))
+            for level, s in zip(LEVELS, s_levels, strict=True):
+                results = []
+                for m in (3, 10):
+                    eps = [{"fairness": 2.0 - level, "success_rate": s, "time_fraction": 0.5,
+                            "total_distance": 1.0 + level}] * 4
+                    results.append({"protocol": {"agents": m}, "summary": {}, "episodes": eps})
+                (folder / f"eval-noise-{level:g}.json").write_text(json.dumps(
+                    {"eval": f"noise-{level:g}", "caption": "fixture", "spec": spec,
+                     "env_steps": 1000, "results": results}))
+
+
+def test_beyond_page_from_a_fixture(tmp_path: Path) -> None:
+    out = tmp_path / "sweep"
+    _write_beyond_fixture(out)
+    models = model_runs(load_sweep(out), EXPERIMENTS["noise"])
+    assert list(models) == ["OA, trained clean", "FA+FR, trained clean",
+                            "OA, trained under noise 0.1"]
+    assert all(len(entries) == 2 for entries in models.values())
+    page = write_beyond_page(out, tmp_path / "beyond.md", tmp_path / "media")
+    text = page.read_text()
+    # Every episode alike: the cell and its interval are the seeds' common value.
+    assert "| 3 | 0.4 | OA, trained clean | 2 | 70.0 [70.0, 70.0] | 1.60 [1.60, 1.60] |" in text
+    assert "| 10 | 0 | OA, trained under noise 0.1 | 2 | 99.0 [99.0, 99.0] |" in text
+    # Levels without evaluations show a dash, not a number.
+    assert "| 3 | 0.1 | OA, trained clean | 2 | – | – | – | – |" in text
+    assert "No finished runs of its own yet for: FA+FR." in text
+    assert "m = 3, noise std 0 → 0.4: OA, trained clean: S 100.0 → 70.0 %" in text
+    assert ("m = 3, noise std 0.4, OA: OA, trained under noise 0.1 reaches the higher S "
+            "(90.0 % against 70.0 %); the intervals do not overlap.") in text
+    assert (tmp_path / "media" / "noise-noise-std.png").is_file()
+    # Beyond experiments are not on the paper's page; the page writes both.
+    written = write_results_page(out, tmp_path / "docs" / "results.md")
+    assert written.beyond == tmp_path / "docs" / "beyond.md" and written.beyond.is_file()
+    assert "`noise`" not in written.page.read_text()
+
+
+@pytest.mark.parametrize("name", [n for n, e in EXPERIMENTS.items() if e.page == "beyond"])
+def test_every_beyond_experiment_evaluates_at_3_and_10_agents(name: str) -> None:
+    exp = EXPERIMENTS[name]
+    assert exp.evals and all(3 in e.agents for e in exp.evals)
+    assert exp.runs(3), "an experiment with nothing to train or reuse"
+
+
+def test_evaluate_run_applies_the_evaluation_overrides(tmp_path: Path) -> None:
+    """An evaluation's overrides reach the episodes: noise 0 plays exactly the clean
+    episodes, a large noise changes them."""
+    import shutil
+
+    from agents.paper.experiments import PAPER, EvalSpec, RunSpec
+    from agents.paper.reproduce import RunPlan, evaluate_run
+
+    models = Path(__file__).resolve().parents[1] / "models"
+    shutil.copy(models / "nav3-oa.pt", tmp_path / "final.pt")
+    spec = {"group": "nav", "scenario": "nav3", "variant": "OA", "seed": 0,
+            "algorithm": "mappo"}
+    plan = RunPlan(RunSpec("nav", "nav3", "OA", 0, "mappo"), tmp_path, {"spec": spec}, [])
+    evals = [EvalSpec("clean", (3,), **{**PAPER, "episodes": 3}),
+             EvalSpec("zero", (3,), overrides=noise_overrides(0.0), **{**PAPER, "episodes": 3}),
+             EvalSpec("loud", (3,), overrides=noise_overrides(0.5), **{**PAPER, "episodes": 3})]
+    evaluate_run(plan, evals)
+    episodes = {e.name: json.loads((tmp_path / f"eval-{e.name}.json").read_text())
+                ["results"][0]["episodes"] for e in evals}
+    assert episodes["zero"] == episodes["clean"]
+    assert episodes["loud"] != episodes["clean"]
+    caption = json.loads((tmp_path / "eval-loud.json").read_text())["caption"]
+    assert "observation.noise.ego_position=0.5" in caption
