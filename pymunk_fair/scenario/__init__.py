@@ -24,6 +24,7 @@ from .schema import (
     REWARD_VARIANTS,
     AgentsConfig,
     CollisionConfig,
+    CommunicationConfig,
     EpisodeConfig,
     GoalsConfig,
     MotionConfig,
@@ -41,6 +42,7 @@ from .schema import (
 __all__ = [
     "AgentsConfig",
     "CollisionConfig",
+    "CommunicationConfig",
     "EpisodeConfig",
     "FieldError",
     "GoalsConfig",

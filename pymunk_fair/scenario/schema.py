@@ -32,8 +32,10 @@ from .errors import FieldError
 __all__ = [
     "AgentsConfig",
     "CollisionConfig",
+    "CommunicationConfig",
     "EpisodeConfig",
     "GoalsConfig",
+    "MAX_DELAY_STEPS",
     "MAX_REWARD",
     "MotionConfig",
     "NoiseConfig",
@@ -54,6 +56,8 @@ Box = tuple[Point, Point]
 _LONG = MAX_COORDINATE
 #: Largest magnitude of a reward term.
 MAX_REWARD = 1.0e6
+#: Largest ``observation.communication.delay_steps`` (the env keeps this many past states).
+MAX_DELAY_STEPS = 20
 
 
 class _Strict(BaseModel):
@@ -316,6 +320,42 @@ class NoiseConfig(_Strict):
         )
 
 
+class CommunicationConfig(_Strict):
+    """Limited communication: which other agents an agent hears from, and how late (off by
+    default: every agent within the sensing radius, at every step, without delay)."""
+
+    range: float | None = Field(
+        None, ge=0, le=_LONG,
+        description="Agents hear only from agents closer than this (world units; null: no "
+        "limit beyond the sensing radius; 0: no other agents at all).",
+    )
+    drop_probability: float = Field(
+        0.0, ge=0, le=1,
+        description="Probability that each receiver/sender link is dropped, drawn "
+        "independently at every step (0: never, 1: always).",
+    )
+    delay_steps: int = Field(
+        0, ge=0, le=MAX_DELAY_STEPS,
+        description="Steps by which what an agent hears about another agent is late "
+        "(0: current).",
+    )
+
+    @model_validator(mode="before")
+    @classmethod
+    def _refuse_bools(cls, data: Any) -> Any:
+        # A bool is an int to pydantic: `range: true` would silently mean 1.
+        if isinstance(data, dict):
+            for key in ("range", "drop_probability", "delay_steps"):
+                if isinstance(data.get(key), bool):
+                    raise FieldError(key, f"expected a number, got {data[key]!r}")
+        return data
+
+    @property
+    def active(self) -> bool:
+        """Whether the observations differ from unlimited, instant, lossless communication."""
+        return self.range is not None or self.drop_probability > 0 or self.delay_steps > 0
+
+
 class ObservationConfig(_Strict):
     sensing_radius: float = Field(
         1.0, gt=0, le=_LONG, description="Entities closer than this are graph nodes."
@@ -335,6 +375,10 @@ class ObservationConfig(_Strict):
     )
     noise: NoiseConfig = Field(
         default_factory=NoiseConfig, description="Gaussian sensor noise (std per part; 0: off)."
+    )
+    communication: CommunicationConfig = Field(
+        default_factory=CommunicationConfig,
+        description="Limited communication between agents (range, link drops, delay; off).",
     )
 
 
