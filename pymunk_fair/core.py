@@ -132,11 +132,15 @@ class Core:
         self.moving_obstacles = first.moving_obstacles and sc.n_obstacles > 0
         self.force = sc.world.force * sc.agents.mass
         self.force_table = DIRECTIONS * self.force  # row a: the force of discrete action a
+        comm = sc.observation.communication
         self.builder = bd = ObservationBuilder(
             self.sizes, sc.observation.sensing_radius, sc.observation.ego_goals,
             sc.observation.first_goal, n_targets=g,
             goal_nodes_are_targets=not self.is_formation, num_envs=b,
+            comm_range=comm.range, delay_steps=comm.delay_steps,
         )
+        # observation.communication.drop_probability: None when 0 (nothing drawn).
+        self._drop = comm.drop_probability if comm.drop_probability > 0 else None
         r = sc.agents.radius
         # One collision threshold per distance column up to the walls (goal nodes: -inf).
         self.hit_threshold = np.full(bd.w0, -np.inf)
@@ -420,17 +424,26 @@ class Core:
     ) -> ObservationBatch:
         """Observations of envs ``rows`` in their current state (leading env axis).
 
-        With ``observation.noise`` on, ``rngs`` (one generator per env of ``rows``, in order:
-        each env's own) draws the sensor noise (:func:`~pymunk_fair.observation.add_noise`);
-        with it off nothing is drawn and ``rngs`` is not read. Only the observations are
-        noisy: the state, the rewards and everything the step decides stay true."""
+        With ``observation.noise`` or ``observation.communication.drop_probability`` on,
+        ``rngs`` (one generator per env of ``rows``, in order: each env's own) draws first the
+        dropped links (one ``random((N, N))`` draw per env, [receiver, sender], the diagonal
+        unused), then the sensor noise (:func:`~pymunk_fair.observation.add_noise`); with both
+        off nothing is drawn and ``rngs`` is not read. Only the observations change: the
+        state, the rewards and everything the step decides stay true."""
         first = self.observed_targets(rows) if self._assigned_target else None
-        batch = self.builder.build(self.pos[rows], self.vel[rows], self.held[rows], rows, first)
+        if self._noise is not None or self._drop is not None:
+            n_rows = len(self._env_index[rows])
+            if len(rngs) != n_rows or any(r is None for r in rngs):
+                switch = "observation.noise" if self._noise is not None else (
+                    "observation.communication.drop_probability")
+                raise ValueError(f"{switch} is on: observe() needs one generator per env of rows")
+        link_up = None
+        if self._drop is not None:
+            n, p = self.n_agents, self._drop
+            link_up = np.stack([rng.random((n, n)) >= p for rng in rngs])
+        batch = self.builder.build(self.pos[rows], self.vel[rows], self.held[rows], rows, first,
+                                   link_up=link_up, steps=self.step_count[rows])
         if self._noise is not None:
-            if len(rngs) != batch.ego.shape[0] or any(r is None for r in rngs):
-                raise ValueError(
-                    "observation.noise is on: observe() needs one generator per env of rows"
-                )
             add_noise(batch, self._noise, rngs)
         return batch
 

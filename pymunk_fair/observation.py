@@ -176,12 +176,17 @@ class ObservationBuilder:
 
     Methods taking ``rows`` (a slice of env indices, default all) work on those envs only
     (an auto-reset computes the new episode's first observation of one env).
+
+    Limited communication (``observation.communication``, see :meth:`build`): ``comm_range``
+    (None: no limit beyond the sensing radius) and ``delay_steps`` (0: current states); the
+    dropped links of a step come with each :meth:`build` call.
     """
 
     def __init__(
         self, sizes: GraphSizes, sensing_radius: float, ego_goals: int,
         first_goal: str = "nearest_free", *, n_targets: int,
         goal_nodes_are_targets: bool = True, num_envs: int = 1,
+        comm_range: float | None = None, delay_steps: int = 0,
     ) -> None:
         if first_goal not in FIRST_GOAL_RULES:
             raise ValueError(f"first_goal {first_goal!r}: expected one of {FIRST_GOAL_RULES}")
@@ -236,6 +241,15 @@ class ObservationBuilder:
         self._targets_eta = np.zeros((b, g, 3))  # (x, y, eta); eta refreshed every build
         self.dist = np.zeros((b, n, self.n_columns))
         self.segment_points = np.zeros((b, n, w, 2))
+        self.comm_range = None if comm_range is None else float(comm_range)
+        self.delay_steps = d = int(delay_steps)
+        if d:
+            # The agents' rows of the entity table (position, velocity, goal, eta) of the last
+            # d + 1 steps, a ring indexed by step % (d + 1), with the step each slot holds.
+            self._history = np.zeros((b, d + 1, n, 7))
+            self._history_step = np.full((b, d + 1), -1, dtype=np.int64)
+            self._delayed_rows = np.zeros((b, n, NODE_DIM))
+            self._delayed_rows[..., 7] = 1.0  # type_agent
 
     def reset_env(
         self,
@@ -249,6 +263,8 @@ class ObservationBuilder:
         wall_ends: np.ndarray,
     ) -> None:
         """Set env ``k``'s fixed entities for its new episode."""
+        if self.delay_steps:
+            self._history_step[k] = -1  # nothing heard yet in this episode
         targets = np.asarray(targets, dtype=np.float64).reshape(-1, 2)
         goal_nodes = np.asarray(goal_nodes, dtype=np.float64).reshape(-1, 2)
         self.targets[k] = targets
@@ -296,10 +312,29 @@ class ObservationBuilder:
         :attr:`dist` (and the walls' closest points in :attr:`segment_points`)."""
         pts = self.points[rows]
         pts[:, : self.n_agents] = pos
+        dist, closest = self._measure(pos, pts, rows)
+        if self.n_walls:
+            if rows == _ALL:
+                self.segment_points = closest
+            else:
+                self.segment_points[rows] = closest
+        if rows == _ALL:
+            self.dist = dist
+        else:
+            self.dist[rows] = dist
+        return dist
+
+    def _measure(
+        self, pos: np.ndarray, pts: np.ndarray, rows: Rows
+    ) -> tuple[np.ndarray, np.ndarray | None]:
+        """Distances (B', N, C') of agents at ``pos`` (B', N, 2) to the points ``pts``
+        (B', C', 2) of envs ``rows``, the wall columns replaced by the distance to each wall's
+        closest point; returns them and those points (B', N, W, 2) (None without walls)."""
         diff = pos[:, :, None, :] - pts[:, None, :, :]
         diff *= diff
         # (dx*dx) + (dy*dy), then sqrt: the same operations as pairwise_distances.
         dist = np.sqrt(diff[..., 0] + diff[..., 1])
+        closest = None
         if self.n_walls:
             starts = self.starts[rows][:, None]
             seg = self.seg[rows][:, None]
@@ -314,25 +349,97 @@ class ObservationBuilder:
             gap = pos[:, :, None, :] - closest
             gap *= gap
             dist[:, :, self.seg_begin : self.seg_end] = np.sqrt(gap[..., 0] + gap[..., 1])
-            if rows == _ALL:
-                self.segment_points = closest
-            else:
-                self.segment_points[rows] = closest
-        if rows == _ALL:
-            self.dist = dist
-        else:
-            self.dist[rows] = dist
-        return dist
+        return dist, closest
+
+    def _links_down(self, agent_dist: np.ndarray, link_up: np.ndarray | None) -> np.ndarray:
+        """Which receiver/sender links carry nothing (..., N, N) for the agent-agent
+        distances ``agent_dist`` (..., N, N): dropped (``link_up`` (B', N, N) False) or not
+        closer than the communication range. Never a diagonal entry (the ego itself)."""
+        down = np.zeros(agent_dist.shape, dtype=bool)
+        if link_up is not None:
+            down |= ~(link_up if agent_dist.ndim == 3 else link_up[:, None])
+        if self.comm_range is not None:
+            down |= agent_dist >= self.comm_range
+        down[..., self._agent_index, self._agent_index] = False
+        return down
+
+    def _with_delayed_rows(self, t: np.ndarray, rows: Rows, steps: np.ndarray) -> np.ndarray:
+        """Records the agents' current table rows (position, velocity, goal, eta) of envs
+        ``rows`` at their ``steps`` and returns the entity table ``t`` followed by N rows: the
+        agents as they were ``delay_steps`` steps ago (at step 0 of the episode before
+        that)."""
+        n, d = self.n_agents, self.delay_steps
+        steps = np.asarray(steps, dtype=np.int64)
+        envs = np.arange(t.shape[0])
+        history, written = self._history[rows], self._history_step[rows]
+        slot = steps % (d + 1)
+        history[envs, slot] = t[:, :n, 0:7]
+        written[envs, slot] = steps
+        heard = np.maximum(steps - d, 0)
+        heard_slot = heard % (d + 1)
+        if (written[envs, heard_slot] != heard).any():
+            # A step without a build leaves a hole in the ring: refuse rather than show a
+            # state from another step.
+            raise RuntimeError(
+                "observation.communication.delay_steps: the observations of some step of "
+                "this episode were not built, so the delayed state is unknown"
+            )
+        delayed = self._delayed_rows[rows].copy()
+        delayed[..., 0:7] = history[envs, heard_slot]
+        return np.concatenate([t, delayed], axis=1)
+
+    def _delayed_distances(
+        self, pos: np.ndarray, dist: np.ndarray, delayed_pos: np.ndarray, rows: Rows,
+        link_up: np.ndarray | None,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Distances of each ego's graph when every other agent is at ``delayed_pos``
+        (B', N, 2) and the ego at ``pos``: the ego's distances to the entities (B', N, E),
+        and per ego graph the agent-to-entity distances (B', N, N + 1, E + 1) bordered by
+        +inf like the shared ones (row N, column E, the diagonal), with the links that
+        carry nothing at +inf."""
+        n, e = self.n_agents, self.n_entities
+        b = pos.shape[0]
+        idx = self._agent_index
+        pts = self.points[rows][:, :e].copy()
+        pts[:, :n] = delayed_pos
+        # Delayed agents to delayed agents and to the (current) other entities.
+        late, _ = self._measure(delayed_pos, pts, rows)
+        # cross[., i, j]: the ego i now to agent j then (the same operations both ways).
+        diff = pos[:, :, None, :] - delayed_pos[:, None, :, :]
+        diff *= diff
+        cross = np.sqrt(diff[..., 0] + diff[..., 1])
+        view = np.full((b, n, n + 1, e + 1), np.inf)
+        view[:, :, :n, :e] = late[:, None]
+        view[:, idx, idx, :n] = cross  # the ego's own row: to the delayed others ...
+        view[:, idx, idx, n:e] = dist[:, :, n:e]  # ... and to the entities, from now
+        view[:, idx, :n, idx] = cross.transpose(1, 0, 2)  # the others to the ego
+        view[:, :, idx, idx] = np.inf  # no edge from a node to itself
+        agents = view[:, :, :n, :n]
+        agents[self._links_down(agents, link_up)] = np.inf
+        seen = view[:, idx, idx, :e]  # (fancy indexing: a copy)
+        seen[:, idx, idx] = 0.0
+        return seen, view
 
     def build(
         self, pos: np.ndarray, vel: np.ndarray, held: np.ndarray, rows: Rows = _ALL,
-        first_target: np.ndarray | None = None,
+        first_target: np.ndarray | None = None, *, link_up: np.ndarray | None = None,
+        steps: np.ndarray | None = None,
     ) -> ObservationBatch:
         """Observations of envs ``rows`` for agents at ``pos``/``vel`` (B', N, 2) holding
         ``held`` (B', N) (-1: none), from the distances of the last :meth:`update`.
         ``first_target`` (B', N): the target each agent's first goal slot shows (a central
         assignment, ``observation.formation_target: assigned``); the other slots are the
-        nearest remaining targets. None: the first-goal rule of the constructor."""
+        nearest remaining targets. None: the first-goal rule of the constructor.
+
+        Limited communication: ``link_up`` (B', N, N) bool, [env, receiver, sender], the
+        links not dropped at this step (None: none dropped); ``steps`` (B',): each env's step
+        in its episode (needed with ``delay_steps``; a build at every step of an episode
+        records the states that later steps hear). An agent node j is in agent i's graph
+        only if the link i <- j is up and the distance is below both the sensing radius and
+        ``comm_range``; an agent-agent edge a -> b only if the link b <- a is up and the
+        distance is below both. With a delay, every other agent is where it was
+        ``delay_steps`` steps earlier (the episode's first state before that): its node
+        features, and every distance to it (node order, ranges, edges, edge distances)."""
         n, k, radius = self.n_agents, self.k, self.radius
         m, e, g = self.max_nodes, self.n_entities, self.n_targets
         dist = self.dist[rows]
@@ -434,9 +541,25 @@ class ObservationBuilder:
             wall_rows[..., 0:2] = segment_points
             wall_rows[..., 4:6] = segment_points
 
+        dist_e = dist[:, :, :e]
+        edge_dist = self._edge_dist[rows]
+        np.copyto(edge_dist[:, :n, :e], dist_e, where=self._off_diag)  # the diagonal stays inf
+        per_ego = False  # edge distances per ego graph (B, N, N + 1, E + 1), not shared
+        if self.delay_steps:
+            if steps is None:
+                raise ValueError("observation.communication.delay_steps: build() needs steps")
+            t = self._with_delayed_rows(t, rows, steps)
+            dist_e, edge_dist = self._delayed_distances(pos, dist, t[:, -n:, 0:2], rows,
+                                                        link_up)
+            per_ego = True
+        elif self.comm_range is not None or link_up is not None:
+            dist_e = dist_e.copy()
+            down = self._links_down(dist_e[:, :, :n], link_up)
+            dist_e[:, :, :n][down] = np.inf
+            edge_dist[:, :n, :n][down] = np.inf  # the same pairs as receiver, sender
+
         # Node lists: ego first, then entities within the sensing radius by distance (ties by
         # entity index: stable sort). d(i, i) = 0 < R, so the count includes the ego.
-        dist_e = dist[:, :, :e]
         in_range = dist_e < radius
         key = np.where(in_range, dist_e, np.inf)
         key[:, self._agent_index, self._agent_index] = -1.0
@@ -449,6 +572,10 @@ class ObservationBuilder:
         sel = order[:, :, :mu]
         if self.n_walls:  # a wall's row depends on the viewer
             sel = np.where(sel >= self.w0, sel + self._wall_offset, sel)
+        if self.delay_steps:  # other agents (never node 0): their delayed rows, after the table
+            other_agent = sel < n
+            other_agent[:, :, 0] = False
+            sel = np.where(other_agent, sel + (t.shape[1] - n), sel)
         n_rows = t.shape[1]
         if b > 1:
             sel = sel + (envs * n_rows)[:, None, None]
@@ -460,15 +587,15 @@ class ObservationBuilder:
 
         # Edges a -> b inside each ego graph: the receiver b is an agent; the sender a is any
         # node within the sensing radius of b.
-        edge_dist = self._edge_dist[rows]
-        np.copyto(edge_dist[:, :n, :e], dist_e, where=self._off_diag)  # the diagonal stays inf
         sender = np.where(node_mask[:, :, :mu], order[:, :, :mu], e)  # padding -> +inf column
         receiver = self._receiver_row.take(sender)  # not an agent -> the +inf row
         # d_ab[., i, a, b] = distance from the agent at node b to the entity at node a (a
         # flat take: cheaper than fancy indexing with several arrays, same elements).
         stride = (n + 1) * (e + 1)
         offset = receiver * (e + 1)
-        if b > 1:
+        if per_ego:
+            offset += ((envs[:, None] * n + self._agent_index) * stride)[:, :, None]
+        elif b > 1:
             offset += (envs * stride)[:, None, None]
         d_ab = edge_dist.take(sender[:, :, :, None] + offset[:, :, None, :])
         pair_ok = d_ab < radius
