@@ -100,6 +100,12 @@ def test_one_env_matches_the_single_env_bit_for_bit(scenario):
         {"goals__count": 5},
         {"observation__sensing_radius": 0.3},
         {"reward__collision_mode": "any", "reward__clip": [-1, 1]},
+        {"observation__communication": {"range": 0.5}},
+        {"observation__communication": {"drop_probability": 0.3}},
+        {"observation__communication": {"delay_steps": 3}},
+        {"observation__communication": {"range": 0.6, "drop_probability": 0.2,
+                                        "delay_steps": 2},
+         "observation__noise": {"relative_position": 0.05}},
     ],
     ids=lambda o: ",".join(f"{k}={v}" for k, v in o.items()),
 )

@@ -10,6 +10,7 @@ import yaml
 from pymunk_fair.formation.shapes import _FormationBase
 from pymunk_fair.placement import place
 from pymunk_fair.scenario import (
+    CommunicationConfig,
     MotionConfig,
     NoiseConfig,
     ObstaclesConfig,
@@ -48,7 +49,7 @@ BLOCKS = [(n, f.annotation) for n, f in Scenario.model_fields.items()
 # obstacles: one block or a list of groups, each group an obstacles block.
 BLOCKS += [("obstacles", ObstaclesConfig)]
 BLOCKS += [("obstacles.motion", MotionConfig), ("walls.segments[]", WallSegment)]
-BLOCKS += [("observation.noise", NoiseConfig)]
+BLOCKS += [("observation.noise", NoiseConfig), ("observation.communication", CommunicationConfig)]
 BLOCKS += [("formation", _FormationBase)]  # the fields every shape has (formations.md: the rest)
 
 
