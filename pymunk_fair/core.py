@@ -30,7 +30,14 @@ import numpy as np
 
 from . import formation as formation_mod
 from .assign import assign_goals, claim_free_goals, random_assignment
-from .fairness import fairness_indices, fairness_reward, gini, jain_index
+from .fairness import (
+    fairness_indices,
+    gini,
+    jain_index,
+    maxmin_ratio,
+    measure_indices,
+    measure_reward,
+)
 from .observation import GraphSizes, ObservationBatch, ObservationBuilder, add_noise
 from .placement import Layout, place_episode
 from .scenario import Scenario
@@ -189,6 +196,9 @@ class Core:
         self.shape_first_step = np.full((b, n), -1, dtype=np.int64)
         self.shape_path_length = np.zeros((b, n))
         self.fairness: np.ndarray | None = None  # F of the last step's path lengths (B,)
+        # reward.fairness: the measure in R_fair and its (threshold, slope), defaults filled.
+        self._fair_measure = sc.reward.fairness
+        self._fair_threshold, self._fair_slope = sc.reward.fairness_shaping()
         # Whether any agent of any env has finished: until then (most steps of most episodes)
         # every mask below is all-true or all-false, and the step skips the work they select.
         self.any_finished = False
@@ -332,9 +342,13 @@ class Core:
         self.fairness = fairness = fairness_indices(self.path_length, rw.fairness_epsilon)
         r_fair = 0.0
         if rw.fairness_reward:
+            measure = self._fair_measure
+            # cv is F itself; the other measures are computed only when they are the reward's.
+            values = fairness if measure == "cv" else measure_indices(self.path_length, measure)
             r_fair = np.array([
-                fairness_reward(f, rw.fairness_lambda, rw.fairness_shift)
-                for f in fairness.tolist()
+                measure_reward(m, measure, rw.fairness_lambda, self._fair_threshold,
+                               self._fair_slope)
+                for m in values.tolist()
             ])[:, None]
         kappa = collisions
         if rw.collision_mode != "count":
@@ -480,6 +494,10 @@ class Core:
             "path_length_max": max(lengths) if lengths else 0.0,
             "path_length_min": min(lengths) if lengths else 0.0,
         }
+        # Every measure reward.fairness can name (cv is "fairness"), whichever the reward uses.
+        metrics["fairness_jain"] = metrics["jain_index"]
+        metrics["fairness_gini"] = metrics["gini"]
+        metrics["fairness_maxmin"] = maxmin_ratio(d)
         if self.is_formation:
             # By shape test: the fraction of agents whose current position passes the shape's
             # success test, and the first step from which every agent passes at every step up

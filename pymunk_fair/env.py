@@ -52,6 +52,9 @@ INFO_KEYS = (
     "gini",
     "path_length_max",
     "path_length_min",
+    "fairness_jain",
+    "fairness_gini",
+    "fairness_maxmin",
 )
 
 #: Keys formation scenarios add to every info dict (and to the episode metrics), at reset and
@@ -418,7 +421,9 @@ class FairNavEnv(ParallelEnv):
 
         fairness F on path lengths; success_rate S (fraction of agents finished on unique goals);
         time_fraction T (last arrival step / episode length, 1 if any agent has not arrived);
-        total_distance D; collisions_total; Jain's index, Gini, max and min path length.
+        total_distance D; collisions_total; Jain's index, Gini, max and min path length;
+        every fairness measure ``reward.fairness`` can name: fairness_jain, fairness_gini and
+        fairness_maxmin (min / max path length); cv is ``fairness``.
         Formations add S and T by shape test (:data:`FORMATION_INFO_KEYS`): shape_success, the
         fraction of agents whose current position passes the shape's success test, and
         shape_time_fraction, the first step s from which every agent passes at every step up

@@ -13,8 +13,9 @@ from __future__ import annotations
 import math
 from typing import Annotated, Any, ClassVar, Literal
 
-from pydantic import BaseModel, ConfigDict, Discriminator, Field, Tag, model_validator
+from pydantic import BaseModel, ConfigDict, Discriminator, Field, Strict, Tag, model_validator
 
+from ..fairness import DEFAULT_SLOPES, DEFAULT_THRESHOLDS
 from ..formation import FormationConfig, slot_clash
 from ..limits import (
     MAX_AGENTS,
@@ -54,6 +55,11 @@ Box = tuple[Point, Point]
 _LONG = MAX_COORDINATE
 #: Largest magnitude of a reward term.
 MAX_REWARD = 1.0e6
+#: Largest slope of the fairness reward's tanh: at 1e4 a change of 1e-4 in a measure already
+#: moves the term by most of lambda.
+MAX_FAIRNESS_SLOPE = 1.0e4
+#: A number and nothing else: a bool or a string such as "0.5" is refused (an int is taken).
+StrictNumber = Annotated[float, Strict()]
 
 
 class _Strict(BaseModel):
@@ -364,6 +370,19 @@ class RewardConfig(_Strict):
     fairness_epsilon: float = Field(
         1e-4, gt=0, le=1, description="epsilon in F = mean/(std + epsilon)."
     )
+    fairness: Literal["cv", "jain", "gini", "maxmin"] = Field(
+        "cv", description="Measure m in R_fair: cv (the paper's F), jain, gini or maxmin "
+        "(min/max distance)."
+    )
+    fairness_threshold: StrictNumber | None = Field(
+        None, ge=0, le=1,
+        description="jain, gini, maxmin: m where R_fair is 0; null: m at CV 0.2 "
+        "(cv uses fairness_shift).",
+    )
+    fairness_slope: StrictNumber | None = Field(
+        None, gt=0, le=MAX_FAIRNESS_SLOPE,
+        description="k in lambda*tanh(k*(m - threshold)); null: the measure's default.",
+    )
     goal_reward: float = Field(
         30.0, ge=-MAX_REWARD, le=MAX_REWARD, description="R_goal, paid once when an agent finishes."
     )
@@ -412,7 +431,28 @@ class RewardConfig(_Strict):
     def _check(self) -> RewardConfig:
         if self.clip is not None and not self.clip[0] < self.clip[1]:
             raise ValueError("clip must be [low, high] with low < high")
+        # Each measure has one threshold field: a second one would be ignored without a word.
+        if self.fairness == "cv" and self.fairness_threshold is not None:
+            raise FieldError("fairness_threshold", "is for jain, gini and maxmin; the threshold "
+                             "of cv is fairness_shift (tau0)")
+        default_shift = RewardConfig.model_fields["fairness_shift"].default
+        if self.fairness != "cv" and self.fairness_shift != default_shift:
+            raise FieldError("fairness_shift", f"is tau0 of cv; with fairness: {self.fairness} "
+                             "set fairness_threshold instead")
         return self
+
+    def fairness_shaping(self) -> tuple[float, float]:
+        """(threshold, slope) of R_fair = lambda * tanh(slope * (m - threshold)) for this
+        measure m, the defaults filled in (pymunk_fair.fairness: DEFAULT_THRESHOLDS,
+        DEFAULT_SLOPES)."""
+        if self.fairness == "cv":
+            threshold = self.fairness_shift
+        elif self.fairness_threshold is None:
+            threshold = DEFAULT_THRESHOLDS[self.fairness]
+        else:
+            threshold = self.fairness_threshold
+        slope = DEFAULT_SLOPES[self.fairness] if self.fairness_slope is None else self.fairness_slope
+        return threshold, slope
 
 
 class CollisionConfig(_Strict):
