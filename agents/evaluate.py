@@ -18,8 +18,12 @@ from .policy import Policy
 __all__ = ["eval_scenario", "evaluate_policy", "summarise", "with_observation_of"]
 
 METRICS = ("fairness", "success_rate", "time_fraction", "total_distance")
-#: Episode metrics aggregated when every episode has them (formations: the shape tests).
-OPTIONAL_METRICS = {"shape_success": "shape_success", "shape_time_fraction": "shape_time",
+#: Episode metrics aggregated when every episode has them: the fairness measures
+#: reward.fairness can name besides F (every env gives them; an older record's episodes may
+#: not) and, for formations, the shape tests.
+OPTIONAL_METRICS = {"fairness_jain": "fairness_jain", "fairness_gini": "fairness_gini",
+                    "fairness_maxmin": "fairness_maxmin",
+                    "shape_success": "shape_success", "shape_time_fraction": "shape_time",
                     "first_pass_distance": "pass_distance",
                     "first_pass_time_fraction": "pass_time",
                     "first_pass_fairness": "pass_fairness"}
@@ -56,7 +60,9 @@ def with_observation_of(trained_on: Scenario, other: Scenario) -> Scenario:
 
 
 def summarise(episodes: list[dict[str, float]]) -> dict[str, float]:
-    """Paper-table aggregation: median F, T, D and mean S, plus 10/90 percentiles of each."""
+    """Paper-table aggregation: median F, T, D and mean S, plus 10/90 percentiles of each
+    (``KEY_median``, ``KEY_mean``, ``KEY_p10``, ``KEY_p90``), and the same four of every
+    :data:`OPTIONAL_METRICS` entry that all episodes have (``fairness_jain_median``, ...)."""
     out: dict[str, float] = {"episodes": float(len(episodes))}
     pairs = list(zip(METRICS, ("fairness", "success", "time", "distance"), strict=True))
     pairs += [(k, short) for k, short in OPTIONAL_METRICS.items()

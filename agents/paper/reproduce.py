@@ -38,7 +38,8 @@ __all__ = ["RAY_MAX_RETRIES", "RAY_MISSING", "ReproduceError", "RunPlan", "evalu
            "plan_runs", "reproduce", "run_sweep"]
 
 #: Per-episode metrics kept in the eval JSON (for violins and intervals); the rest is summary.
-EPISODE_KEYS = ("fairness", "success_rate", "time_fraction", "total_distance",
+EPISODE_KEYS = ("fairness", "fairness_jain", "fairness_gini", "fairness_maxmin",
+                "success_rate", "time_fraction", "total_distance",
                 "collisions_total", "shape_success", "shape_time_fraction",
                 "first_pass_distance", "first_pass_time_fraction", "first_pass_fairness")
 
