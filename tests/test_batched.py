@@ -100,6 +100,10 @@ def test_one_env_matches_the_single_env_bit_for_bit(scenario):
         {"goals__count": 5},
         {"observation__sensing_radius": 0.3},
         {"reward__collision_mode": "any", "reward__clip": [-1, 1]},
+        {"reward__fairness": "cv", "reward__fairness_slope": 0.5},
+        {"reward__fairness": "jain"},
+        {"reward__fairness": "gini", "reward__fairness_threshold": 0.2},
+        {"reward__fairness": "maxmin", "reward__fairness_slope": 5.0},
     ],
     ids=lambda o: ",".join(f"{k}={v}" for k, v in o.items()),
 )
@@ -119,6 +123,7 @@ FORMATIONS = [s for s in bundled_scenarios() if s.startswith("formation-")]
         {"episode__finish_on": "any_free_goal", "formation__finish_requires_shape": False},
         {"agents__count": 5},
         {"reward__variant": "OA", "observation__mode": "flat"},
+        {"reward__fairness": "gini"},
     ],
     ids=lambda o: ",".join(f"{k}={v}" for k, v in o.items()) or "default",
 )
