@@ -98,10 +98,114 @@ def test_beyond_page_from_a_fixture(tmp_path: Path) -> None:
 
 
 @pytest.mark.parametrize("name", [n for n, e in EXPERIMENTS.items() if e.page == "beyond"])
-def test_every_beyond_experiment_evaluates_at_3_and_10_agents(name: str) -> None:
+def test_every_beyond_experiment_has_runs_and_evaluations(name: str) -> None:
     exp = EXPERIMENTS[name]
-    assert exp.evals and all(3 in e.agents for e in exp.evals)
-    assert exp.runs(3), "an experiment with nothing to train or reuse"
+    assert exp.evals and exp.runs(3), "an experiment with nothing to evaluate or train"
+    assert len({r.seed for r in exp.runs(3)}) == 3
+    assert not exp.ships_models
+
+
+def test_comm_grids_share_the_evaluation_with_everything_off() -> None:
+    from agents.paper.beyond_page import _grid_axes
+
+    comm = EXPERIMENTS["comm"]
+    axes = _grid_axes(comm)
+    assert set(axes) == {"communication range", "drop probability", "delay steps"}
+    for points in axes.values():
+        assert len(points) == 4 and "comm-off" in [ev.name for _, ev in points]
+    assert [lvl for lvl, _ in axes["communication range"]] == [0.0, 0.25, 0.5, 1.0]
+    assert [lvl for lvl, _ in axes["delay steps"]] == [0.0, 1.0, 3.0, 10.0]
+    # Every grid value is a valid scenario; the reused nav runs come first.
+    for ev in comm.evals:
+        load_scenario("nav3", **dict(ev.overrides))
+    assert str(comm.runs(1)[0].folder) == "nav/oa-s0"
+    assert load_scenario("nav3", **dict(comm.runs(1)[-1].scenario_overrides)) \
+        .observation.communication.drop_probability == 0.5
+
+
+def test_range_of_the_sensing_radius_keeps_every_link() -> None:
+    """The comm grid plots the evaluation with communication off at range 1: the sensing
+    radius, so that no agent seen is out of range. Checked on real episodes."""
+    from agents.evaluate import evaluate_policy
+    from agents.policy import load_policy
+
+    models = Path(__file__).resolve().parents[1] / "models"
+    policy, _ = load_policy(models / "nav3-fafr.pt")
+    base = load_scenario("nav3")
+    assert base.observation.sensing_radius == 1.0
+    ranged = load_scenario("nav3", **{"observation.communication.range": 1.0})
+    a = evaluate_policy(policy, base, episodes=2, n_agents=10, world_size=3.0)
+    b = evaluate_policy(policy, ranged, episodes=2, n_agents=10, world_size=3.0)
+    assert a["episodes"] == b["episodes"]
+
+
+def test_measures_reuse_the_cv_runs_and_train_each_other_measure() -> None:
+    measures = EXPERIMENTS["measures"]
+    folders = [str(r.folder) for r in measures.runs(3)]
+    assert folders[:3] == [f"nav/fafr-s{s}" for s in range(3)]
+    for measure in ("jain", "gini", "maxmin"):
+        part = EXPERIMENTS[f"measures-{measure}"]
+        assert part.page == "part" and f"measures-{measure}/fafr-s2" in folders
+        assert load_scenario("nav3", **dict(part.runs(1)[0].scenario_overrides)) \
+            .reward.fairness == measure
+
+
+def _write_runs(out: Path, group: str, variant: str, evals: dict[str, list[dict]],
+                seeds: int = 2) -> None:
+    for seed in range(seeds):
+        folder = out / group / f"{variant_slug(variant)}-s{seed}"
+        folder.mkdir(parents=True, exist_ok=True)  # one run, evaluations of two experiments
+        spec = {"group": group, "scenario": "nav3", "variant": variant, "seed": seed,
+                "algorithm": "mappo"}
+        (folder / "run.json").write_text(json.dumps(
+            {"spec": spec, "scenario": {}, "train": {"total_steps": 1000}}))
+        (folder / "final.pt").write_bytes(b"")
+        for name, results in evals.items():
+            (folder / f"eval-{name}.json").write_text(json.dumps(
+                {"eval": name, "caption": "fixture", "spec": spec, "env_steps": 1000,
+                 "results": results}))
+
+
+def _result(m: int, s: float, f: float, d: float, timing: bool = False, **extra: float) -> dict:
+    ep = {"fairness": f, "success_rate": s, "time_fraction": 0.5, "total_distance": d, **extra}
+    res = {"protocol": {"agents": m}, "summary": {}, "episodes": [ep] * 4}
+    if timing:
+        res["timing"] = {"wall_time_s": 2.0, "env_steps": 200 * m, "torch_threads": 1}
+    return res
+
+
+def test_measures_and_scale_sections_from_a_fixture(tmp_path: Path) -> None:
+    out = tmp_path / "sweep"
+    scores = {"cv": (2.0, 0.95, 0.12, 0.6), "jain": (1.8, 0.97, 0.10, 0.65)}
+    for measure, (f, jain, gini, mm) in scores.items():
+        group = "nav" if measure == "cv" else f"measures-{measure}"
+        _write_runs(out, group, "FA+FR", {"measures": [
+            _result(m, 0.99, f, 4.0 if measure == "cv" else 4.4, fairness_jain=jain,
+                    fairness_gini=gini, fairness_maxmin=mm) for m in (3, 10)]})
+    for variant, (s, f) in {"OA": (0.9, 1.0), "FA+FR": (0.96, 1.2)}.items():
+        _write_runs(out, "nav", variant, {
+            "scale": [_result(m, s, f, 10.0, timing=True) for m in (20, 50, 100)],
+            "scale-200": [_result(200, s - 0.1, f, 20.0, timing=True)]}, seeds=2)
+    text = write_beyond_page(out, tmp_path / "beyond.md", tmp_path / "media").read_text()
+    measures = text.split("## `measures`")[1].split("## `")[0]
+    assert "| 3 | cv | 2 | 99.0 [99.0, 99.0] | 2.00 [2.00, 2.00] | 0.950 [0.950, 0.950] |" \
+        in measures
+    assert "| 10 | jain | 2 |" in measures
+    assert "m = 3: the best Jain (0.970) comes from the jain reward." in measures
+    assert "m = 3: the best Gini (0.100) comes from the jain reward." in measures  # lower
+    assert "m = 3: the best F (2.000) comes from the cv reward." in measures
+    assert "m = 10, jain: D 1.100× the cv reward's, S 99.0 %." in measures
+    scale = text.split("## `scale`")[1]
+    # 2 seeds x 2 s over 2 x 200 m env steps: 10 / m ms per step, 10 000 / m^2 us per agent.
+    assert "| 100 | 100 | FA+FR | 2 | 96.0 [96.0, 96.0] |" in scale
+    assert "| 0.10 | 1.0 |" in scale.split("| 100 | 100 | FA+FR |")[1].splitlines()[0]
+    assert "| S(FA+FR) ≥ 95 % | 100 | 96.0 % | yes |" in scale
+    assert "| S(FA+FR) ≥ 90 % | 200 | 86.0 % | no |" in scale
+    assert "| F(FA+FR) ≥ 1.15·F(OA) | 200 | 1.200× | yes |" in scale
+    assert (tmp_path / "media" / "scale-curves.png").is_file()
+    # Parts are shown inside measures, never on their own; experiments without runs are named.
+    assert "## `measures-jain`" not in text
+    assert "`comm`" in text.split("## Not run yet")[1]
 
 
 def test_evaluate_run_applies_the_evaluation_overrides(tmp_path: Path) -> None:

@@ -23,19 +23,17 @@ __all__ = ["GRID_STATS", "model_runs", "write_beyond_page"]
 GRID_STATS = (("success_mean", "S %", 100.0, 1), ("fairness_median", "F", 1.0, 2),
               ("distance_median", "D", 1.0, 2), ("time_median", "T", 1.0, 2))
 
-#: Label of the runs an experiment reuses from another one (the nav models trained clean).
-REUSED_LABEL = "trained clean"
-
-
 def model_runs(sweep: dict[str, Any], exp: Experiment) -> dict[str, list[dict[str, Any]]]:
-    """Finished runs by model label: ``"OA, trained clean"`` for the runs the experiment
-    reuses, ``"OA, <exp.runs_label>"`` for its own (``"OA"`` when it has no label)."""
+    """Finished runs by model label, ``"VARIANT, LABEL"``: for the runs the experiment reuses
+    the label is their experiment's ``runs_label`` or else ``exp.reuse_label`` (``"OA,
+    trained clean"``); for its own, ``exp.runs_label`` (just the variant when it has none)."""
     out: dict[str, list[dict[str, Any]]] = {}
     for name, kept in exp.reuses:
-        by_variant = _runs_of(sweep, EXPERIMENTS[name])
+        reused = EXPERIMENTS[name]
+        by_variant = _runs_of(sweep, reused)
         for variant in kept:
             if by_variant.get(variant):
-                out[f"{variant}, {REUSED_LABEL}"] = by_variant[variant]
+                out[f"{variant}, {reused.runs_label or exp.reuse_label}"] = by_variant[variant]
     own = _runs_of(sweep, exp)
     for variant in exp.variants:
         if own.get(variant):
@@ -55,39 +53,38 @@ def _cell(entries: list[dict[str, Any]], eval_name: str, m: int, key: str, scale
 # ------------------------------------------------------------------------------- grids
 
 
-def _grid_axes(exp: Experiment) -> dict[str, list[EvalSpec]]:
-    """The experiment's evaluation grids: axis name -> its evaluations in level order."""
-    axes: dict[str, list[EvalSpec]] = {}
+def _grid_axes(exp: Experiment) -> dict[str, list[tuple[float, EvalSpec]]]:
+    """The experiment's evaluation grids: axis name -> (level, evaluation) in level order."""
+    axes: dict[str, list[tuple[float, EvalSpec]]] = {}
     for ev in exp.evals:
-        if ev.axis is not None and ev.level is not None:
-            axes.setdefault(ev.axis, []).append(ev)
-    for evs in axes.values():
-        evs.sort(key=lambda e: float(e.level))  # type: ignore[arg-type]
-    return axes
+        for axis, level in ev.grid_points():
+            axes.setdefault(axis, []).append((level, ev))
+    return {axis: sorted(points, key=lambda p: p[0]) for axis, points in axes.items()}
 
 
-def grid_cells(models: dict[str, list[dict[str, Any]]], evals: list[EvalSpec],
+def grid_cells(models: dict[str, list[dict[str, Any]]],
+               points: list[tuple[float, EvalSpec]],
                counts: tuple[int, ...]) -> dict[tuple[str, int, str, float], tuple]:
     """Every cell of a grid: (model, m, stat column, level) -> (value, lo, hi)."""
     cells: dict[tuple[str, int, str, float], tuple] = {}
     for label, entries in models.items():
         for m in counts:
-            for ev in evals:
+            for level, ev in points:
                 for key, column, scale, _ in GRID_STATS:
                     got = cell_interval(entries, ev.name, m, key, scale)
                     if got is not None:
-                        cells[(label, m, column, float(ev.level))] = got  # type: ignore[arg-type]
+                        cells[(label, m, column, level)] = got
     return cells
 
 
-def _grid_table(models: dict[str, list[dict[str, Any]]], axis: str, evals: list[EvalSpec],
-                counts: tuple[int, ...]) -> str:
+def _grid_table(models: dict[str, list[dict[str, Any]]], axis: str,
+                points: list[tuple[float, EvalSpec]], counts: tuple[int, ...]) -> str:
     header = ["m", axis, "model", "seeds"] + [c for _, c, _, _ in GRID_STATS]
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     for m in counts:
-        for ev in evals:
+        for level, ev in points:
             for label, entries in models.items():
-                row = [str(m), f"{ev.level:g}", label, str(len(entries))]
+                row = [str(m), f"{level:g}", label, str(len(entries))]
                 row += [_cell(entries, ev.name, m, key, scale, digits)[0]
                         for key, _, scale, digits in GRID_STATS]
                 lines.append("| " + " | ".join(row) + " |")
@@ -165,12 +162,14 @@ def _grid_section(exp: Experiment, models: dict[str, list[dict[str, Any]]], medi
                   rel_media: Path) -> list[str]:
     parts: list[str] = []
     counts = exp.evals[0].agents
-    for axis, evals in _grid_axes(exp).items():
-        levels = [float(e.level) for e in evals]  # type: ignore[arg-type]
-        cells = grid_cells(models, evals, counts)
-        parts += [f"### {axis.capitalize()} ({evals[0].caption.split(', observation')[0]})",
-                  ""]
-        parts += [_grid_table(models, axis, evals, counts), ""]
+    for axis, points in _grid_axes(exp).items():
+        levels = [level for level, _ in points]
+        cells = grid_cells(models, points, counts)
+        changed = sorted({k for _, ev in points for k, _ in ev.overrides})
+        parts += [f"### {axis.capitalize()}", "",
+                  f"Evaluation: {points[0][1].caption.split(', observation')[0]}; the grid "
+                  "sets " + (", ".join(f"`{k}`" for k in changed) or "nothing") + ".", ""]
+        parts += [_grid_table(models, axis, points, counts), ""]
         name = f"{exp.name}-{axis.replace(' ', '-')}.png"
         if _grid_figure(cells, list(models), axis, levels, counts, media / name):
             parts += [f"![{exp.name}: S, F and D against {axis}]({(rel_media / name).as_posix()})",
@@ -183,9 +182,162 @@ def _grid_section(exp: Experiment, models: dict[str, list[dict[str, Any]]], medi
 
 # ------------------------------------------------------------------------------- the page
 
+# ------------------------------------------------------------------------------- measures
+
+#: The fairness measures side by side: (summary key, column, digits); Gini: lower is fairer.
+MEASURE_STATS = (("fairness_median", "F = 1/CV", 2), ("fairness_jain_median", "Jain", 3),
+                 ("fairness_gini_median", "Gini (lower fairer)", 3),
+                 ("fairness_maxmin_median", "min/max", 3))
+
+
+def _reward_of(label: str) -> str:
+    """``"FA+FR, reward jain"`` -> ``"jain"``."""
+    return label.split(", ", 1)[-1].removeprefix("reward ")
+
+
+def _measures_section(exp: Experiment, models: dict[str, list[dict[str, Any]]], media: Path,
+                      rel_media: Path) -> list[str]:
+    (ev,) = exp.evals
+    stats = [("success_mean", "S %", 100.0, 1)] + [(k, c, 1.0, d) for k, c, d in MEASURE_STATS]
+    stats += [("distance_median", "D", 1.0, 2), ("time_median", "T", 1.0, 2)]
+    header = ["m", "reward", "seeds"] + [c for _, c, _, _ in stats]
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    cells: dict[tuple[str, int, str], tuple[float, float, float]] = {}
+    for m in ev.agents:
+        for label, entries in models.items():
+            row = [str(m), _reward_of(label), str(len(entries))]
+            for key, column, scale, digits in stats:
+                text, got = _cell(entries, ev.name, m, key, scale, digits)
+                row.append(text)
+                if got is not None:
+                    cells[(label, m, column)] = got
+            lines.append("| " + " | ".join(row) + " |")
+    parts = [f"Evaluation: {ev.caption}. Every model is scored on every measure of the "
+             "per-agent distances (F = 1/CV is the paper's; Jain = 1/(1 + CV²); Gini: mean "
+             "absolute difference over twice the mean, 0 when all are equal; min/max: the "
+             "shortest distance over the longest). The reward's own measure is the row's "
+             "`reward`.", "", "\n".join(lines), ""]
+    findings = []
+    for m in ev.agents:
+        for _, column, _ in MEASURE_STATS:
+            scored = [(cells[(label, m, column)][0], _reward_of(label))
+                      for label in models if (label, m, column) in cells]
+            if len(scored) < 2:
+                continue
+            best = min(scored) if column.startswith("Gini") else max(scored)
+            findings.append(f"m = {m}: the best {column.split(' ')[0]} "
+                            f"({best[0]:.3f}) comes from the {best[1]} reward.")
+        base = next((label for label in models if label.endswith("reward cv")), None)
+        for label in models:
+            if base is None or label == base or (label, m, "D") not in cells \
+                    or (base, m, "D") not in cells:
+                continue
+            ratio = cells[(label, m, "D")][0] / cells[(base, m, "D")][0]
+            s_of = cells.get((label, m, "S %"), (float("nan"),))[0]
+            findings.append(f"m = {m}, {_reward_of(label)}: D {ratio:.3f}× the cv "
+                            f"reward's, S {s_of:.1f} %.")
+    if findings:
+        parts += ["Findings:", ""] + [f"- {f}" for f in findings] + [""]
+    return parts
+
+
+# ------------------------------------------------------------------------------- scale
+
+#: The goals of the scale experiment: (m, S of FA+FR at least, F(FA+FR) / F(OA) at least).
+SCALE_GOALS = ((100, 95.0, 1.15), (200, 90.0, 1.15))
+
+
+def _scale_section(exp: Experiment, models: dict[str, list[dict[str, Any]]], media: Path,
+                   rel_media: Path) -> list[str]:
+    stats = [(k, c, sc, d) for k, c, sc, d in GRID_STATS]
+    header = ["m", "episodes", "model", "seeds"] + [c for _, c, _, _ in stats] + [
+        "ms per env step", "µs per agent-step"]
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    cells: dict[tuple[str, int, str], tuple[float, float, float]] = {}
+    counts: list[int] = []
+    for ev in exp.evals:
+        for m in ev.agents:
+            counts.append(m)
+            for label, entries in models.items():
+                row = [str(m), str(ev.episodes), label.split(", ")[0], str(len(entries))]
+                for key, column, scale, digits in stats:
+                    text, got = _cell(entries, ev.name, m, key, scale, digits)
+                    row.append(text)
+                    if got is not None:
+                        cells[(label, m, column)] = got
+                timing = [r["timing"] for e in entries
+                          if (r := e["evals"].get(ev.name, {}).get("by_m", {}).get(m))
+                          and "timing" in r]
+                if timing:
+                    ms = 1e3 * sum(t["wall_time_s"] for t in timing) / sum(
+                        t["env_steps"] for t in timing)
+                    row += [f"{ms:.2f}", f"{1e3 * ms / m:.1f}"]
+                else:
+                    row += ["–", "–"]
+                lines.append("| " + " | ".join(row) + " |")
+    parts = [f"Evaluation: {exp.evals[0].caption}; {exp.evals[-1].episodes} episodes at "
+             f"m = {exp.evals[-1].agents[0]}. Time per env step: wall time of the whole "
+             "evaluation (50 episodes batched at once, the policy's inference included, one "
+             "torch thread) over its env steps, summed over seeds; it was measured while "
+             "another job shared the machine, so read it as a scale, not a benchmark "
+             "(`pymunk-fair bench` measures the env alone).", "", "\n".join(lines), ""]
+    oa = next((label for label in models if label.startswith("OA")), None)
+    fafr = next((label for label in models if label.startswith("FA+FR")), None)
+    if oa and fafr:
+        goal_lines = ["| goal | m | ours | met |", "|---|---|---|---|"]
+        for m, s_goal, f_goal in SCALE_GOALS:
+            s_got = cells.get((fafr, m, "S %"))
+            f_a, f_b = cells.get((fafr, m, "F")), cells.get((oa, m, "F"))
+            if s_got:
+                goal_lines.append(f"| S(FA+FR) ≥ {s_goal:g} % | {m} | {s_got[0]:.1f} % | "
+                                  f"{'yes' if s_got[0] >= s_goal else 'no'} |")
+            if f_a and f_b:
+                ratio = f_a[0] / f_b[0]
+                goal_lines.append(f"| F(FA+FR) ≥ {f_goal:g}·F(OA) | {m} | {ratio:.3f}× | "
+                                  f"{'yes' if ratio >= f_goal else 'no'} |")
+        if len(goal_lines) > 2:
+            parts += ["Goals:", "", "\n".join(goal_lines), ""]
+        name = f"{exp.name}-curves.png"
+        if _scale_figure(cells, [oa, fafr], sorted(set(counts)), media / name):
+            parts += [f"![{exp.name}: S and F against m]({(rel_media / name).as_posix()})", ""]
+    video = media / "scale-fafr-100.mp4"
+    if video.is_file():
+        parts += [f"A video of the seed-0 FA+FR model with 100 agents: "
+                  f"[{(rel_media / video.name).as_posix()}]({(rel_media / video.name).as_posix()})"
+                  " (`pymunk-fair render models/nav3-fafr.pt --agents 100 --world-size "
+                  "9.487 --episode-length 50 --out docs/media/scale-fafr-100.mp4`).", ""]
+    return parts
+
+
+def _scale_figure(cells: dict[tuple[str, int, str], tuple[float, float, float]],
+                  models: list[str], counts: list[int], path: Path) -> bool:
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(12.0, 3.2), layout="constrained")
+    FigureCanvasAgg(fig)
+    axes = fig.subplots(1, 3)
+    drew = False
+    for ax, column in zip(axes, ("S %", "F", "D"), strict=True):
+        for label in models:
+            pts = [(m, cells[(label, m, column)]) for m in counts if (label, m, column) in cells]
+            if pts:
+                ax.errorbar([m for m, _ in pts], [c[0] for _, c in pts],
+                            yerr=[[c[0] - c[1] for _, c in pts], [c[2] - c[0] for _, c in pts]],
+                            marker="o", capsize=3, label=label)
+                drew = True
+        ax.set(xscale="log", xlabel="agents m", ylabel=column, title=column)
+        ax.grid(alpha=0.3)
+    if not drew:
+        return False
+    axes[0].legend(fontsize=7)
+    fig.savefig(path, dpi=90)
+    return True
+
+
 #: Sections by how an experiment is shown; experiments with grids use :func:`_grid_section`.
 SECTIONS: dict[str, Callable[[Experiment, dict[str, list[dict[str, Any]]], Path, Path],
-                             list[str]]] = {}
+                             list[str]]] = {"measures": _measures_section, "scale": _scale_section}
 
 
 def write_beyond_page(out: Path, page: Path, media: Path | None = None) -> Path:
@@ -217,13 +369,21 @@ def write_beyond_page(out: Path, page: Path, media: Path | None = None) -> Path:
     missing = []
     for name, exp in EXPERIMENTS.items():
         if exp.page != "beyond":
-            continue
-        models = model_runs(sweep, exp)
+            continue  # the paper's page shows it, or (a part) the experiment reusing it
+        names = {ev.name for ev in exp.evals}
+        # Models evaluated for this experiment (reused runs exist before their evaluations).
+        models = {label: entries for label, entries in model_runs(sweep, exp).items()
+                  if any(names & set(e["evals"]) for e in entries)}
         if not models:
             missing.append(name)
             continue
         parts += [f"## `{name}`: {exp.description}", ""]
         own = _runs_of(sweep, exp)
+        for reused, kept in exp.reuses:  # parts trained for this experiment alone
+            if EXPERIMENTS[reused].page == "part":
+                for variant, entries in _runs_of(sweep, EXPERIMENTS[reused]).items():
+                    if variant in kept:
+                        own.setdefault(f"{reused}/{variant}", entries)
         compute = _compute_line(own)
         if compute:
             parts += [compute, ""]

@@ -96,6 +96,17 @@ class EvalSpec:
     page's x axis; None: not part of a grid."""
     level: float | None = None
     """This evaluation's value of ``axis``."""
+    points: tuple[tuple[str, float], ...] = ()
+    """Further (axis, level) points of grids this evaluation also stands for: the evaluation
+    with every switch off is the origin of each grid of an experiment."""
+    timed: bool = False
+    """Record the wall time of the evaluation and its env steps (``timing`` in the JSON)."""
+
+    def grid_points(self) -> tuple[tuple[str, float], ...]:
+        """Every (axis, level) point of a grid this evaluation stands for."""
+        own = ((self.axis, float(self.level)),) if self.axis is not None and \
+            self.level is not None else ()
+        return own + tuple((a, float(v)) for a, v in self.points)
 
     def world_size_for(self, m: int, base: float) -> float:
         """Arena side for m agents; ``base``: the protocol's (or the scenario's) side."""
@@ -137,14 +148,17 @@ class Experiment:
     ships_models: bool = True
     """Whether its seed-0 models are the ones shipped under ``models/``."""
     page: str = "paper"
-    """Which generated page shows it: ``paper`` (docs/results.md, the paper's experiments) or
-    ``beyond`` (docs/beyond.md, the experiments the paper left as future work)."""
+    """Which generated page shows it: ``paper`` (docs/results.md, the paper's experiments),
+    ``beyond`` (docs/beyond.md, the experiments the paper left as future work) or ``part``
+    (runs that another experiment reuses and shows, such as ``measures-jain``)."""
     runs_label: str = ""
     """How the beyond page names this experiment's own runs beside the reused ones
     (``trained under noise 0.1``; reused runs are ``trained clean``)."""
     reuses: tuple[tuple[str, tuple[str, ...]], ...] = ()
     """(experiment, variants): runs of another experiment that get this one's evaluations too
     (the clean-trained nav models evaluated under noise), trained once for both."""
+    reuse_label: str = "trained clean"
+    """How the beyond page names reused runs whose experiment has no ``runs_label``."""
 
     def runs(self, seeds: int, variants: tuple[str, ...] | None = None) -> list[RunSpec]:
         """The runs of seeds 0 .. seeds-1 (or the fixed seeds), optionally only ``variants``:
@@ -188,6 +202,18 @@ NOISE_LEVELS = (0.0, 0.05, 0.1, 0.2, 0.4)
 NOISE_TRAINING_LEVEL = 0.1
 NOISE_PARTS = ("ego_position", "ego_velocity", "relative_position", "relative_velocity")
 BEYOND_COUNTS = (3, 10)
+#: The ``comm`` grids. The nav scenarios sense other agents within 1 (the sensing radius), so
+#: a communication range of 1 keeps every link: the evaluation with everything off stands for
+#: range 1, drop probability 0 and delay 0.
+COMM_RANGES = (0.0, 0.25, 0.5)
+COMM_DROPS = (0.25, 0.5, 1.0)
+COMM_DELAYS = (1, 3, 10)
+COMM_TRAINING_DROP = 0.5
+#: The fairness measures of the ``measures`` experiment besides the paper's cv.
+MEASURES = ("jain", "gini", "maxmin")
+#: Agent counts of the ``scale`` experiment (arena grown to keep the density of 10).
+SCALE_COUNTS = (20, 50, 100)
+SCALE_LARGEST = 200
 
 
 def noise_overrides(level: float) -> tuple[tuple[str, object], ...]:
@@ -279,6 +305,77 @@ EXPERIMENTS: dict[str, Experiment] = {
                                  level=level, **PAPER)
                         for level in NOISE_LEVELS),
             runs_label=f"trained under noise {NOISE_TRAINING_LEVEL:g}",
+            ships_models=False,
+            page="beyond",
+        ),
+        Experiment(
+            name="comm",
+            description="Limited communication: the nav OA and FA+FR models trained with full "
+                        "communication, and the same trained with each agent link dropped "
+                        f"with probability {COMM_TRAINING_DROP:g}, evaluated over grids of "
+                        "communication range, drop probability and delay with 3 and 10 agents",
+            scenario="nav3",
+            variants=("OA", "FA+FR"),
+            overrides=(("observation.communication.drop_probability", COMM_TRAINING_DROP),),
+            reuses=(("nav", ("OA", "FA+FR")),),
+            reuse_label="full communication",
+            evals=(
+                EvalSpec("comm-off", BEYOND_COUNTS, **PAPER,
+                         points=(("communication range", 1.0), ("drop probability", 0.0),
+                                 ("delay steps", 0.0))),
+                *(EvalSpec(f"range-{r:g}", BEYOND_COUNTS, **PAPER,
+                           overrides=(("observation.communication.range", r),),
+                           axis="communication range", level=r) for r in COMM_RANGES),
+                *(EvalSpec(f"drop-{p:g}", BEYOND_COUNTS, **PAPER,
+                           overrides=(("observation.communication.drop_probability", p),),
+                           axis="drop probability", level=p) for p in COMM_DROPS),
+                *(EvalSpec(f"delay-{k}", BEYOND_COUNTS, **PAPER,
+                           overrides=(("observation.communication.delay_steps", k),),
+                           axis="delay steps", level=k) for k in COMM_DELAYS),
+            ),
+            runs_label=f"trained with drop {COMM_TRAINING_DROP:g}",
+            ships_models=False,
+            page="beyond",
+        ),
+        *(Experiment(
+            name=f"measures-{measure}",
+            description=f"FA+FR trained with the {measure} fairness reward (part of measures)",
+            scenario="nav3",
+            variants=("FA+FR",),
+            overrides=(("reward.fairness", measure),),
+            evals=(EvalSpec("measures", BEYOND_COUNTS, **PAPER),),
+            runs_label=f"reward {measure}",
+            ships_models=False,
+            page="part",
+        ) for measure in MEASURES),
+        Experiment(
+            name="measures",
+            description="The fairness measure in the reward: FA+FR trained with the paper's "
+                        "1/CV and with Jain's index, the Gini coefficient and the min/max "
+                        "ratio, every model evaluated on every measure with 3 and 10 agents",
+            scenario="nav3",
+            variants=(),
+            reuses=(("nav", ("FA+FR",)),
+                    *((f"measures-{measure}", ("FA+FR",)) for measure in MEASURES)),
+            reuse_label="reward cv",
+            evals=(EvalSpec("measures", BEYOND_COUNTS, **PAPER),),
+            ships_models=False,
+            page="beyond",
+        ),
+        Experiment(
+            name="scale",
+            description="Scale: the nav OA and FA+FR models (trained with 3 agents) deployed "
+                        f"with {', '.join(map(str, SCALE_COUNTS))} and {SCALE_LARGEST} agents "
+                        "in an arena grown to keep the density of 10 agents, with the time per "
+                        "env step",
+            scenario="nav3",
+            variants=(),
+            reuses=(("nav", ("OA", "FA+FR")),),
+            evals=(
+                EvalSpec("scale", SCALE_COUNTS, density_from=10, timed=True, **PAPER),
+                EvalSpec(f"scale-{SCALE_LARGEST}", (SCALE_LARGEST,), density_from=10,
+                         episodes=50, timed=True, **PAPER),
+            ),
             ships_models=False,
             page="beyond",
         ),

@@ -240,11 +240,19 @@ def evaluate_run(plan: RunPlan, evals: list[EvalSpec] | None = None) -> None:
             base = Scenario.model_validate(data)
         results = []
         for m in spec.agents:
+            started = time.perf_counter()
             res = evaluate_policy(
                 policy, base, episodes=spec.episodes, seed=spec.seed, n_agents=m,
                 world_size=spec.world_size_for(m, base.world.size),
                 episode_length=spec.episode_length,
             )
+            if spec.timed:
+                import torch
+
+                # Policy inference included: the time a deployed team of m agents takes.
+                res["timing"] = {"wall_time_s": time.perf_counter() - started,
+                                 "env_steps": int(sum(e["episode_step"] for e in res["episodes"])),
+                                 "torch_threads": torch.get_num_threads()}
             res["episodes"] = [{k: e[k] for k in EPISODE_KEYS if k in e} for e in res["episodes"]]
             results.append(res)
         _write_json(plan.folder / f"eval-{spec.name}.json", {

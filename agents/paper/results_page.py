@@ -47,6 +47,9 @@ EPISODE_STAT = {
     "shape_time_median": ("shape_time_fraction", "median"),
     "pass_time_median": ("first_pass_time_fraction", "median"),
     "pass_distance_median": ("first_pass_distance", "median"),
+    "fairness_jain_median": ("fairness_jain", "median"),
+    "fairness_gini_median": ("fairness_gini", "median"),
+    "fairness_maxmin_median": ("fairness_maxmin", "median"),
 }
 #: Resamples of the bootstrap intervals; their generator's seed (the page is deterministic).
 BOOTSTRAP_RESAMPLES = 2000
