@@ -231,3 +231,37 @@ def test_evaluate_run_applies_the_evaluation_overrides(tmp_path: Path) -> None:
     assert episodes["loud"] != episodes["clean"]
     caption = json.loads((tmp_path / "eval-loud.json").read_text())["caption"]
     assert "observation.noise.ego_position=0.5" in caption
+
+
+def test_frontier_points_reuse_fa_and_the_papers_fafr() -> None:
+    from agents.paper.experiments import FRONTIER_LAMBDAS, FRONTIER_SHIFTS, frontier_points
+
+    points = frontier_points()
+    # lambda = 0 is one point (FA); the rest is the full grid.
+    assert len(points) == 1 + (len(FRONTIER_LAMBDAS) - 1) * len(FRONTIER_SHIFTS)
+    assert (0.0, 3.0, "nav", "FA") in points and (1.0, 5.0, "nav", "FA+FR") in points
+    frontier = EXPERIMENTS["frontier"]
+    folders = {str(r.folder) for r in frontier.runs(3)}
+    assert {f"nav/{v}-s0" for v in ("ra", "oa", "fa", "fafr")} <= folders
+    assert len(folders) == 3 * (4 + len(points) - 2)
+    part = load_scenario("nav3", **dict(EXPERIMENTS["frontier-l2-t7"].runs(1)[0]
+                                        .scenario_overrides)).reward
+    assert (part.fairness_lambda, part.fairness_shift, part.variant) == (2.0, 7.0, "FA+FR")
+
+
+def test_frontier_section_from_a_fixture(tmp_path: Path) -> None:
+    out = tmp_path / "sweep"
+    # (F, D): lambda 2 is fairer and longer than the paper's point; FA is dominated by it.
+    for group, variant, f, d in (("nav", "RA", 1.5, 6.0), ("nav", "OA", 1.6, 4.0),
+                                 ("nav", "FA", 1.7, 4.6), ("nav", "FA+FR", 1.8, 4.2),
+                                 ("frontier-l2-t5", "FA+FR", 2.2, 4.5)):
+        _write_runs(out, group, variant, {"frontier": [_result(m, 0.99, f, d)
+                                                       for m in (3, 10)]})
+    text = write_beyond_page(out, tmp_path / "beyond.md", tmp_path / "media").read_text()
+    section = text.split("## `frontier`")[1]
+    assert "| 3 | λ 1, τ0 5 (paper) | 2 | 99.0 [99.0, 99.0] | 1.80 [1.80, 1.80] |" in section
+    assert "| 10 | OA | 2 |" in section and "| 3 | λ 2, τ0 5 | 2 |" in section
+    assert ("m = 3: on the frontier (no other reward is both fairer and shorter): λ 1, τ0 5 "
+            "(paper) (F 1.80, D 4.20); λ 2, τ0 5 (F 2.20, D 4.50).") in section
+    assert "Not trained yet: λ 0.25, τ0 3," in section
+    assert (tmp_path / "media" / "frontier-f-d.png").is_file()

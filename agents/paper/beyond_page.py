@@ -335,9 +335,97 @@ def _scale_figure(cells: dict[tuple[str, int, str], tuple[float, float, float]],
     return True
 
 
+# ------------------------------------------------------------------------------- frontier
+
+
+def _frontier_section(exp: Experiment, models: dict[str, list[dict[str, Any]]], media: Path,
+                      rel_media: Path) -> list[str]:
+    from .experiments import frontier_points
+
+    (ev,) = exp.evals
+    # Model label -> name in the tables: the (lambda, tau0) points, then OA and RA.
+    names: dict[str, str] = {}
+    for lam, shift, part, variant in frontier_points():
+        label = f"{variant}, {EXPERIMENTS[part].runs_label or exp.reuse_label}"
+        names[label] = ("λ 0 (FA)" if lam == 0 else
+                        f"λ {lam:g}, τ0 {shift:g}" + (" (paper)" if part == "nav" else ""))
+    for variant in ("OA", "RA"):
+        names[f"{variant}, {exp.reuse_label}"] = variant
+    shown = [label for label in names if label in models]
+    header = ["m", "reward", "seeds"] + [c for _, c, _, _ in GRID_STATS]
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    cells: dict[tuple[str, int, str], tuple[float, float, float]] = {}
+    for m in ev.agents:
+        for label in shown:
+            row = [str(m), names[label], str(len(models[label]))]
+            for key, column, scale, digits in GRID_STATS:
+                text, got = _cell(models[label], ev.name, m, key, scale, digits)
+                row.append(text)
+                if got is not None:
+                    cells[(label, m, column)] = got
+            lines.append("| " + " | ".join(row) + " |")
+    missing = [n for label, n in names.items() if label not in models]
+    parts = [f"Evaluation: {ev.caption}. Each row is FA+FR trained with R_fair = λ·tanh(F − τ0)"
+             " at that (λ, τ0), the paper's reward constants otherwise; OA and RA are the nav "
+             "runs.", "", "\n".join(lines), ""]
+    if missing:
+        parts += ["Not trained yet: " + ", ".join(missing) + ".", ""]
+    findings = []
+    for m in ev.agents:
+        pts = [(cells[(label, m, "F")][0], cells[(label, m, "D")][0], label) for label in shown
+               if (label, m, "F") in cells and (label, m, "D") in cells
+               and names[label] not in ("OA", "RA")]
+        # Pareto-efficient: no other point is at least as fair and at least as short, and
+        # strictly better in one.
+        front = [p for p in pts if not any(q[0] >= p[0] and q[1] <= p[1] and q[:2] != p[:2]
+                                           for q in pts)]
+        if front:
+            front.sort(key=lambda p: p[1])
+            findings.append(f"m = {m}: on the frontier (no other reward is both fairer and "
+                            "shorter): " + "; ".join(f"{names[p[2]]} (F {p[0]:.2f}, D "
+                                                       f"{p[1]:.2f})" for p in front) + ".")
+    if findings:
+        parts += ["Findings:", ""] + [f"- {f}" for f in findings] + [""]
+    name = f"{exp.name}-f-d.png"
+    if _frontier_figure(cells, shown, names, ev.agents, media / name):
+        parts += [f"![{exp.name}: F against D]({(rel_media / name).as_posix()})", ""]
+    return parts
+
+
+def _frontier_figure(cells: dict[tuple[str, int, str], tuple[float, float, float]],
+                     shown: list[str], names: dict[str, str], counts: tuple[int, ...],
+                     path: Path) -> bool:
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(5.0 * len(counts), 4.0), layout="constrained")
+    FigureCanvasAgg(fig)
+    axes = fig.subplots(1, len(counts), squeeze=False)[0]
+    drew = False
+    for ax, m in zip(axes, counts, strict=True):
+        for label in shown:
+            f, d = cells.get((label, m, "F")), cells.get((label, m, "D"))
+            if f is None or d is None:
+                continue
+            marker = {"OA": "s", "RA": "^"}.get(names[label], "o")
+            ax.errorbar(d[0], f[0], xerr=[[d[0] - d[1]], [d[2] - d[0]]],
+                        yerr=[[f[0] - f[1]], [f[2] - f[0]]], marker=marker, capsize=2,
+                        color="black" if marker != "o" else None)
+            ax.annotate(names[label], (d[0], f[0]), fontsize=6, xytext=(3, 3),
+                        textcoords="offset points")
+            drew = True
+        ax.set(xlabel="D (lower better)", ylabel="F (higher better)", title=f"m = {m}")
+        ax.grid(alpha=0.3)
+    if not drew:
+        return False
+    fig.savefig(path, dpi=90)
+    return True
+
+
 #: Sections by how an experiment is shown; experiments with grids use :func:`_grid_section`.
 SECTIONS: dict[str, Callable[[Experiment, dict[str, list[dict[str, Any]]], Path, Path],
-                             list[str]]] = {"measures": _measures_section, "scale": _scale_section}
+                             list[str]]] = {"measures": _measures_section, "scale": _scale_section,
+                              "frontier": _frontier_section}
 
 
 def write_beyond_page(out: Path, page: Path, media: Path | None = None) -> Path:

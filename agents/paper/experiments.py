@@ -214,6 +214,34 @@ MEASURES = ("jain", "gini", "maxmin")
 #: Agent counts of the ``scale`` experiment (arena grown to keep the density of 10).
 SCALE_COUNTS = (20, 50, 100)
 SCALE_LARGEST = 200
+#: The ``frontier`` grid of the fairness reward's scale lambda and shift tau0. lambda = 0 is
+#: FA (the fairness term vanishes, whatever tau0) and (1, 5) is the paper's FA+FR: both are
+#: the nav runs, reused.
+FRONTIER_LAMBDAS = (0.0, 0.25, 0.5, 1.0, 2.0, 4.0)
+FRONTIER_SHIFTS = (3.0, 5.0, 7.0)
+PAPER_REWARD = (1.0, 5.0)
+
+
+def frontier_part(lam: float, shift: float) -> str:
+    """Name of the experiment that trains FA+FR with fairness reward (lambda, tau0)."""
+    return f"frontier-l{lam:g}-t{shift:g}"
+
+
+def frontier_points() -> list[tuple[float, float, str, str]]:
+    """Every (lambda, tau0) point of the frontier with the experiment and variant whose
+    runs stand for it: the nav FA runs for lambda 0, the nav FA+FR runs for the paper's
+    point, a part ``frontier-l*-t*`` for the others."""
+    points = []
+    for lam in FRONTIER_LAMBDAS:
+        for shift in FRONTIER_SHIFTS:
+            if lam == 0.0:
+                if shift == FRONTIER_SHIFTS[0]:
+                    points.append((lam, shift, "nav", "FA"))
+            elif (lam, shift) == PAPER_REWARD:
+                points.append((lam, shift, "nav", "FA+FR"))
+            else:
+                points.append((lam, shift, frontier_part(lam, shift), "FA+FR"))
+    return points
 
 
 def noise_overrides(level: float) -> tuple[tuple[str, object], ...]:
@@ -359,6 +387,35 @@ EXPERIMENTS: dict[str, Experiment] = {
                     *((f"measures-{measure}", ("FA+FR",)) for measure in MEASURES)),
             reuse_label="reward cv",
             evals=(EvalSpec("measures", BEYOND_COUNTS, **PAPER),),
+            ships_models=False,
+            page="beyond",
+        ),
+        *(Experiment(
+            name=frontier_part(lam, shift),
+            description=f"FA+FR with fairness reward lambda {lam:g}, tau0 {shift:g} (part of "
+                        "frontier)",
+            scenario="nav3",
+            variants=("FA+FR",),
+            overrides=(("reward.fairness_lambda", lam), ("reward.fairness_shift", shift)),
+            evals=(EvalSpec("frontier", BEYOND_COUNTS, **PAPER),),
+            runs_label=f"λ {lam:g}, τ0 {shift:g}",
+            ships_models=False,
+            page="part",
+        ) for lam, shift, name, _ in frontier_points() if name != "nav"),
+        Experiment(
+            name="frontier",
+            description="The fairness-efficiency frontier: FA+FR trained with the fairness "
+                        "reward's scale λ in {" + ", ".join(f"{v:g}" for v in FRONTIER_LAMBDAS)
+                        + "} and shift τ0 in {" + ", ".join(f"{v:g}" for v in FRONTIER_SHIFTS)
+                        + "} (λ = 0 is FA), with OA and RA marked, evaluated with 3 and 10 "
+                        "agents",
+            scenario="nav3",
+            variants=(),
+            reuses=(("nav", ("RA", "OA", "FA", "FA+FR")),
+                    *((name, (variant,)) for _, _, name, variant in frontier_points()
+                      if name != "nav")),
+            reuse_label="nav",
+            evals=(EvalSpec("frontier", BEYOND_COUNTS, **PAPER),),
             ships_models=False,
             page="beyond",
         ),
