@@ -13,7 +13,7 @@ number of bodies, hence the limit on agents, goals and obstacles together.
 
 from __future__ import annotations
 
-from typing import Annotated
+from typing import Annotated, Any
 
 from pydantic import Field
 
@@ -29,6 +29,7 @@ __all__ = [
     "Point",
     "TUNNELLING_MARGIN",
     "force_gain",
+    "has_bool",
     "substep_travel",
     "tunnelling_problem",
 ]
@@ -44,6 +45,16 @@ MAX_COORDINATE = 1.0e4
 
 Coordinate = Annotated[float, Field(ge=-MAX_COORDINATE, le=MAX_COORDINATE)]
 Point = tuple[Coordinate, Coordinate]
+
+
+def has_bool(value: Any) -> bool:
+    """Whether ``value`` is a bool or a list/tuple holding one (at any depth): fields that
+    take numbers refuse ``true``/``false`` with it (pydantic would read them as 1 and 0)."""
+    if isinstance(value, bool):
+        return True
+    if isinstance(value, (list, tuple)):
+        return any(has_bool(v) for v in value)
+    return False
 
 
 def force_gain(damping: float, substeps: int) -> float:

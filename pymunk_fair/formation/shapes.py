@@ -14,7 +14,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, field_validator, model_validator
 
 from ..expressions import compile_expression, constant_value
-from ..limits import MAX_AGENTS, MAX_COORDINATE, Point
+from ..limits import MAX_AGENTS, MAX_COORDINATE, MAX_WAYPOINTS, Point, has_bool
 from .curves import curve_points
 
 __all__ = [
@@ -23,6 +23,7 @@ __all__ = [
     "CurveFormation",
     "FormationConfig",
     "InfinityFormation",
+    "LandmarkMotion",
     "LineFormation",
     "MAX_T",
     "PointsFormation",
@@ -34,6 +35,103 @@ __all__ = [
 
 #: Largest magnitude of a curve parameter bound.
 MAX_T = 1.0e6
+
+
+class LandmarkMotion(BaseModel):
+    """``formation.landmark_motion``: how the landmarks (and with them every expected position)
+    move during an episode; ``kind: static`` (the default) keeps them still."""
+
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+
+    kind: Literal["static", "linear", "circular", "waypoints", "leader"] = Field(
+        default="static",
+        description="static; linear (constant velocity); circular (a circle at constant speed); "
+        "waypoints (a polyline at constant speed); leader (agent 'agent' is scripted along "
+        "'path' and is landmark 0).",
+    )
+    agent: int = Field(
+        default=0, ge=0, lt=MAX_AGENTS,
+        description="leader: the index of the leader agent (it takes no formation slot).",
+    )
+    path: Literal["linear", "circular", "waypoints"] = Field(
+        default="circular", description="leader: the path the leader is driven along.",
+    )
+    velocity: Point = Field(
+        default=(0.0, 0.0), description="linear: velocity in world units per second.",
+    )
+    at_edge: Literal["bounce", "stop"] = Field(
+        default="bounce",
+        description="linear: at the arena's edge (shrunk by margin), bounce off it or stop there.",
+    )
+    margin: float = Field(
+        default=0.0, ge=0.0, le=MAX_COORDINATE,
+        description="linear: landmark 0 keeps this far inside the arena's edge (world units).",
+    )
+    centre: Point | None = Field(
+        default=None, description="circular: the circle's centre; None: the placed landmark 0.",
+    )
+    radius: float = Field(
+        default=0.3, gt=0.0, le=MAX_COORDINATE, description="circular: the circle's radius.",
+    )
+    period: float = Field(
+        default=20.0, gt=0.0, le=1.0e6, description="circular: seconds per revolution.",
+    )
+    clockwise: bool = Field(default=False, description="circular: turn clockwise.")
+    phase: float = Field(
+        default=0.0, ge=-MAX_T, le=MAX_T,
+        description="circular: angle of landmark 0 on the circle at the start (radians).",
+    )
+    points: list[Point] = Field(
+        default_factory=list, max_length=MAX_WAYPOINTS,
+        description="waypoints: the path's points; it is shifted to start at landmark 0.",
+    )
+    speed: float = Field(
+        default=0.1, gt=0.0, le=MAX_COORDINATE,
+        description="waypoints: speed along the path (world units per second).",
+    )
+    at_end: Literal["loop", "stop"] = Field(
+        default="loop",
+        description="waypoints: after the last point, go back to the first and repeat, or stop.",
+    )
+
+    @field_validator("agent", "velocity", "margin", "centre", "radius", "period", "phase",
+                     "points", "speed", mode="before")
+    @classmethod
+    def _no_bools(cls, value: Any) -> Any:
+        if has_bool(value):
+            raise ValueError("expected a number, got a boolean")
+        return value
+
+    @model_validator(mode="after")
+    def _check_motion(self) -> LandmarkMotion:
+        if self.law == "waypoints":
+            if len(self.points) < 2:
+                raise ValueError("waypoints motion needs at least 2 points")
+            if all(p == self.points[0] for p in self.points[1:]):
+                raise ValueError("waypoints motion needs at least 2 distinct points")
+        return self
+
+    @property
+    def moving(self) -> bool:
+        """Whether the landmarks move (every kind but static)."""
+        return self.kind != "static"
+
+    @property
+    def law(self) -> str:
+        """The motion law landmark 0 follows: the kind, or a leader's path."""
+        return self.path if self.kind == "leader" else self.kind
+
+    @property
+    def top_speed(self) -> float:
+        """The fastest landmark 0 (or the leader) moves, in world units per second."""
+        kind = self.law
+        if kind == "static":
+            return 0.0
+        if kind == "linear":
+            return math.hypot(*self.velocity)
+        if kind == "circular":
+            return 2.0 * math.pi * self.radius / self.period
+        return self.speed
 
 
 class _FormationBase(BaseModel):
@@ -58,6 +156,10 @@ class _FormationBase(BaseModel):
     finish_requires_shape: bool = Field(
         default=True,
         description="An agent finishes only if it also passes the shape's success test.",
+    )
+    landmark_motion: LandmarkMotion = Field(
+        default_factory=LandmarkMotion,
+        description="Motion of the landmarks (and expected positions); static by default.",
     )
 
     @model_validator(mode="after")

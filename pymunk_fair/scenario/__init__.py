@@ -23,6 +23,7 @@ from .overrides import apply_overrides, parse_set_option
 from .schema import (
     REWARD_VARIANTS,
     AgentsConfig,
+    AppearConfig,
     CollisionConfig,
     EpisodeConfig,
     GoalsConfig,
@@ -40,6 +41,7 @@ from .schema import (
 
 __all__ = [
     "AgentsConfig",
+    "AppearConfig",
     "CollisionConfig",
     "EpisodeConfig",
     "FieldError",

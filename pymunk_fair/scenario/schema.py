@@ -13,7 +13,15 @@ from __future__ import annotations
 import math
 from typing import Annotated, Any, ClassVar, Literal
 
-from pydantic import BaseModel, ConfigDict, Discriminator, Field, Tag, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Discriminator,
+    Field,
+    Tag,
+    field_validator,
+    model_validator,
+)
 
 from ..formation import FormationConfig, slot_clash
 from ..limits import (
@@ -25,12 +33,14 @@ from ..limits import (
     MAX_WALLS,
     MAX_WAYPOINTS,
     Point,
+    has_bool,
     tunnelling_problem,
 )
 from .errors import FieldError
 
 __all__ = [
     "AgentsConfig",
+    "AppearConfig",
     "CollisionConfig",
     "EpisodeConfig",
     "GoalsConfig",
@@ -200,6 +210,60 @@ class AgentsConfig(_Placed):
     )
 
 
+class AppearConfig(_Strict):
+    """Goals that appear during an episode: the last ``count`` goals are hidden at first."""
+
+    count: int = Field(
+        0, ge=0, le=MAX_GOALS,
+        description="How many goals (the last ones) appear during the episode (0: off).",
+    )
+    steps: list[int] | None = Field(
+        None, max_length=MAX_GOALS,
+        description="The step at which each of them appears (one per goal, each >= 1).",
+    )
+    between: tuple[int, int] | None = Field(
+        None,
+        description="Instead of steps: each appears at a step drawn uniformly in [low, high] "
+        "(inclusive) from the env's generator at reset.",
+    )
+
+    @field_validator("count", "steps", "between", mode="before")
+    @classmethod
+    def _no_bools(cls, value: Any) -> Any:
+        if has_bool(value):
+            raise ValueError("expected a number, got a boolean")
+        return value
+
+    @model_validator(mode="after")
+    def _check(self) -> AppearConfig:
+        if self.count == 0:
+            if self.steps is not None or self.between is not None:
+                raise FieldError("count", "is 0 (off), so steps and between must not be set")
+            return self
+        if (self.steps is None) == (self.between is None):
+            raise ValueError(f"count {self.count}: give either steps (one per goal) or "
+                             f"between [low, high], not both or neither")
+        if self.steps is not None:
+            if len(self.steps) != self.count:
+                raise FieldError("steps", f"lists {len(self.steps)} step(s) but count is "
+                                 f"{self.count}")
+            if min(self.steps) < 1:
+                raise FieldError("steps", f"{min(self.steps)}: a goal appears at step 1 or "
+                                 f"later (step 0 is the reset)")
+        if self.between is not None:
+            low, high = self.between
+            if not 1 <= low <= high:
+                raise FieldError("between", f"[{low}, {high}]: expected 1 <= low <= high")
+        return self
+
+    @property
+    def latest(self) -> int:
+        """The latest step at which a goal can appear (0 when off)."""
+        if self.count == 0:
+            return 0
+        return max(self.steps) if self.steps is not None else self.between[1]
+
+
 class GoalsConfig(_Placed):
     _max_count: ClassVar[int] = MAX_GOALS
     count: int | None = Field(
@@ -217,6 +281,13 @@ class GoalsConfig(_Placed):
     )
     threshold: float = Field(
         0.05, gt=0, le=100, description="An agent within this distance of a goal has reached it."
+    )
+    motion: MotionConfig = Field(
+        default_factory=MotionConfig,
+        description="static, or moving goals (each anchored at its placed position).",
+    )
+    appear: AppearConfig = Field(
+        default_factory=AppearConfig, description="Goals that appear during the episode.",
     )
 
 
@@ -500,6 +571,50 @@ def _spawn_overlap(sc: Scenario) -> tuple[str, str] | None:
     return None
 
 
+def _moving_problem(sc: Scenario) -> tuple[str, str] | None:
+    """(field, message) when the moving or appearing targets cannot work, else None."""
+    goals = sc.goals
+    form = sc.formation
+    h = sc.half_size
+    if form is not None:
+        if goals.motion.kind != "static":
+            return ("goals.motion", "moves navigation goals; a formation has no goals (move "
+                    "its landmarks with formation.landmark_motion)")
+        if goals.appear.count:
+            return ("goals.appear", "makes navigation goals appear; a formation has no goals")
+        motion = form.landmark_motion
+        if motion.law == "linear" and motion.margin >= h:
+            return ("formation.landmark_motion.margin", f"{motion.margin:g} is not less than "
+                    f"the arena's half-size {h:g}")
+        if motion.kind == "leader":
+            n = sc.n_agents
+            if n < 2:
+                return ("formation.landmark_motion.kind", "leader needs at least 2 agents "
+                        "(one leads, the others form the shape)")
+            if motion.agent >= n:
+                return ("formation.landmark_motion.agent", f"{motion.agent} is not an agent "
+                        f"index: agents.count is {n} (indices 0 to {n - 1})")
+            if sc.agents.points is not None:
+                return ("agents.points", "cannot be listed with a leader: the leader starts "
+                        "on its path and the others are placed around it")
+            if motion.top_speed > sc.world.max_speed:
+                return ("formation.landmark_motion", f"the leader's speed {motion.top_speed:g} "
+                        f"is more than world.max_speed {sc.world.max_speed:g}: no agent could "
+                        f"keep up with it")
+        return None
+    appear = goals.appear
+    if appear.count:
+        n_goals, n_agents = sc.n_goals, sc.n_agents
+        if n_goals - appear.count < n_agents:
+            return ("goals.appear.count", f"{appear.count} of {n_goals} goals appear later, "
+                    f"leaving {n_goals - appear.count} at the start for {n_agents} agents (each "
+                    f"agent needs its own goal at every step)")
+        if appear.latest > sc.episode.length:
+            return ("goals.appear", f"a goal appears at step {appear.latest}, after the "
+                    f"episode's last step {sc.episode.length}")
+    return None
+
+
 class Scenario(_Strict):
     """A complete scenario. Build with :func:`load_scenario`; every field has a default."""
 
@@ -557,9 +672,13 @@ class Scenario(_Strict):
         accel = self.world.force * (math.sqrt(2.0) if self.agents.action == "continuous" else 1.0)
         # Several groups: the fastest motion against the smallest obstacle (the worst case).
         placed = [g for g in groups if g.resolved_count(3)]
+        # A scripted leader is a kinematic body that other agents meet like a moving obstacle.
+        kinematic_speed = max(g.motion.top_speed for g in groups)
+        if self.has_leader:
+            kinematic_speed = max(kinematic_speed, self.formation.landmark_motion.top_speed)
         problem = tunnelling_problem(
             self.world.dt, self.world.substeps, self.world.max_speed, accel, self.world.damping,
-            max(g.motion.top_speed for g in groups), self.agents.radius,
+            kinematic_speed, self.agents.radius,
             self.thinnest_wall, min(g.radius for g in placed) if placed else None,
         )
         if problem is not None:
@@ -571,6 +690,9 @@ class Scenario(_Strict):
                     f"{self.n_goals} is smaller than agents.count {n_agents}"
                     " (each agent needs its own goal)"
                 )
+        problem = _moving_problem(self)
+        if problem is not None:
+            raise FieldError(*problem)
         if self.formation is None and self.observation.formation_target != "nearest_free":
             raise FieldError("observation.formation_target",
                              f"{self.observation.formation_target!r} needs a formation block")
@@ -581,11 +703,12 @@ class Scenario(_Strict):
                     " (one per agent) are the goals"
                 )
             points = getattr(self.formation, "points", None)
-            if self.formation.shape == "points" and points is not None and len(points) != n_agents:
-                raise FieldError(
-                    "formation.points", f"has {len(points)} points but agents.count is {n_agents}"
-                )
-            clash = slot_clash(self.formation, n_agents, self.agents.radius)
+            n_slots = self.n_formation_agents
+            if self.formation.shape == "points" and points is not None and len(points) != n_slots:
+                who = (f"agents.count is {n_agents} (the leader takes no slot)"
+                       if self.has_leader else f"agents.count is {n_agents}")
+                raise FieldError("formation.points", f"has {len(points)} points but {who}")
+            clash = slot_clash(self.formation, self.n_formation_agents, self.agents.radius)
             if clash is not None:
                 raise FieldError(f"formation.{self.formation.shape}", clash)
         return self
@@ -599,8 +722,27 @@ class Scenario(_Strict):
     def n_goals(self) -> int:
         """Number of targets agents must cover (goals, or expected positions of a formation)."""
         if self.formation is not None:
-            return self.n_agents
+            return self.n_formation_agents
         return self.goals.resolved_count(self.n_agents)
+
+    @property
+    def has_leader(self) -> bool:
+        """A formation whose landmark 0 is a scripted leader agent
+        (``formation.landmark_motion.agent``)."""
+        return self.formation is not None and self.formation.landmark_motion.kind == "leader"
+
+    @property
+    def n_formation_agents(self) -> int:
+        """Agents that take a formation slot: every agent, or all but the leader."""
+        return self.n_agents - 1 if self.has_leader else self.n_agents
+
+    @property
+    def targets_move(self) -> bool:
+        """The targets move during an episode (a moving landmark or moving goals): agents do
+        not finish, and success is measured at every step (docs/formations.md)."""
+        if self.formation is not None:
+            return self.formation.landmark_motion.moving
+        return self.goals.motion.kind != "static"
 
     @property
     def obstacle_groups(self) -> list[ObstaclesConfig]:
