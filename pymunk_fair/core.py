@@ -22,6 +22,7 @@ it gives alone (``tests/test_batched.py``).
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -29,8 +30,9 @@ from typing import Any
 import numpy as np
 
 from . import formation as formation_mod
-from .assign import assign_goals, claim_free_goals, random_assignment
+from .assign import assign_goals, claim_free_goals, optimal_assignment, random_assignment
 from .fairness import fairness_indices, fairness_reward, gini, jain_index
+from .motion import landmark_position, motion_positions
 from .observation import GraphSizes, ObservationBatch, ObservationBuilder, add_noise
 from .placement import Layout, place_episode
 from .scenario import Scenario
@@ -169,6 +171,7 @@ class Core:
             (nz.ego_position, nz.ego_velocity, nz.relative_position, nz.relative_velocity)
             if nz.active else None
         )
+        self._init_moving(sc, b, n, g)
         self.pos = np.zeros((b, n, 2))
         self.vel = np.zeros((b, n, 2))
         self.path_length = np.zeros((b, n))
@@ -196,8 +199,119 @@ class Core:
         self.shape_tests: list[formation_mod.ShapeTest | None] = [None] * b
         self._shape_starts: np.ndarray | None = None
         self._shape_ends: np.ndarray | None = None
+        self._shape_starts0: np.ndarray | None = None  # a moving landmark's at the reset
+        self._shape_ends0: np.ndarray | None = None
         self._env_index = np.arange(b)
         self._agent_index = np.arange(n)
+
+    def _init_moving(self, sc: Scenario, b: int, n: int, g: int) -> None:
+        """State of moving and appearing targets (all off by default: nothing below is used
+        and nothing is drawn unless the scenario asks for it)."""
+        form = sc.formation
+        #: Targets move (docs/formations.md): no agent finishes; success and the tracking
+        #: error are measured at every step under a min-sum assignment.
+        self.tracking = sc.targets_move
+        self.leader = sc.has_leader
+        #: The scripted leader's agent index (-1: none).
+        self.leader_agent = li = form.landmark_motion.agent if self.leader else -1
+        self._landmark_motion = (
+            form.landmark_motion if form is not None and form.landmark_motion.moving else None)
+        self._goal_motion = (
+            sc.goals.motion if form is None and sc.goals.motion.kind != "static" else None)
+        appear = sc.goals.appear
+        self._appear = appear if form is None and appear.count else None
+        # The agents that take targets and count in the metrics: all but a leader.
+        self.followers: slice | np.ndarray = (
+            np.delete(np.arange(n), li) if self.leader else slice(None))
+        self.n_followers = sc.n_formation_agents if form is not None else n
+        self.builder.leader_agent = li
+        n_lm = self.sizes.n_goal_nodes if self.is_formation else 0
+        if self._landmark_motion is not None:
+            self.landmarks_now = np.zeros((b, n_lm, 2))
+            self._landmarks0 = np.zeros((b, n_lm, 2))
+            self._targets0 = np.zeros((b, g, 2))
+            self._landmark_anchor = np.zeros((b, 2))
+        if self._goal_motion is not None:
+            self._goal_anchor = np.zeros((b, g, 2))
+            self._goal_phase = np.zeros((b, g))
+        if self._appear is not None:
+            #: Step at which each goal appears (0: there from the reset).
+            self.appear_step = np.zeros((b, g), dtype=np.int64)
+            self.builder.hidden = np.zeros((b, g), dtype=bool)
+        if self.tracking:
+            self.on_target = np.zeros((b, n), dtype=bool)
+            self.on_since = np.full(b, -1, dtype=np.int64)
+            self.tracking_now = np.zeros(b)
+            self.tracking_series: list[list[float]] = [[] for _ in range(b)]
+
+    def _goal_positions(self, k: int, t: float) -> np.ndarray:
+        """Env ``k``'s moving goals at time ``t`` (G, 2) (``goals.motion``, as obstacles)."""
+        sc = self.scenario
+        return motion_positions(self._goal_motion, self._goal_anchor[k], self._goal_phase[k],
+                                t, sc.half_size, sc.goals.radius)
+
+    def _move_targets(self, rows: slice) -> None:
+        """Moving landmarks / goals of envs ``rows`` to where they are at their current step;
+        the velocities the graph shows are their displacements over the step over dt."""
+        sc = self.scenario
+        dt = sc.world.dt
+        envs = range(self.num_envs)[rows]
+        bd = self.builder
+        if self._landmark_motion is not None:
+            if self.leader:
+                # Landmark 0 is the leader itself (where physics put it); the rest of the
+                # shape moves as it moved.
+                now = self.pos[rows, self.leader_agent]
+            else:
+                motion, h = self._landmark_motion, sc.half_size
+                now = np.stack([
+                    landmark_position(motion, self._landmark_anchor[k],
+                                      float(self.step_count[k]) * dt, h) for k in envs])
+            shift = now - self._landmarks0[rows, 0]
+            before = self.landmarks_now[rows].copy()
+            moved = self._landmarks0[rows] + shift[:, None, :]
+            moved[:, 0] = now  # landmark 0 exactly on its law (or the leader)
+            self.landmarks_now[rows] = moved
+            bd.move_goal_nodes(rows, moved, (moved - before) / dt)
+            if self._turning:
+                self._ring_centre[rows] = self.landmarks_now[rows, 0]
+            else:
+                bd.set_targets(rows, self._targets0[rows] + shift[:, None, :])
+            self._shape_starts[rows] = self._shape_starts0[rows] + shift[:, None, :]
+            self._shape_ends[rows] = self._shape_ends0[rows] + shift[:, None, :]
+        if self._goal_motion is not None:
+            before = bd.targets[rows].copy()
+            now = np.stack([self._goal_positions(k, float(self.step_count[k]) * dt)
+                            for k in envs])
+            bd.set_targets(rows, now)
+            bd.move_goal_nodes(rows, now, (now - before) / dt)
+
+    def _track(self, rows: slice) -> None:
+        """Tracking state of envs ``rows`` after the distances of this step: the min-sum
+        assignment of the followers to the targets there (not yet appeared ones excluded),
+        their mean distance (the tracking error) and who is on target."""
+        sc = self.scenario
+        bd = self.builder
+        f = self.followers
+        dist = bd.dist[rows][:, f, bd.target_cols]  # (B', N', G)
+        hidden = bd.hidden[rows] if bd.hidden is not None else None
+        assigned_dist = np.empty(dist.shape[:2])
+        for j in range(dist.shape[0]):
+            cols = np.arange(dist.shape[2]) if hidden is None else np.flatnonzero(~hidden[j])
+            cost = dist[j][:, cols]
+            goal = optimal_assignment(cost.copy())
+            assigned_dist[j] = cost[np.arange(cost.shape[0]), goal]
+        error = _sum(assigned_dist, axis=1) / assigned_dist.shape[1]
+        on = assigned_dist < sc.goals.threshold
+        if self._finish_needs_shape:
+            on &= self.shape_ok[rows][:, f]
+        self.on_target[rows, f] = on
+        steps = self.step_count[rows]
+        since = self.on_since[rows]
+        self.on_since[rows] = np.where(on.all(axis=1), np.where(since < 0, steps, since), -1)
+        self.tracking_now[rows] = error
+        for j, k in enumerate(range(self.num_envs)[rows]):
+            self.tracking_series[k].append(float(error[j]))
 
     # ------------------------------------------------------------------------------ reset
     def reset_env(self, k: int, rng: np.random.Generator) -> None:
@@ -212,7 +326,30 @@ class Core:
         world.build(layout, rng)
         self.layouts[k] = layout
         if sc.reward.assignment == "random":
-            self.fixed_assignment[k] = random_assignment(n, self.n_targets, rng)
+            if self.leader:  # the followers' map (the leader's entry is never read)
+                self.fixed_assignment[k, self.followers] = random_assignment(
+                    n - 1, self.n_targets, rng)
+            elif self._appear is not None:  # among the goals there from the start
+                self.fixed_assignment[k] = random_assignment(
+                    n, self.n_targets - self._appear.count, rng)
+            else:
+                self.fixed_assignment[k] = random_assignment(n, self.n_targets, rng)
+        targets = layout.targets
+        if self._goal_motion is not None:
+            motion = self._goal_motion
+            self._goal_anchor[k] = layout.targets
+            if motion.kind == "circular" and motion.random_phase:
+                self._goal_phase[k] = rng.uniform(0.0, 2 * np.pi, self.n_targets)
+            targets = self._goal_positions(k, 0.0)
+        if self._appear is not None:
+            appear = self._appear
+            late = slice(self.n_targets - appear.count, None)
+            if appear.steps is not None:
+                self.appear_step[k, late] = appear.steps
+            else:
+                low, high = appear.between
+                self.appear_step[k, late] = rng.integers(low, high + 1, appear.count)
+            self.builder.hidden[k] = self.appear_step[k] > 0
         self.path_length[k] = 0.0
         self.finished[k] = False
         self.n_finished[k] = 0
@@ -229,8 +366,8 @@ class Core:
         self.wall_half[k] = world.wall_thickness / 2.0
         self.builder.reset_env(
             k,
-            targets=layout.targets,
-            goal_nodes=layout.landmarks if self.is_formation else layout.targets,
+            targets=targets,
+            goal_nodes=layout.landmarks if self.is_formation else targets,
             obstacle_pos=world.obstacle_pos,
             obstacle_vel=world.obstacle_vel,
             wall_starts=world.wall_starts,
@@ -241,7 +378,8 @@ class Core:
         if self.is_formation:
             # The shape's success test for this episode (fixed landmarks, expected positions).
             test = formation_mod.shape_test(
-                sc.formation, layout.landmarks, expected=layout.targets, n_agents=n
+                sc.formation, layout.landmarks, expected=layout.targets,
+                n_agents=self.n_followers,
             )
             self.shape_tests[k] = test
             if self._shape_starts is None:  # every episode has the same number of segments
@@ -251,7 +389,19 @@ class Core:
             self._ring_centre[k] = layout.landmarks[0]
             self._shape_starts[k] = test.starts
             self._shape_ends[k] = test.ends
+            if self._landmark_motion is not None:
+                if self._shape_starts0 is None:
+                    self._shape_starts0 = np.zeros_like(self._shape_starts)
+                    self._shape_ends0 = np.zeros_like(self._shape_ends)
+                self._shape_starts0[k] = test.starts
+                self._shape_ends0[k] = test.ends
+                self._landmarks0[k] = layout.landmarks
+                self.landmarks_now[k] = layout.landmarks
+                self._targets0[k] = layout.targets
+                self._landmark_anchor[k] = layout.landmark_anchor
             ok = test.passes(world.agent_pos)
+            if self.leader:
+                ok[self.leader_agent] = True  # the leader takes no slot: it never fails
             self.shape_ok[k] = ok
             self.shape_since[k] = 0 if ok.all() else -1
             self.shape_first_step[k] = np.where(ok, 0, -1)
@@ -259,6 +409,11 @@ class Core:
         target_dist = dist[:, :, self.builder.target_cols]
         self.any_finished = bool(self.n_finished.any())
         self.assigned[k] = self._assign(target_dist, ~self.finished[rows], rows, False)[0]
+        if self.tracking:
+            self.tracking_series[k] = []
+            self.on_target[k] = False
+            self.on_since[k] = -1
+            self._track(rows)
 
     # ------------------------------------------------------------------------------ step
     def step(self, forces: np.ndarray) -> StepResult:
@@ -268,6 +423,12 @@ class Core:
         rw = sc.reward
         any_finished = self.any_finished  # before this step
         active = ~self.finished
+        if self.leader:
+            # The leader is scripted: its action does not count (its force is dropped, its
+            # reward is 0) and it is never active.
+            forces = forces.copy()
+            forces[:, self.leader_agent] = 0.0
+            active[:, self.leader_agent] = False
         self.pos, self.vel, travelled = step_worlds(
             self.worlds, forces, self.pos, self.vel, self.finished, any_finished
         )
@@ -284,15 +445,21 @@ class Core:
                 np.stack([w.obstacle_pos for w in self.worlds]),
                 np.stack([w.obstacle_vel for w in self.worlds]),
             )
+        if self._landmark_motion is not None or self._goal_motion is not None:
+            self._move_targets(slice(None))
+        if self._appear is not None:
+            self.builder.hidden = self.appear_step > self.step_count[:, None]
         if self._turning:
             self.builder.set_targets(slice(None), formation_mod.ring_positions(
-                self._ring_centre, sc.formation.radius, self.pos))
+                self._ring_centre, sc.formation.radius, self.pos[:, self.followers]))
         dist = self.builder.update(self.pos)
         if self.is_formation:
             band, low, high = self._shape_rule
             self.shape_ok = ok = formation_mod.shape_test_passes(
                 self._shape_starts, self._shape_ends, self.pos, band, low, high
             )
+            if self.leader:
+                ok[:, self.leader_agent] = True  # the leader takes no slot: it never fails
             self.shape_since = np.where(
                 ok.all(axis=1),
                 np.where(self.shape_since < 0, self.step_count, self.shape_since),
@@ -311,7 +478,16 @@ class Core:
         assigned = self._assign(target_dist, active, slice(None), any_finished)
         # formation.finish_requires_shape: only agents that pass the shape test may finish.
         may_finish = active & self.shape_ok if self._finish_needs_shape else active
-        if sc.episode.finish_on == "assigned":
+        if self.tracking:
+            # Moving targets: nobody finishes (a frozen agent would be left behind); the
+            # distance term measures each agent's assigned target (the leader's: none).
+            newly = np.zeros_like(active)
+            any_new = False
+            safe = np.where(assigned >= 0, assigned, 0)
+            goal_dist = dist.take(self._target_base + safe)
+            if self.leader:
+                goal_dist[:, self.leader_agent] = 0.0
+        elif sc.episode.finish_on == "assigned":
             # Every agent's assigned target (a finished one's is the target it holds) is the
             # goal of its distance term, and finishing tests the same distance.
             goal_dist = dist.take(self._target_base + assigned)
@@ -329,7 +505,9 @@ class Core:
         # Rewards of agents active at the start of the step (paper eq. 4).
         dist_term = -rw.distance_scale * goal_dist
         # F of this step's path lengths (the infos' metrics reuse it).
-        self.fairness = fairness = fairness_indices(self.path_length, rw.fairness_epsilon)
+        self.fairness = fairness = fairness_indices(
+            self.path_length[:, self.followers] if self.leader else self.path_length,
+            rw.fairness_epsilon)
         r_fair = 0.0
         if rw.fairness_reward:
             r_fair = np.array([
@@ -342,7 +520,7 @@ class Core:
         reward = dist_term + r_fair + newly * rw.goal_reward - kappa * rw.collision_penalty
         if rw.clip is not None:
             reward = np.clip(reward, rw.clip[0], rw.clip[1])
-        if any_finished:
+        if any_finished or self.leader:
             reward = np.where(active, reward, 0.0)
 
         if any_new:
@@ -354,6 +532,8 @@ class Core:
             self.any_finished = True
         # (assigned is a fresh array: a finished agent's entry is the target it holds.)
         self.assigned = np.where(self.finished, self.held, assigned) if self.any_finished else assigned
+        if self.tracking:
+            self._track(slice(None))
         return StepResult(
             reward=reward,
             active=active,
@@ -397,9 +577,22 @@ class Core:
         active and every target free, and the masks are skipped). Returns a fresh array."""
         kind = kind or self.scenario.reward.assignment
         fixed = self.fixed_assignment[rows]
+        held = self.held[rows]
+        if self.leader:  # the followers take the targets; the leader's entry is -1
+            out = np.full(active.shape, -1, dtype=np.int64)
+            f = self.followers
+            out[:, f] = (assign_goals(kind, target_dist[:, f], fixed=fixed[:, f])
+                         if not any_finished else
+                         assign_goals(kind, target_dist[:, f], active[:, f], held[:, f],
+                                      fixed[:, f]))
+            return out
+        if self._appear is not None:  # goals not yet appeared cannot be assigned
+            blocked = self.builder.hidden[rows]
+            if blocked.any():
+                return assign_goals(kind, target_dist, active, held, fixed, blocked)
         if not any_finished:
             return assign_goals(kind, target_dist, fixed=fixed)
-        return assign_goals(kind, target_dist, active, self.held[rows], fixed)
+        return assign_goals(kind, target_dist, active, held, fixed)
 
     def _finish_any_free(self, target_dist: np.ndarray, active: np.ndarray) -> np.ndarray:
         """``finish_on: any_free_goal``, per env (:func:`claim_free_goals`); ``active``
@@ -444,8 +637,12 @@ class Core:
         return self._assign(target_dist, ~finished, rows, bool(finished.any()), "optimal")
 
     def action_masks(self, rows: slice = slice(None)) -> np.ndarray:
-        """Legal discrete actions (B', N, 5) int8: a finished agent may only no-op."""
-        return MASKS[self.finished[rows].view(np.uint8)]
+        """Legal discrete actions (B', N, 5) int8: a finished agent, or a scripted leader,
+        may only no-op."""
+        masks = MASKS[self.finished[rows].view(np.uint8)]
+        if self.leader:
+            masks[:, self.leader_agent] = MASKS[1]
+        return masks
 
     def obs_dict(self, batch: ObservationBatch, rows: slice = slice(None)) -> dict[str, np.ndarray]:
         """The stacked observation keyed by :data:`OBS_KEYS` (B', N, ...)."""
@@ -459,11 +656,19 @@ class Core:
         """The paper's metrics (§4.2) of env ``k``'s episode so far (see
         :meth:`~pymunk_fair.env.FairNavEnv.episode_metrics`); ``fairness``: F of the current
         path lengths when the caller has it already."""
-        d = self.path_length[k]
+        f = self.followers
+        d = self.path_length[k, f] if self.leader else self.path_length[k]
         length = self.scenario.episode.length
-        n = self.n_agents
-        n_arrived = int(self.n_finished[k])
-        t = 1.0 if n_arrived < n else float(self.arrival_step[k].max()) / length
+        n = self.n_followers
+        if self.tracking:
+            # Moving targets: success and time by the min-sum assignment of this step (who is
+            # on target now, and since when every follower has been).
+            n_arrived = self.on_target[k, f].tolist().count(True)
+            since = int(self.on_since[k])
+            t = 1.0 if since < 0 else since / length
+        else:
+            n_arrived = int(self.n_finished[k])
+            t = 1.0 if n_arrived < n else float(self.arrival_step[k].max()) / length
         if fairness is None:
             fairness = float(fairness_indices(d[None], self.scenario.reward.fairness_epsilon)[0])
         lengths = d.tolist()
@@ -484,15 +689,15 @@ class Core:
             # By shape test: the fraction of agents whose current position passes the shape's
             # success test, and the first step from which every agent passes at every step up
             # to now, over the episode length (1 when some agent fails now).
-            metrics["shape_success"] = self.shape_ok[k].tolist().count(True) / n
+            metrics["shape_success"] = self.shape_ok[k, f].tolist().count(True) / n
             since = int(self.shape_since[k])
             metrics["shape_time_fraction"] = 1.0 if since < 0 else since / length
             # At the first pass (the reference code's D and T): an agent's path length and
             # time stop at the first step its position passes the shape test; one that never
             # passed counts its whole path and makes T 1.
-            first = self.shape_first_step[k]
+            first = self.shape_first_step[k, f]
             passed = first >= 0
-            d_pass = np.where(passed, self.shape_path_length[k], d)
+            d_pass = np.where(passed, self.shape_path_length[k, f], d)
             metrics["first_pass_distance"] = float(_sum(d_pass))
             metrics["first_pass_time_fraction"] = (
                 float(first.max()) / length if passed.all() else 1.0
@@ -500,4 +705,10 @@ class Core:
             metrics["first_pass_fairness"] = float(
                 fairness_indices(d_pass[None], self.scenario.reward.fairness_epsilon)[0]
             )
+        if self.tracking:
+            # The tracking error: mean over the episode's states (the reset's included) and
+            # at the current step.
+            series = self.tracking_series[k]
+            metrics["tracking_error"] = math.fsum(series) / len(series)
+            metrics["tracking_error_final"] = series[-1]
         return metrics

@@ -26,12 +26,13 @@ from pettingzoo import ParallelEnv
 from pettingzoo.utils.conversions import parallel_to_aec_wrapper
 from pettingzoo.utils.wrappers import OrderEnforcingWrapper
 
-from .core import DIRECTIONS, MASKS, N_ACTIONS, Core, CoreField
+from .core import DIRECTIONS, N_ACTIONS, Core, CoreField
 from .observation import NODE_DIM, GraphSizes, ObservationBatch, ego_size
 from .scenario import Scenario, load_scenario
 
 __all__ = [
     "FairNavEnv", "env", "parallel_env", "dict_observation_space", "FORMATION_INFO_KEYS", "INFO_KEYS",
+    "TRACKING_INFO_KEYS",
 ]
 
 #: Keys every agent's info dict carries at reset and at every step (numeric values only).
@@ -60,6 +61,12 @@ FORMATION_INFO_KEYS = (
     "shape_success", "shape_time_fraction",
     "first_pass_distance", "first_pass_time_fraction", "first_pass_fairness",
 )
+
+
+#: Keys scenarios with moving targets (``formation.landmark_motion``, ``goals.motion``) add to
+#: every info dict and to the episode metrics: the tracking error, mean over the episode's
+#: states so far and at the current step. See docs/formations.md.
+TRACKING_INFO_KEYS = ("tracking_error", "tracking_error_final")
 
 
 def dict_observation_space(scenario: Scenario, sizes: GraphSizes) -> spaces.Dict:
@@ -179,7 +186,27 @@ class FairNavEnv(ParallelEnv):
 
     @property
     def landmarks(self) -> np.ndarray:
+        # The current ones (a moving landmark's move at every step; others keep the layout's).
+        if self._core._landmark_motion is not None:
+            return self._core.landmarks_now[0]
         return self._core.layouts[0].landmarks
+
+    @property
+    def appeared(self) -> np.ndarray:
+        """Which targets are there now (G,) bool: all of them, except with ``goals.appear``
+        the goals whose step has not come yet (not observed, not assigned, not drawn)."""
+        hidden = self._core.builder.hidden
+        if hidden is None:
+            return np.ones(self.n_targets, dtype=bool)
+        return ~hidden[0]
+
+    def tracking_series(self) -> np.ndarray:
+        """The tracking error of every state of the episode so far, (steps + 1,) float64
+        (the reset's first); scenarios with moving targets only (docs/formations.md)."""
+        if not self._core.tracking:
+            raise ValueError("tracking_series: the scenario's targets do not move (set "
+                             "formation.landmark_motion or goals.motion)")
+        return np.array(self._core.tracking_series[0], dtype=np.float64)
 
     @property
     def fixed_assignment(self) -> np.ndarray | None:
@@ -380,7 +407,7 @@ class FairNavEnv(ParallelEnv):
         """Observations of the current state (the core's distances are up to date: they are
         refreshed after every physics step and at reset)."""
         self.obs_batch: ObservationBatch = self._core.observe(rngs=(self._rng,)).row(0)
-        self.action_masks = MASKS[self.finished.view(np.uint8)]
+        self.action_masks = self._core.action_masks()[0]
 
     def _obs_dict(self, names: list[str]) -> dict[str, Any]:
         b = self.obs_batch
@@ -469,11 +496,15 @@ class FairNavEnv(ParallelEnv):
         """Global state: agents (pos, vel, finished), targets (pos, eta), landmarks, obstacles
         (pos, vel), walls (start, end, thickness), episode progress; float32 (see docs)."""
         w = self.world
+        targets = self.targets
+        appeared = self.appeared
+        if not appeared.all():  # goals.appear: a goal not there yet is shown at (0, 0)
+            targets = np.where(appeared[:, None], targets, 0.0)
         parts = [
             w.agent_pos.ravel(),
             w.agent_vel.ravel(),
             self.finished.astype(np.float64),
-            self.targets.ravel(),
+            targets.ravel(),
             self.obs_batch.eta,
         ]
         if self.is_formation:

@@ -236,6 +236,13 @@ class ObservationBuilder:
         self._targets_eta = np.zeros((b, g, 3))  # (x, y, eta); eta refreshed every build
         self.dist = np.zeros((b, n, self.n_columns))
         self.segment_points = np.zeros((b, n, w, 2))
+        # goals.appear: (B, G) targets not yet appeared (None: every target is there). Their
+        # distances are +inf, so no agent senses, is shown, is assigned or reaches them.
+        self.hidden: np.ndarray | None = None
+        # A formation's scripted leader (formation.landmark_motion.agent; -1: none) takes no
+        # target: its target distances are +inf (no occupancy, assignment or tracking counts
+        # it).
+        self.leader_agent = -1
 
     def reset_env(
         self,
@@ -281,6 +288,16 @@ class ObservationBuilder:
         if not self.goal_nodes_are_targets:
             self.points[rows, self.seg_end :] = targets
 
+    def move_goal_nodes(self, rows: Rows, goal_pos: np.ndarray, goal_vel: np.ndarray) -> None:
+        """Goal-node positions and velocities (B', G', 2) of envs ``rows``: moving goals, or a
+        formation's moving landmarks (their targets move with :meth:`set_targets`)."""
+        g0, o0 = self.g0, self.o0
+        self.points[rows, g0:o0] = goal_pos
+        t = self._table[rows]
+        t[:, g0:o0, 0:2] = goal_pos
+        t[:, g0:o0, 2:4] = goal_vel
+        t[:, g0:o0, 4:6] = goal_pos
+
     def set_obstacles(self, rows: Rows, obstacle_pos: np.ndarray, obstacle_vel: np.ndarray) -> None:
         """Obstacle positions and velocities (B', O, 2) of envs ``rows`` (moving obstacles)."""
         if self.w0 > self.o0:
@@ -318,6 +335,13 @@ class ObservationBuilder:
                 self.segment_points = closest
             else:
                 self.segment_points[rows] = closest
+        if self.leader_agent >= 0 or self.hidden is not None:
+            at_targets = dist[:, :, self.target_cols]  # a view
+            if self.leader_agent >= 0:
+                at_targets[:, self.leader_agent] = np.inf
+            if self.hidden is not None:
+                hidden = self.hidden[rows]
+                at_targets[np.broadcast_to(hidden[:, None, :], at_targets.shape)] = np.inf
         if rows == _ALL:
             self.dist = dist
         else:
@@ -385,6 +409,22 @@ class ObservationBuilder:
         else:
             slots = np.full((b, n, k), -1, dtype=np.int64)
             slots[:, :, :g] = order_g
+        some_empty = False  # a slot of an agent with g >= k shows no target
+        if self.hidden is not None and g:
+            # A slot that would show a target not yet appeared is empty (as a missing one).
+            hidden_rows = self.hidden[rows]
+            shown_hidden = np.take_along_axis(
+                np.broadcast_to(hidden_rows[:, None, :], (b, n, g)),
+                np.where(slots >= 0, slots, 0), axis=2) & (slots >= 0)
+            some_empty = bool(shown_hidden.any())
+            if some_empty:
+                slots = np.where(shown_hidden, -1, slots)
+        if self.leader_agent >= 0:
+            # A scripted leader takes no target: its slots are empty (its node's goal is
+            # itself).
+            slots = slots.copy()
+            slots[:, self.leader_agent] = -1
+            some_empty = True
         targets_eta = self._targets_eta[rows]
         targets_eta[:, :, 2] = eta
 
@@ -398,7 +438,7 @@ class ObservationBuilder:
         ego = np.empty((b, n, self.ego_width), dtype=np.float32)
         ego[..., 0:4] = sub[..., 0:4]
         ego_slots = ego[..., 4:].reshape(b, n, k, 3)  # a view: splits the contiguous last axis
-        if g >= k:  # every slot holds a target
+        if g >= k and not some_empty:  # every slot holds a target
             # (B, N, K, 3): x, y, eta (a flat take: cheaper than fancy indexing with several
             # arrays, same elements).
             index = slots + (envs * g)[:, None, None] if b > 1 else slots

@@ -23,6 +23,7 @@ import numpy as np
 
 from . import formation as formation_mod
 from .geometry import _closest_points, _segment_constants
+from .motion import landmark_position
 from .scenario import Scenario, ScenarioError
 
 __all__ = [
@@ -89,6 +90,9 @@ class Layout:
     wall_thickness: np.ndarray
     #: Failed placements before this one (:func:`place_episode`); 0 from :func:`place`.
     retries: int = 0
+    #: A moving landmark's anchor (2,): landmark 0 as placed, before its motion's start
+    #: (``formation.landmark_motion``); None when the landmarks do not move.
+    landmark_anchor: np.ndarray | None = None
 
 
 def _region(scenario: Scenario, block, default_scale: float | None = None) -> np.ndarray:
@@ -553,6 +557,14 @@ def _place(scenario: Scenario, rng: np.random.Generator) -> Layout:
                         f"{form.length} after {MAX_TRIES_PER_BODY} tries"
                     )
                 landmarks = np.vstack([first, second[None, :]])
+    # A moving landmark: the placed landmark 0 anchors the motion law, and every landmark is
+    # moved with landmark 0 to where the law puts it at the start (a circular path starts on
+    # its circle, not at its centre).
+    anchor = None
+    if form is not None and form.landmark_motion.moving:
+        anchor = landmarks[0].copy()
+        start = landmark_position(form.landmark_motion, anchor, 0.0, scenario.half_size)
+        landmarks = landmarks + (start - anchor)
 
     # Agents: never overlapping an obstacle (at least r + r_o from its centre, whatever
     # obstacle_clearance says) and, in a walled arena, inside it.
@@ -580,11 +592,22 @@ def _place(scenario: Scenario, rng: np.random.Generator) -> Layout:
             keep = (_Neighbours(ag_cfg.obstacle_clearance, obstacles),)
         else:  # obstacle_clearance is below some group's r + r_o: each group its own
             keep = tuple(_Neighbours(d, group) for d, group in zip(least, placed, strict=True))
-        agents = _sample(
-            rng, n_agents, _region(scenario, ag_cfg),
-            clear_of_walls(agent_r, inside=True), ag_cfg.min_spacing, "agents",
-            keep_from=keep,
-        )
+        if scenario.has_leader:
+            # The leader starts on its path, at landmark 0; the others are drawn (in agent
+            # order) keeping min_spacing from it.
+            leader = landmarks[:1].copy()
+            others = _sample(
+                rng, n_agents - 1, _region(scenario, ag_cfg),
+                clear_of_walls(agent_r, inside=True), ag_cfg.min_spacing, "agents",
+                keep_from=keep + (_Neighbours(ag_cfg.min_spacing, leader),),
+            )
+            agents = np.insert(others, form.landmark_motion.agent, leader[0], axis=0)
+        else:
+            agents = _sample(
+                rng, n_agents, _region(scenario, ag_cfg),
+                clear_of_walls(agent_r, inside=True), ag_cfg.min_spacing, "agents",
+                keep_from=keep,
+            )
 
     # Goals, or the formation's expected positions.
     if form is None:
@@ -598,8 +621,12 @@ def _place(scenario: Scenario, rng: np.random.Generator) -> Layout:
                 keep_from=(_Neighbours(g_cfg.obstacle_clearance, obstacles),),
             )
     else:
+        # With a leader, its followers (every other agent) take the slots.
+        followers = (np.delete(agents, form.landmark_motion.agent, axis=0)
+                     if scenario.has_leader else agents)
         targets = np.asarray(
-            formation_mod.expected_positions(form, landmarks, n_agents, rng, agents),
+            formation_mod.expected_positions(
+                form, landmarks, scenario.n_formation_agents, rng, followers),
             dtype=np.float64,
         )
         # Two agents cannot share a slot (fixed shapes are refused by the schema already;
@@ -615,6 +642,7 @@ def _place(scenario: Scenario, rng: np.random.Generator) -> Layout:
         wall_starts=wall_starts,
         wall_ends=wall_ends,
         wall_thickness=wall_thickness,
+        landmark_anchor=anchor,
     )
 
 

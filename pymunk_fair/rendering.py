@@ -430,7 +430,10 @@ class Renderer:
         pg = self._pg
         r = self._r_goal
         eta = env.obs_batch.eta
+        appeared = env.appeared  # goals.appear: goals not there yet are not drawn
         for j, c in enumerate(self._px(env.targets)):
+            if not appeared[j]:
+                continue
             e = float(eta[j]) if j < len(eta) else 0.0
             cx, cy = float(c[0]), float(c[1])
             if e >= 0.999:

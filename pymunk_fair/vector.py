@@ -65,6 +65,9 @@ class VectorStep:
         of the ended episodes in env order; ``{}`` when no env ended.
     episode_metrics : E dicts, each ended episode's metrics in env order (the keys of
         :meth:`~pymunk_fair.env.FairNavEnv.episode_metrics`).
+    tracking_series : with moving targets, E arrays: each ended episode's tracking error at
+        every state, (steps + 1,) float64 (:meth:`~pymunk_fair.env.FairNavEnv.tracking_series`);
+        otherwise ``[]``.
     """
 
     obs: dict[str, np.ndarray]
@@ -75,6 +78,7 @@ class VectorStep:
     truncated: np.ndarray
     final_obs: dict[str, np.ndarray]
     episode_metrics: list[dict[str, float]] = field(default_factory=list)
+    tracking_series: list[np.ndarray] = field(default_factory=list)
 
 
 @runtime_checkable
@@ -224,12 +228,15 @@ class VectorEnv:
         obs = core.obs_dict(core.observe(rngs=self._rngs))
         final_obs: dict[str, np.ndarray] = {}
         metrics: list[dict[str, float]] = []
+        series: list[np.ndarray] = []
         ended_idx = np.flatnonzero(ended).tolist()
         if ended_idx:
             final_obs = {key: v[ended_idx] for key, v in obs.items()}
             fairness = core.fairness.tolist()
             for k in ended_idx:
                 metrics.append(core.metrics(k, fairness[k]))
+                if core.tracking:
+                    series.append(np.array(core.tracking_series[k], dtype=np.float64))
                 self._reset_env(k)
                 rows = slice(k, k + 1)
                 batch = core.observe(rows, self._rngs[k : k + 1])
@@ -244,6 +251,7 @@ class VectorEnv:
             truncated=truncated,
             final_obs=final_obs,
             episode_metrics=metrics,
+            tracking_series=series,
         )
 
     def close(self) -> None:
@@ -340,6 +348,7 @@ class SubprocVectorEnv:
             final_obs={k: np.concatenate([f[k] for f in finals]) for k in finals[0]}
             if finals else {},
             episode_metrics=[m for p in parts for m in p.episode_metrics],
+            tracking_series=[a for p in parts for a in p.tracking_series],
         )
 
     def close(self) -> None:

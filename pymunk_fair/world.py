@@ -21,6 +21,7 @@ import pymunk
 
 from . import _pymunk_fast as pmf
 from .limits import force_gain
+from .motion import landmark_position, motion_positions
 from .placement import Layout
 from .scenario import Scenario
 
@@ -202,6 +203,13 @@ class World:
         # Force gain that makes n substeps equal one reference integrator step (see module doc).
         self.force_gain = force_gain(w.damping, w.substeps)
         self.moving_obstacles = any(g.motion.kind != "static" for g in groups)
+        # formation.landmark_motion kind leader: agent ``leader_agent`` is a kinematic body
+        # driven along the motion's path (its force is ignored), anchored at the layout's
+        # landmark.
+        self.leader = scenario.has_leader
+        self._leader_motion = scenario.formation.landmark_motion if self.leader else None
+        self.leader_agent = self._leader_motion.agent if self.leader else -1
+        self.leader_time = 0.0
         self.space: pymunk.Space | None = None
         self.time = 0.0
         #: Failed placements retried before the episodes built so far (Layout.retries summed).
@@ -252,11 +260,14 @@ class World:
         self.wall_ends = np.asarray(layout.wall_ends, dtype=np.float64).reshape(-1, 2)
         self.wall_thickness = np.asarray(layout.wall_thickness, dtype=np.float64).reshape(-1)
         self.placement_retries += layout.retries
+        if self.leader:
+            self._leader_anchor = np.asarray(layout.landmark_anchor, dtype=np.float64)
+            self.leader_time = 0.0
         # Moving obstacles are kinematic: nothing stops them, and one that meets a wall would
         # carry an agent caught in front of it through the wall. With both, every substep
         # keeps each agent's centre on its side of every wall.
-        self._wall_guard = (self.moving_obstacles and len(self.obstacle_anchor) > 0
-                            and len(self.wall_starts) > 0)
+        self._wall_guard = ((self.moving_obstacles and len(self.obstacle_anchor) > 0
+                             or self.leader) and len(self.wall_starts) > 0)
         if self._wall_guard:
             seg = self.wall_ends - self.wall_starts
             self._wall_dir = seg
@@ -285,8 +296,11 @@ class World:
         self._static = pymunk.Body(body_type=pymunk.Body.STATIC)
         self.agent_bodies: list[pymunk.Body] = []
         self._agent_shapes: list[pymunk.Circle] = []
-        for _ in range(self.n_agents):
-            body = pymunk.Body(self.agent_mass, self._moment)
+        for i in range(self.n_agents):
+            if i == self.leader_agent:  # scripted: moved along its path, never pushed
+                body = pymunk.Body(body_type=pymunk.Body.KINEMATIC)
+            else:
+                body = pymunk.Body(self.agent_mass, self._moment)
             shape = pymunk.Circle(body, r)  # elasticity and friction: Chipmunk's default 0
             shape.filter = _AGENT_FILTER
             self.agent_bodies.append(body)
@@ -303,6 +317,7 @@ class World:
             self._obstacle_shapes.append(shape)
         self._wall_shapes = [pymunk.Segment(self._static, (0.0, 0.0), (1.0, 0.0), 0.0)
                              for _ in range(n_walls)]
+        self._leader_body = self.agent_bodies[self.leader_agent] if self.leader else None
         self._bodies = [self._static, *self.agent_bodies, *self.obstacle_bodies]
         self._shapes = [*self._agent_shapes, *self._obstacle_shapes, *self._wall_shapes]
 
@@ -315,7 +330,8 @@ class World:
         for body, shape, (x, y) in zip(self.agent_bodies, self._agent_shapes,
                                        np.asarray(agents, dtype=np.float64).tolist(),
                                        strict=True):
-            if body.body_type != pymunk.Body.DYNAMIC:  # frozen in the last episode
+            if body.body_type != pymunk.Body.DYNAMIC and body is not self._leader_body:
+                # frozen in the last episode
                 body.body_type = pymunk.Body.DYNAMIC
                 body.mass = mass
                 body.moment = moment
@@ -416,33 +432,13 @@ class World:
         self, group, anchor: np.ndarray, phase: np.ndarray, t: float
     ) -> np.ndarray:
         """Positions at time ``t`` of the obstacles of one group anchored at ``anchor``."""
-        motion = group.motion
-        if motion.kind == "static" or len(anchor) == 0:
-            return anchor
-        if motion.kind == "linear":
-            # Constant velocity folded into the arena (a triangle wave bounces off its edges).
-            lo = -self.scenario.half_size + group.radius
-            span = 2.0 * (self.scenario.half_size - group.radius)
-            raw = anchor + np.asarray(motion.velocity) * t - lo
-            period = 2.0 * span
-            folded = np.mod(raw, period)
-            return lo + np.where(folded > span, period - folded, folded)
-        if motion.kind == "circular":
-            ang = phase + 2.0 * math.pi * t / motion.period
-            return anchor + motion.radius * np.stack([np.cos(ang), np.sin(ang)], axis=1)
-        # waypoints: a closed polyline of absolute points, every obstacle offset from the
-        # first point by its anchor so that several obstacles follow the same shape.
-        pts = np.asarray(motion.points, dtype=np.float64)
-        loop = np.vstack([pts, pts[:1]])
-        seg_len = np.linalg.norm(np.diff(loop, axis=0), axis=1)
-        total = seg_len.sum()
-        s = np.mod(motion.speed * t, total)
-        k = int(np.searchsorted(np.cumsum(seg_len), s, side="right"))
-        k = min(k, len(seg_len) - 1)
-        before = s - (np.cumsum(seg_len)[k] - seg_len[k])
-        frac = before / seg_len[k] if seg_len[k] > 0 else 0.0
-        point = loop[k] + frac * (loop[k + 1] - loop[k])
-        return anchor - pts[0] + point
+        return motion_positions(group.motion, anchor, phase, t, self.scenario.half_size,
+                                group.radius)
+
+    def leader_target(self, t: float) -> np.ndarray:
+        """Where the scripted leader is at time ``t`` on its path (2,)."""
+        return landmark_position(self._leader_motion, self._leader_anchor, t,
+                                 self.scenario.half_size)
 
     # -----------------------------------------------------------------------------------------
     def step(self, forces: np.ndarray) -> np.ndarray:
@@ -511,6 +507,8 @@ class World:
         if not crossed.any():
             return
         for i in np.flatnonzero(crossed.any(axis=1)).tolist():
+            if i == self.leader_agent:  # the scripted leader keeps to its path
+                continue
             walls = np.flatnonzero(crossed[i])
             vel = now[i, 2:4].copy()
             if len(walls) == 1:
@@ -562,6 +560,9 @@ def step_worlds(
     bank = _bank_of(worlds)
     substeps, h, max_speed = first.substeps, first.h, first.max_speed
     moving = first.moving_obstacles
+    leader = first.leader
+    if leader:
+        vel = vel.copy()  # its leader column is rewritten every substep
     if any_frozen is None:
         any_frozen = bool(frozen.any())
     applied = forces * first.force_gain
@@ -585,6 +586,13 @@ def step_worlds(
             for w in worlds:
                 w._push_obstacles()
             write_all = True
+        if leader:  # the velocity that lands each leader on its path at the substep's end
+            li = first.leader_agent
+            before = hist[s - 1, :, li, 0:2]
+            for k, w in enumerate(worlds):
+                w.leader_time += h
+                vel[k, li] = (w.leader_target(w.leader_time) - before[k]) / h
+            write_all = True
         if write_all:
             bank.write_velocities(vel, None)
             full = every_world
@@ -599,6 +607,10 @@ def step_worlds(
         bank.read_states(now)
         if moving:
             _after_obstacle_substep(worlds, hist[s - 1], now, h)
+        elif leader:
+            for k, w in enumerate(worlds):
+                if w._wall_guard:
+                    w._keep_wall_sides(hist[s - 1, k], now[k])
         vel = now[..., 2:4]
         changed = _clamp_speeds(now, max_speed, python_test=b * n <= _PYTHON_SPEED_TEST)
         if any_frozen:

@@ -59,6 +59,11 @@ class LoopVectorEnv:
         self.sizes = self.envs[0].sizes
         self.seed = seed
         self._names = self.envs[0].possible_agents
+        # A formation's scripted leader (formation.landmark_motion kind leader): its action
+        # never counts, as a finished agent's.
+        self._scripted = np.zeros(self.n_agents, dtype=bool)
+        if self.scenario.has_leader:
+            self._scripted[self.scenario.formation.landmark_motion.agent] = True
 
     @property
     def placement_retries(self) -> int:
@@ -81,9 +86,10 @@ class LoopVectorEnv:
         truncated = np.zeros(b, dtype=bool)
         ended_envs: list[FairNavEnv] = []
         metrics: list[dict[str, float]] = []
+        series: list[np.ndarray] = []
         names = self._names
         for k, e in enumerate(self.envs):
-            active[k] = ~e.finished
+            active[k] = ~e.finished & ~self._scripted
             act = actions[k]
             # Finished agents are sent no-op: their only legal action.
             _, rew, term, _, _ = e.step(
@@ -99,6 +105,8 @@ class LoopVectorEnv:
                 truncated[k] = not all(term.values())
                 ended_envs.append(e)
                 metrics.append(e.episode_metrics())
+                if self.scenario.targets_move:
+                    series.append(e.tracking_series())
         final_obs = stack_observations(ended_envs) if ended_envs else {}
         for e in ended_envs:
             e.reset()
@@ -111,6 +119,7 @@ class LoopVectorEnv:
             truncated=truncated,
             final_obs=final_obs,
             episode_metrics=metrics,
+            tracking_series=series,
         )
 
     def close(self) -> None:

@@ -57,6 +57,9 @@ def _assert_same_run(
         for key in res_l.final_obs:
             np.testing.assert_array_equal(res_b.final_obs[key], res_l.final_obs[key])
         assert res_b.episode_metrics == res_l.episode_metrics, t
+        assert len(res_b.tracking_series) == len(res_l.tracking_series), t
+        for a, b in zip(res_b.tracking_series, res_l.tracking_series, strict=True):
+            np.testing.assert_array_equal(a, b, err_msg=f"step {t} tracking_series")
         for metrics in res_b.episode_metrics:  # formations only: S and T by shape test
             assert (set(FORMATION_INFO_KEYS) <= set(metrics)) == formation, t
             assert not (set(FORMATION_INFO_KEYS) & set(metrics)) or formation, t
@@ -68,6 +71,10 @@ def _assert_same_run(
         episodes += len(res_l.episode_metrics)
         obs_l = res_l.obs
     assert episodes > 0
+    if loop.scenario.targets_move:
+        # Moving targets (formation.landmark_motion): nobody finishes, the tracking error runs.
+        assert finishes == 0
+        return 1
     return finishes
 
 

@@ -184,6 +184,7 @@ def assign_goals(
     active: np.ndarray | None = None,
     held: np.ndarray | None = None,
     fixed: np.ndarray | None = None,
+    blocked: np.ndarray | None = None,
 ) -> np.ndarray:
     """Every agent's goal under the assignment ``kind`` in each of B envs: the one call the
     step makes.
@@ -203,6 +204,10 @@ def assign_goals(
         may take it); the entries of active agents are ignored.
     fixed : numpy.ndarray, shape (B, N), int64, optional
         The episode's random assignment; needed for ``kind="random"`` only.
+    blocked : numpy.ndarray, shape (B, G), bool, optional
+        With ``active``: goals no agent may take (goals not yet appeared, ``goals.appear``),
+        as if held; the random map must avoid them itself. Every env must keep at least as
+        many goals neither blocked nor held as it has active agents.
 
     Returns
     -------
@@ -238,6 +243,9 @@ def assign_goals(
     any_done = ~active.all(axis=1)
     hb, hi = np.nonzero(held >= 0)
     occupied[hb, held[hb, hi]] = True
+    if blocked is not None:
+        occupied |= blocked
+        any_done = any_done | blocked.any(axis=1)
     if kind == "none":  # nearest free goal
         masked = np.where(occupied[:, None, :], np.inf, cost)
         return np.where(active, masked.argmin(axis=2), held)
