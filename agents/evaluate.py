@@ -15,14 +15,16 @@ from pymunk_fair.vector import make_vector_env
 
 from .policy import Policy
 
-__all__ = ["eval_scenario", "evaluate_policy", "summarise", "with_observation_of"]
+__all__ = ["eval_scenario", "evaluate_policy", "mean_series", "summarise", "with_observation_of"]
 
 METRICS = ("fairness", "success_rate", "time_fraction", "total_distance")
-#: Episode metrics aggregated when every episode has them (formations: the shape tests).
+#: Episode metrics aggregated when every episode has them (formations: the shape tests;
+#: moving targets: the tracking error, docs/formations.md).
 OPTIONAL_METRICS = {"shape_success": "shape_success", "shape_time_fraction": "shape_time",
                     "first_pass_distance": "pass_distance",
                     "first_pass_time_fraction": "pass_time",
-                    "first_pass_fairness": "pass_fairness"}
+                    "first_pass_fairness": "pass_fairness",
+                    "tracking_error": "tracking", "tracking_error_final": "tracking_final"}
 
 
 def eval_scenario(
@@ -70,6 +72,18 @@ def summarise(episodes: list[dict[str, float]]) -> dict[str, float]:
     return out
 
 
+def mean_series(series: list[np.ndarray]) -> list[float]:
+    """Per-step mean of episodes' series (each (T_e + 1,), state 0 the reset): entry t is the
+    mean over the episodes that reached state t (every episode does when none ended early)."""
+    if not series:
+        return []
+    longest = max(len(a) for a in series)
+    table = np.full((len(series), longest), np.nan)
+    for j, a in enumerate(series):
+        table[j, : len(a)] = a
+    return np.nanmean(table, axis=0).tolist()
+
+
 def evaluate_policy(
     policy: Policy,
     scenario: Scenario,
@@ -90,9 +104,15 @@ def evaluate_policy(
     env step with the agents of every env of the batch (a recurrent policy's state runs on
     past an episode's end, which is not kept). ``progress(n)`` is called whenever ``n`` more
     episodes have ended. The protocol names the scenario (``protocol["scenario"]``).
+
+    With moving targets (``formation.landmark_motion``, ``goals.motion``) the result also has
+    ``tracking_error_series``: the tracking error at every state (0: the reset, t: after step
+    t), the mean over the episodes (:func:`mean_series`); the episodes carry
+    ``tracking_error`` and ``tracking_error_final`` (docs/formations.md).
     """
     sc = eval_scenario(scenario, n_agents, world_size, episode_length)
     results: list[dict[str, float]] = []
+    tracked: list[np.ndarray] = []
     done = 0
     while done < episodes:
         count = min(batch_envs, episodes - done)
@@ -101,6 +121,7 @@ def evaluate_policy(
         policy.begin_episodes(count, sc.n_agents)
         pending = np.ones(count, dtype=bool)
         got: dict[int, dict[str, float]] = {}
+        series: dict[int, np.ndarray] = {}
         while pending.any():
             flat = {k: v.reshape(-1, *v.shape[2:]) for k, v in obs.items()}
             actions = policy.act(flat).reshape(count, sc.n_agents)
@@ -109,14 +130,20 @@ def evaluate_policy(
             for j, k in enumerate(np.flatnonzero(res.ended)):
                 if pending[k]:
                     got[int(k)] = res.episode_metrics[j]
+                    if res.tracking_series:
+                        series[int(k)] = res.tracking_series[j]
                     pending[k] = False
                     ended += 1
             if ended and progress is not None:
                 progress(ended)
             obs = res.obs
         results.extend(got[k] for k in range(count))
+        tracked.extend(series[k] for k in range(count) if k in series)
         done += count
     protocol = {"scenario": sc.name, "agents": sc.n_agents, "world_size": sc.world.size,
                 "episode_length": sc.episode.length, "episodes": episodes, "seed": seed,
                 "finish_on": "any_free_goal", "assignment": "none", "actions": "greedy"}
-    return {"episodes": results, "summary": summarise(results), "protocol": protocol}
+    out = {"episodes": results, "summary": summarise(results), "protocol": protocol}
+    if sc.targets_move:
+        out["tracking_error_series"] = mean_series(tracked)
+    return out

@@ -38,9 +38,12 @@ __all__ = ["RAY_MAX_RETRIES", "RAY_MISSING", "ReproduceError", "RunPlan", "evalu
            "plan_runs", "reproduce", "run_sweep"]
 
 #: Per-episode metrics kept in the eval JSON (for violins and intervals); the rest is summary.
+#: With moving targets each result also keeps ``tracking_error_series`` (the per-step mean
+#: over its episodes, for the tracking error over time; agents.evaluate.evaluate_policy).
 EPISODE_KEYS = ("fairness", "success_rate", "time_fraction", "total_distance",
                 "collisions_total", "shape_success", "shape_time_fraction",
-                "first_pass_distance", "first_pass_time_fraction", "first_pass_fairness")
+                "first_pass_distance", "first_pass_time_fraction", "first_pass_fairness",
+                "tracking_error", "tracking_error_final")
 
 #: glibc settings that make the graph network on CPU up to 3.5x faster (fewer page faults).
 MALLOC_ENV = {"MALLOC_MMAP_THRESHOLD_": "1000000000", "MALLOC_TRIM_THRESHOLD_": "1000000000"}
