@@ -7,9 +7,10 @@ import pydantic
 import pytest
 import yaml
 
-from pymunk_fair.formation.shapes import _FormationBase
+from pymunk_fair.formation.shapes import LandmarkMotion, _FormationBase
 from pymunk_fair.placement import place
 from pymunk_fair.scenario import (
+    AppearConfig,
     MotionConfig,
     NoiseConfig,
     ObstaclesConfig,
@@ -50,6 +51,7 @@ BLOCKS += [("obstacles", ObstaclesConfig)]
 BLOCKS += [("obstacles.motion", MotionConfig), ("walls.segments[]", WallSegment)]
 BLOCKS += [("observation.noise", NoiseConfig)]
 BLOCKS += [("formation", _FormationBase)]  # the fields every shape has (formations.md: the rest)
+BLOCKS += [("formation.landmark_motion", LandmarkMotion), ("goals.appear", AppearConfig)]
 
 
 @pytest.mark.parametrize("title, model", BLOCKS, ids=[b[0] for b in BLOCKS])
