@@ -23,6 +23,7 @@ from .overrides import apply_overrides, parse_set_option
 from .schema import (
     REWARD_VARIANTS,
     AgentsConfig,
+    AppearConfig,
     CollisionConfig,
     CommunicationConfig,
     EpisodeConfig,
@@ -41,6 +42,7 @@ from .schema import (
 
 __all__ = [
     "AgentsConfig",
+    "AppearConfig",
     "CollisionConfig",
     "CommunicationConfig",
     "EpisodeConfig",
