@@ -265,3 +265,42 @@ def test_frontier_section_from_a_fixture(tmp_path: Path) -> None:
             "(paper) (F 1.80, D 4.20); λ 2, τ0 5 (F 2.20, D 4.50).") in section
     assert "Not trained yet: λ 0.25, τ0 3," in section
     assert (tmp_path / "media" / "frontier-f-d.png").is_file()
+
+
+def test_leader_section_from_a_fixture(tmp_path: Path) -> None:
+    from agents.paper.beyond_page import tracking_series
+
+    leader = EXPERIMENTS["leader"]
+    assert {e.scenario for e in leader.evals} == {"formation-circle-moving",
+                                                  "formation-circle-leader"}
+    out = tmp_path / "sweep"
+    for variant, err in (("OA", 0.08), ("FA+FR", 0.06)):
+        evals = {}
+        for ev in leader.evals:
+            results = []
+            for m in ev.agents:
+                res = _result(m, 0.9, 5.0, 3.0, tracking_error=err,
+                              tracking_error_final=err / 2)
+                res["tracking_error_series"] = [err * 3, err * 2, err]
+                results.append(res)
+            evals[ev.name] = results
+        for seed in range(2):
+            folder = out / "formation" / f"{variant_slug(variant)}-s{seed}"
+            folder.mkdir(parents=True)
+            spec = {"group": "formation", "scenario": "formation-circle", "variant": variant,
+                    "seed": seed, "algorithm": "mappo"}
+            (folder / "run.json").write_text(json.dumps({"spec": spec, "scenario": {},
+                                                         "train": {}}))
+            (folder / "final.pt").write_bytes(b"")
+            for name, results in evals.items():
+                (folder / f"eval-{name}.json").write_text(json.dumps(
+                    {"eval": name, "caption": "fixture", "spec": spec, "env_steps": 1,
+                     "results": results}))
+    models = model_runs(load_sweep(out), leader)
+    assert tracking_series(models["FA+FR, static circle"], "moving", 3) == pytest.approx(
+        [0.18, 0.12, 0.06])
+    text = write_beyond_page(out, tmp_path / "beyond.md", tmp_path / "media").read_text()
+    section = text.split("## `leader`")[1]
+    assert ("| formation-circle-leader | 6 | FA+FR | 2 | 90.0 [90.0, 90.0] | 5.00 [5.00, 5.00] "
+            "| 3.00 [3.00, 3.00] | 0.060 [0.060, 0.060] | 0.030 [0.030, 0.030] |") in section
+    assert (tmp_path / "media" / "leader-tracking.png").is_file()

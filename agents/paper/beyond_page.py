@@ -241,6 +241,75 @@ def _measures_section(exp: Experiment, models: dict[str, list[dict[str, Any]]], 
     return parts
 
 
+# ------------------------------------------------------------------------------- leader
+
+#: The tracking section's statistics: (summary key, column, scale, digits).
+TRACKING_STATS = (("success_mean", "S %", 100.0, 1), ("fairness_median", "F", 1.0, 2),
+                  ("distance_median", "D", 1.0, 2), ("tracking_mean", "tracking error", 1.0, 3),
+                  ("tracking_final_mean", "final tracking error", 1.0, 3))
+
+
+def _tracking_section(exp: Experiment, models: dict[str, list[dict[str, Any]]], media: Path,
+                      rel_media: Path) -> list[str]:
+    parts = ["Targets move, so nobody finishes: S is the share of agents on a slot at the "
+             "episode's end under a min-sum assignment, the tracking error the mean over "
+             "steps (the reset included) of the agents' mean distance to their min-sum "
+             "assigned slot, the final one its last step's value; with a leader, the leader "
+             "is left out of every statistic ([formations.md](formations.md)). Models trained "
+             "on the static circle, observing the assigned slot.", ""]
+    header = ["scenario", "m", "model", "seeds"] + [c for _, c, _, _ in TRACKING_STATS]
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    for ev in exp.evals:
+        for m in ev.agents:
+            for label, entries in models.items():
+                row = [ev.scenario or exp.scenario, str(m), label.split(", ")[0],
+                       str(len(entries))]
+                row += [_cell(entries, ev.name, m, key, scale, digits)[0]
+                        for key, _, scale, digits in TRACKING_STATS]
+                lines.append("| " + " | ".join(row) + " |")
+    parts += ["\n".join(lines), ""]
+    name = f"{exp.name}-tracking.png"
+    if _tracking_figure(exp, models, media / name):
+        parts += [f"![{exp.name}: tracking error over time]({(rel_media / name).as_posix()})",
+                  ""]
+    return parts
+
+
+def tracking_series(entries: list[dict[str, Any]], eval_name: str, m: int) -> list[float]:
+    """The per-step tracking error averaged over seeds (each seed's mean over episodes)."""
+    series = [r["tracking_error_series"] for e in entries
+              if (r := e["evals"].get(eval_name, {}).get("by_m", {}).get(m))
+              and r.get("tracking_error_series")]
+    if not series or len({len(s) for s in series}) != 1:
+        return []
+    return [sum(col) / len(col) for col in zip(*series, strict=True)]
+
+
+def _tracking_figure(exp: Experiment, models: dict[str, list[dict[str, Any]]],
+                     path: Path) -> bool:
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    panels = [(ev, m) for ev in exp.evals for m in ev.agents]
+    fig = Figure(figsize=(3.6 * len(panels), 3.0), layout="constrained")
+    FigureCanvasAgg(fig)
+    axes = fig.subplots(1, len(panels), squeeze=False)[0]
+    drew = False
+    for ax, (ev, m) in zip(axes, panels, strict=True):
+        for label, entries in models.items():
+            series = tracking_series(entries, ev.name, m)
+            if series:
+                ax.plot(range(len(series)), series, label=label.split(", ")[0])
+                drew = True
+        ax.set(xlabel="step", ylabel="tracking error", title=f"{ev.name}, m = {m}")
+        ax.grid(alpha=0.3)
+    if not drew:
+        return False
+    axes[0].legend(fontsize=7)
+    fig.savefig(path, dpi=90)
+    return True
+
+
 # ------------------------------------------------------------------------------- scale
 
 #: The goals of the scale experiment: (m, S of FA+FR at least, F(FA+FR) / F(OA) at least).
@@ -304,8 +373,9 @@ def _scale_section(exp: Experiment, models: dict[str, list[dict[str, Any]]], med
     if video.is_file():
         parts += [f"A video of the seed-0 FA+FR model with 100 agents: "
                   f"[{(rel_media / video.name).as_posix()}]({(rel_media / video.name).as_posix()})"
-                  " (`pymunk-fair render models/nav3-fafr.pt --agents 100 --world-size "
-                  "9.487 --episode-length 50 --out docs/media/scale-fafr-100.mp4`).", ""]
+                  " (`pymunk-fair render nav3 --checkpoint models/nav3-fafr.pt --agents 100 "
+                  "--set world.size=9.487 --set episode.length=50 --seed 100000 --out "
+                  "docs/media/scale-fafr-100.mp4`).", ""]
     return parts
 
 
@@ -425,7 +495,8 @@ def _frontier_figure(cells: dict[tuple[str, int, str], tuple[float, float, float
 #: Sections by how an experiment is shown; experiments with grids use :func:`_grid_section`.
 SECTIONS: dict[str, Callable[[Experiment, dict[str, list[dict[str, Any]]], Path, Path],
                              list[str]]] = {"measures": _measures_section, "scale": _scale_section,
-                              "frontier": _frontier_section}
+                              "frontier": _frontier_section,
+                              "leader": _tracking_section}
 
 
 def write_beyond_page(out: Path, page: Path, media: Path | None = None) -> Path:

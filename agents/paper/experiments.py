@@ -420,6 +420,24 @@ EXPERIMENTS: dict[str, Experiment] = {
             page="beyond",
         ),
         Experiment(
+            name="leader",
+            description="Moving formations: the formation OA, FA and FA+FR models (trained on "
+                        "a static circle) keeping a circle around a landmark that moves on a "
+                        "circle, and around a scripted leader agent, with the tracking error "
+                        "over time",
+            scenario="formation-circle",
+            variants=(),
+            reuses=(("formation", FORMATION_VARIANTS),),
+            reuse_label="static circle",
+            evals=(
+                # 50 episodes: a moving target costs an assignment per env and step.
+                EvalSpec("moving", (3, 5), scenario="formation-circle-moving", episodes=50),
+                EvalSpec("leader", (4, 6), scenario="formation-circle-leader", episodes=50),
+            ),
+            ships_models=False,
+            page="beyond",
+        ),
+        Experiment(
             name="scale",
             description="Scale: the nav OA and FA+FR models (trained with 3 agents) deployed "
                         f"with {', '.join(map(str, SCALE_COUNTS))} and {SCALE_LARGEST} agents "

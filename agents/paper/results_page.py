@@ -50,6 +50,8 @@ EPISODE_STAT = {
     "fairness_jain_median": ("fairness_jain", "median"),
     "fairness_gini_median": ("fairness_gini", "median"),
     "fairness_maxmin_median": ("fairness_maxmin", "median"),
+    "tracking_mean": ("tracking_error", "mean"),
+    "tracking_final_mean": ("tracking_error_final", "mean"),
 }
 #: Resamples of the bootstrap intervals; their generator's seed (the page is deterministic).
 BOOTSTRAP_RESAMPLES = 2000
