@@ -112,7 +112,7 @@ def test_comm_grids_share_the_evaluation_with_everything_off() -> None:
     axes = _grid_axes(comm)
     assert set(axes) == {"communication range", "drop probability", "delay steps"}
     for points in axes.values():
-        assert len(points) == 4 and "comm-off" in [ev.name for _, ev in points]
+        assert len(points) == 4 and "beyond" in [ev.name for _, ev in points]
     assert [lvl for lvl, _ in axes["communication range"]] == [0.0, 0.25, 0.5, 1.0]
     assert [lvl for lvl, _ in axes["delay steps"]] == [0.0, 1.0, 3.0, 10.0]
     # Every grid value is a valid scenario; the reused nav runs come first.
@@ -179,7 +179,7 @@ def test_measures_and_scale_sections_from_a_fixture(tmp_path: Path) -> None:
     scores = {"cv": (2.0, 0.95, 0.12, 0.6), "jain": (1.8, 0.97, 0.10, 0.65)}
     for measure, (f, jain, gini, mm) in scores.items():
         group = "nav" if measure == "cv" else f"measures-{measure}"
-        _write_runs(out, group, "FA+FR", {"measures": [
+        _write_runs(out, group, "FA+FR", {"beyond": [
             _result(m, 0.99, f, 4.0 if measure == "cv" else 4.4, fairness_jain=jain,
                     fairness_gini=gini, fairness_maxmin=mm) for m in (3, 10)]})
     for variant, (s, f) in {"OA": (0.9, 1.0), "FA+FR": (0.96, 1.2)}.items():
@@ -205,7 +205,7 @@ def test_measures_and_scale_sections_from_a_fixture(tmp_path: Path) -> None:
     assert (tmp_path / "media" / "scale-curves.png").is_file()
     # Parts are shown inside measures, never on their own; experiments without runs are named.
     assert "## `measures-jain`" not in text
-    assert "`comm`" in text.split("## Not run yet")[1]
+    assert "`noise`" in text.split("## Not run yet")[1]
 
 
 def test_evaluate_run_applies_the_evaluation_overrides(tmp_path: Path) -> None:
@@ -255,7 +255,7 @@ def test_frontier_section_from_a_fixture(tmp_path: Path) -> None:
     for group, variant, f, d in (("nav", "RA", 1.5, 6.0), ("nav", "OA", 1.6, 4.0),
                                  ("nav", "FA", 1.7, 4.6), ("nav", "FA+FR", 1.8, 4.2),
                                  ("frontier-l2-t5", "FA+FR", 2.2, 4.5)):
-        _write_runs(out, group, variant, {"frontier": [_result(m, 0.99, f, d)
+        _write_runs(out, group, variant, {"beyond": [_result(m, 0.99, f, d)
                                                        for m in (3, 10)]})
     text = write_beyond_page(out, tmp_path / "beyond.md", tmp_path / "media").read_text()
     section = text.split("## `frontier`")[1]

@@ -10,7 +10,7 @@ experiment reuses the ``nav`` runs of seed 0, so ``reproduce all`` trains each m
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import PurePosixPath
 
 from ..protocols import PAPER, PAPER_FORMATION, density_world_size
@@ -202,6 +202,9 @@ NOISE_LEVELS = (0.0, 0.05, 0.1, 0.2, 0.4)
 NOISE_TRAINING_LEVEL = 0.1
 NOISE_PARTS = ("ego_position", "ego_velocity", "relative_position", "relative_velocity")
 BEYOND_COUNTS = (3, 10)
+#: The beyond experiments' evaluation with every switch off (the paper protocol at m = 3, 10):
+#: one name, so a run reused by several of them is evaluated once.
+BEYOND = EvalSpec("beyond", BEYOND_COUNTS, **PAPER)
 #: The ``comm`` grids. The nav scenarios sense other agents within 1 (the sensing radius), so
 #: a communication range of 1 keeps every link: the evaluation with everything off stands for
 #: range 1, drop probability 0 and delay 0.
@@ -348,9 +351,8 @@ EXPERIMENTS: dict[str, Experiment] = {
             reuses=(("nav", ("OA", "FA+FR")),),
             reuse_label="full communication",
             evals=(
-                EvalSpec("comm-off", BEYOND_COUNTS, **PAPER,
-                         points=(("communication range", 1.0), ("drop probability", 0.0),
-                                 ("delay steps", 0.0))),
+                replace(BEYOND, points=(("communication range", 1.0), ("drop probability", 0.0),
+                                        ("delay steps", 0.0))),
                 *(EvalSpec(f"range-{r:g}", BEYOND_COUNTS, **PAPER,
                            overrides=(("observation.communication.range", r),),
                            axis="communication range", level=r) for r in COMM_RANGES),
@@ -371,7 +373,7 @@ EXPERIMENTS: dict[str, Experiment] = {
             scenario="nav3",
             variants=("FA+FR",),
             overrides=(("reward.fairness", measure),),
-            evals=(EvalSpec("measures", BEYOND_COUNTS, **PAPER),),
+            evals=(BEYOND,),
             runs_label=f"reward {measure}",
             ships_models=False,
             page="part",
@@ -386,7 +388,7 @@ EXPERIMENTS: dict[str, Experiment] = {
             reuses=(("nav", ("FA+FR",)),
                     *((f"measures-{measure}", ("FA+FR",)) for measure in MEASURES)),
             reuse_label="reward cv",
-            evals=(EvalSpec("measures", BEYOND_COUNTS, **PAPER),),
+            evals=(BEYOND,),
             ships_models=False,
             page="beyond",
         ),
@@ -397,7 +399,7 @@ EXPERIMENTS: dict[str, Experiment] = {
             scenario="nav3",
             variants=("FA+FR",),
             overrides=(("reward.fairness_lambda", lam), ("reward.fairness_shift", shift)),
-            evals=(EvalSpec("frontier", BEYOND_COUNTS, **PAPER),),
+            evals=(BEYOND,),
             runs_label=f"λ {lam:g}, τ0 {shift:g}",
             ships_models=False,
             page="part",
@@ -415,7 +417,7 @@ EXPERIMENTS: dict[str, Experiment] = {
                     *((name, (variant,)) for _, _, name, variant in frontier_points()
                       if name != "nav")),
             reuse_label="nav",
-            evals=(EvalSpec("frontier", BEYOND_COUNTS, **PAPER),),
+            evals=(BEYOND,),
             ships_models=False,
             page="beyond",
         ),
