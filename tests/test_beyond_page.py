@@ -304,3 +304,23 @@ def test_leader_section_from_a_fixture(tmp_path: Path) -> None:
     assert ("| formation-circle-leader | 6 | FA+FR | 2 | 90.0 [90.0, 90.0] | 5.00 [5.00, 5.00] "
             "| 3.00 [3.00, 3.00] | 0.060 [0.060, 0.060] | 0.030 [0.030, 0.030] |") in section
     assert (tmp_path / "media" / "leader-tracking.png").is_file()
+
+
+def test_grid_findings_compare_both_ends_and_flag_wandering() -> None:
+    from agents.paper.beyond_page import _grid_findings
+
+    models = ["OA, trained clean", "OA, trained under noise 0.1"]
+    cells = {}
+    for label, s, f, d in ((models[0], (99.0, 70.0), (1.6, 2.5), (4.0, 6.0)),
+                           (models[1], (97.0, 95.0), (1.6, 1.7), (4.1, 4.0))):
+        for i, level in enumerate((0.0, 0.4)):
+            for column, v in (("S %", s[i]), ("F", f[i]), ("D", d[i])):
+                cells[(label, 3, column, level)] = (v, v - 1, v + 1)
+    found = _grid_findings(cells, models, "noise std", [0.0, 0.4], (3,))
+    assert ("F and D both rise from noise std 0 to 0.4 for OA, trained clean at m = 3: every "
+            "agent's path grows, so the higher F is agents wandering, not a fairer split of "
+            "the work.") in found
+    assert ("m = 3, noise std 0, OA: OA, trained clean reaches the higher S (99.0 % against "
+            "97.0 %); the intervals do not overlap.") in found
+    assert ("m = 3, noise std 0.4, OA: OA, trained under noise 0.1 reaches the higher S "
+            "(95.0 % against 70.0 %); the intervals do not overlap.") in found

@@ -141,20 +141,29 @@ def _grid_findings(cells: dict[tuple[str, int, str, float], tuple], models: list
                              f"{fb[0]:.2f}")
         if parts:
             out.append(f"m = {m}, {axis} {low:g} → {high:g}: " + "; ".join(parts) + ".")
+    wander = [f"{label} at m = {m}" for m in counts for label in models
+              if all(cells.get((label, m, c, lv)) for c in ("F", "D") for lv in (low, high))
+              and cells[(label, m, "F", high)][0] > cells[(label, m, "F", low)][0]
+              and cells[(label, m, "D", high)][0] > cells[(label, m, "D", low)][0]]
+    if wander:
+        out.append(f"F and D both rise from {axis} {low:g} to {high:g} for " + ", ".join(wander)
+                   + ": every agent's path grows, so the higher F is agents wandering, not a "
+                   "fairer split of the work.")
     variants = sorted({label.split(",")[0] for label in models})
     for m in counts:
         for variant in variants:
             pair = [label for label in models if label.split(",")[0] == variant]
             if len(pair) != 2:
                 continue
-            a, b = (cells.get((label, m, "S %", high)) for label in pair)
-            if a and b:
-                overlap = not (a[2] < b[1] or b[2] < a[1])
-                better = pair[0] if a[0] >= b[0] else pair[1]
-                out.append(
-                    f"m = {m}, {axis} {high:g}, {variant}: {better} reaches the higher S "
-                    f"({max(a[0], b[0]):.1f} % against {min(a[0], b[0]):.1f} %); the "
-                    f"intervals {'overlap' if overlap else 'do not overlap'}.")
+            for level in (low, high):
+                a, b = (cells.get((label, m, "S %", level)) for label in pair)
+                if a and b:
+                    overlap = not (a[2] < b[1] or b[2] < a[1])
+                    better = pair[0] if a[0] >= b[0] else pair[1]
+                    out.append(
+                        f"m = {m}, {axis} {level:g}, {variant}: {better} reaches the higher S "
+                        f"({max(a[0], b[0]):.1f} % against {min(a[0], b[0]):.1f} %); the "
+                        f"intervals {'overlap' if overlap else 'do not overlap'}.")
     return out
 
 
