@@ -321,6 +321,6 @@ def test_grid_findings_compare_both_ends_and_flag_wandering() -> None:
             "agent's path grows, so the higher F is agents wandering, not a fairer split of "
             "the work.") in found
     assert ("m = 3, noise std 0, OA: OA, trained clean reaches the higher S (99.0 % against "
-            "97.0 %); the intervals do not overlap.") in found
+            "97.0 %); the intervals overlap.") in found  # [98, 100] and [96, 98] touch
     assert ("m = 3, noise std 0.4, OA: OA, trained under noise 0.1 reaches the higher S "
             "(95.0 % against 70.0 %); the intervals do not overlap.") in found
