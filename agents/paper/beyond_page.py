@@ -250,6 +250,59 @@ def _measures_section(exp: Experiment, models: dict[str, list[dict[str, Any]]], 
     return parts
 
 
+# ------------------------------------------------------------------------------- hetero
+
+#: Fairness of distance, time and energy side by side: (summary key, column, scale, digits).
+HETERO_STATS = (("success_mean", "S %", 100.0, 1), ("fairness_median", "F distance", 1.0, 2),
+                ("fairness_time_median", "F time", 1.0, 2),
+                ("fairness_energy_median", "F energy", 1.0, 2),
+                ("distance_median", "D", 1.0, 2), ("time_median", "T", 1.0, 2),
+                ("energy_total_median", "energy", 1.0, 1))
+
+
+def _hetero_section(exp: Experiment, models: dict[str, list[dict[str, Any]]], media: Path,
+                    rel_media: Path) -> list[str]:
+    (ev,) = exp.evals
+    header = ["m", "model", "seeds"] + [c for _, c, _, _ in HETERO_STATS]
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    cells: dict[tuple[str, int, str], tuple[float, float, float]] = {}
+    for m in ev.agents:
+        for label, entries in models.items():
+            row = [str(m), label, str(len(entries))]
+            for key, column, scale, digits in HETERO_STATS:
+                text, got = _cell(entries, ev.name, m, key, scale, digits)
+                row.append(text)
+                if got is not None:
+                    cells[(label, m, column)] = got
+            lines.append("| " + " | ".join(row) + " |")
+    parts = [f"Evaluation: {ev.caption}; the groups keep their proportions at every m "
+             "([scenarios.md](scenarios.md)). F of each quantity is mean / (std + 1e-4) over "
+             "the agents: of the distance each travelled (the paper's F), of the time each "
+             "took to finish (the episode length for an agent that did not) and of the energy "
+             "each spent (Σ |force|·dt); energy is the team's total.", "",
+             "\n".join(lines), ""]
+    findings = []
+    for m in ev.agents:
+        for column in ("F distance", "F time", "F energy"):
+            scored = [(cells[(label, m, column)][0], label) for label in models
+                      if (label, m, column) in cells]
+            if len(scored) >= 2:
+                best = max(scored)
+                findings.append(f"m = {m}: the highest {column} ({best[0]:.2f}) is {best[1]}'s.")
+        oa = "OA" if "OA" in models else None
+        for label in models:
+            if oa is None or label == oa:
+                continue
+            ratios = [f"{column} {cells[(label, m, column)][0] / cells[(oa, m, column)][0]:.2f}×"
+                      for column in ("F distance", "F time", "F energy")
+                      if (label, m, column) in cells and (oa, m, column) in cells]
+            if ratios:
+                findings.append(f"m = {m}, {label} against OA: " + ", ".join(ratios) + ".")
+    if findings:
+        parts += ["Findings:", ""] + [f"- {f}" for f in findings] + [""]
+    return parts
+
+
 # ------------------------------------------------------------------------------- leader
 
 #: The tracking section's statistics: (summary key, column, scale, digits).
@@ -505,7 +558,8 @@ def _frontier_figure(cells: dict[tuple[str, int, str], tuple[float, float, float
 SECTIONS: dict[str, Callable[[Experiment, dict[str, list[dict[str, Any]]], Path, Path],
                              list[str]]] = {"measures": _measures_section, "scale": _scale_section,
                               "frontier": _frontier_section,
-                              "leader": _tracking_section}
+                              "leader": _tracking_section,
+                              "hetero": _hetero_section}
 
 
 def write_beyond_page(out: Path, page: Path, media: Path | None = None) -> Path:

@@ -51,6 +51,9 @@ EPISODE_STAT = {
     "fairness_gini_median": ("fairness_gini", "median"),
     "fairness_maxmin_median": ("fairness_maxmin", "median"),
     "tracking_mean": ("tracking_error", "mean"),
+    "fairness_time_median": ("fairness_time", "median"),
+    "fairness_energy_median": ("fairness_energy", "median"),
+    "energy_total_median": ("energy_total", "median"),
     "tracking_final_mean": ("tracking_error_final", "mean"),
 }
 #: Resamples of the bootstrap intervals; their generator's seed (the page is deterministic).
