@@ -269,7 +269,7 @@ def _free_share(scenario: Scenario, group: _Group) -> float:
 def _groups(scenario: Scenario) -> list[_Group]:
     """The rejection-sampled groups of a layout, in placement order."""
     out: list[_Group] = []
-    agent_r = scenario.agents.radius
+    agent_r = scenario.largest_agent_radius  # agent groups: every agent as the largest
     ag_cfg = scenario.agents
     fixed_agents = None if ag_cfg.points is None else np.asarray(ag_cfg.points, np.float64)
     groups = scenario.obstacle_groups
@@ -487,7 +487,10 @@ def _place(scenario: Scenario, rng: np.random.Generator) -> Layout:
     # radius, keeping its min_spacing among its obstacles and from the earlier groups'.
     # Listed agents: random obstacles keep clear of them (no agent starts inside an obstacle).
     groups = scenario.obstacle_groups
-    agent_r = scenario.agents.radius
+    # With agent groups every agent (and goal) is placed as if it had the largest radius of
+    # any group: no agent starts overlapping another, an obstacle or a wall, and every goal
+    # can be reached by every agent; without groups this is agents.radius.
+    agent_r = scenario.largest_agent_radius
     fixed_agents = (None if scenario.agents.points is None
                     else _fixed(scenario.agents.points, "agents"))
     placed: list[np.ndarray] = []

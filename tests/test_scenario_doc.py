@@ -10,6 +10,7 @@ import yaml
 from pymunk_fair.formation.shapes import _FormationBase
 from pymunk_fair.placement import place
 from pymunk_fair.scenario import (
+    AgentGroupConfig,
     MotionConfig,
     NoiseConfig,
     ObstaclesConfig,
@@ -49,6 +50,7 @@ BLOCKS = [(n, f.annotation) for n, f in Scenario.model_fields.items()
 BLOCKS += [("obstacles", ObstaclesConfig)]
 BLOCKS += [("obstacles.motion", MotionConfig), ("walls.segments[]", WallSegment)]
 BLOCKS += [("observation.noise", NoiseConfig)]
+BLOCKS += [("agents.groups[]", AgentGroupConfig)]
 BLOCKS += [("formation", _FormationBase)]  # the fields every shape has (formations.md: the rest)
 
 

@@ -22,6 +22,8 @@ from .loading import bundled_scenarios, load_scenario, scenario_from_data
 from .overrides import apply_overrides, parse_set_option
 from .schema import (
     REWARD_VARIANTS,
+    AgentGroupConfig,
+    AgentKind,
     AgentsConfig,
     CollisionConfig,
     EpisodeConfig,
@@ -36,9 +38,12 @@ from .schema import (
     WallsConfig,
     WallSegment,
     WorldConfig,
+    scale_group_counts,
 )
 
 __all__ = [
+    "AgentGroupConfig",
+    "AgentKind",
     "AgentsConfig",
     "CollisionConfig",
     "EpisodeConfig",
@@ -60,5 +65,6 @@ __all__ = [
     "bundled_scenarios",
     "load_scenario",
     "parse_set_option",
+    "scale_group_counts",
     "scenario_from_data",
 ]

@@ -91,6 +91,8 @@ def _known_fields(loc: tuple) -> list[str]:
             return []
         annotation = model.model_fields[part].annotation
         candidates = [annotation, *typing.get_args(annotation)]
+        # A list of blocks (agents.groups) inside an optional: the block's type.
+        candidates += [a for c in candidates for a in typing.get_args(c)]
         models = [c for c in candidates if isinstance(c, type) and issubclass(c, BaseModel)]
         model = models[0] if models else None
     if isinstance(model, type) and issubclass(model, BaseModel):

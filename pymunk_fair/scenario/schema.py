@@ -11,7 +11,7 @@ obstacles: the paper's training setting). Unknown keys and non-finite numbers ar
 from __future__ import annotations
 
 import math
-from typing import Annotated, Any, ClassVar, Literal
+from typing import Annotated, Any, ClassVar, Literal, NamedTuple
 
 from pydantic import BaseModel, ConfigDict, Discriminator, Field, Tag, model_validator
 
@@ -27,9 +27,12 @@ from ..limits import (
     Point,
     tunnelling_problem,
 )
-from .errors import FieldError
+from .errors import FieldError, ScenarioError
 
 __all__ = [
+    "AGENT_GROUP_FIELDS",
+    "AgentGroupConfig",
+    "AgentKind",
     "AgentsConfig",
     "CollisionConfig",
     "EpisodeConfig",
@@ -47,6 +50,7 @@ __all__ = [
     "WallSegment",
     "WallsConfig",
     "WorldConfig",
+    "scale_group_counts",
 ]
 
 Box = tuple[Point, Point]
@@ -183,9 +187,83 @@ class _Placed(_Strict):
         return default if self.count is None else self.count
 
 
+class AgentGroupConfig(_Strict):
+    """One group of alike agents in ``agents.groups``; a parameter left out takes the value
+    every agent has without groups (``agents.radius``, ``agents.mass``, ``world.max_speed``,
+    ``world.force`` x the group's mass). Numbers are strict: a boolean or a string is refused
+    (YAML's ``true`` is no count)."""
+
+    name: str | None = Field(
+        None, max_length=64, description="Label of the group (for people; nothing reads it)."
+    )
+    count: int = Field(
+        ge=1, le=MAX_AGENTS, strict=True, description="Number of agents in the group."
+    )
+    radius: float | None = Field(
+        None, gt=0, le=100, strict=True,
+        description="Body radius in world units; null: agents.radius.",
+    )
+    mass: float | None = Field(
+        None, ge=1e-3, le=1e3, strict=True, description="Mass; null: agents.mass."
+    )
+    max_speed: float | None = Field(
+        None, gt=0, le=1000, strict=True,
+        description="Speed clamp in world units per second; null: world.max_speed.",
+    )
+    max_force: float | None = Field(
+        None, gt=0, le=1e7, strict=True,
+        description="Force of a unit action (newtons); null: world.force x the group's mass.",
+    )
+
+
+#: The physical parameters of an agent, in the order of :class:`AgentKind` after ``count``.
+AGENT_GROUP_FIELDS = ("radius", "mass", "max_speed", "max_force")
+
+
+class AgentKind(NamedTuple):
+    """The resolved parameters of one group of agents (or of every agent, without groups)."""
+
+    count: int
+    radius: float
+    mass: float
+    max_speed: float
+    max_force: float
+
+
+def scale_group_counts(counts: list[int], total: int) -> list[int]:
+    """Group sizes for ``total`` agents in the proportions of ``counts`` (deterministic).
+
+    Largest remainder: group k gets the whole part of its quota ``total * c_k / sum(c)``
+    (exact integer arithmetic), and the agents left over go one each to the largest remaining
+    fractions (ties: the earlier group). Then every group keeps at least one agent where
+    possible (a kind of agent that vanished would no longer be evaluated): while a group has
+    none and another has two or more, the largest group (ties: the later one) gives the
+    first empty group one. So ``total == sum(counts)`` gives ``counts`` back, and only a
+    ``total`` below the number of groups leaves some groups at 0 (the later, smaller ones).
+    ``total`` below 0 is a ValueError.
+    """
+    if total < 0 or not counts or min(counts) < 1:
+        raise ValueError(f"cannot share {total} agents among groups of {counts}")
+    whole = sum(counts)
+    shares = [divmod(total * c, whole) for c in counts]  # exact integer quotas
+    out = [q for q, _ in shares]
+    left = total - sum(out)
+    by_remainder = sorted(range(len(counts)), key=lambda k: (-shares[k][1], k))
+    for k in by_remainder[:left]:
+        out[k] += 1
+    while 0 in out and max(out) >= 2:
+        donor = max(range(len(out)), key=lambda j: (out[j], j))
+        out[donor] -= 1
+        out[out.index(0)] = 1
+    return out
+
+
 class AgentsConfig(_Placed):
     _max_count: ClassVar[int] = MAX_AGENTS
-    count: int | None = Field(3, ge=1, description=f"Number of agents (at most {MAX_AGENTS}).")
+    count: int | None = Field(
+        3, ge=1,
+        description=f"Number of agents (at most {MAX_AGENTS}); with groups, their sum.",
+    )
     mass: float = Field(1.0, ge=1e-3, le=1e3, description="Agent mass.")
     min_spacing: float = Field(
         0.105, ge=0, le=_LONG,
@@ -198,6 +276,39 @@ class AgentsConfig(_Placed):
     action: Literal["discrete", "continuous"] = Field(
         "discrete", description="discrete: 5 actions (no-op, +x, -x, +y, -y); continuous: Box(-1,1,(2,))."
     )
+    groups: list[AgentGroupConfig] | None = Field(
+        None, min_length=1, max_length=MAX_AGENTS,
+        description="Agent groups, each with its own count, radius, mass, max_speed and "
+        "max_force; null: every agent alike.",
+    )
+
+    @model_validator(mode="before")
+    @classmethod
+    def _count_from_groups(cls, data: Any) -> Any:
+        # With groups and no count, the count is their sum (a dump then carries it, so an
+        # override round trip keeps agreeing); a count given is checked against it below.
+        if not isinstance(data, dict) or not isinstance(data.get("groups"), (list, tuple)):
+            return data
+        counts = [g.get("count") if isinstance(g, dict) else getattr(g, "count", None)
+                  for g in data["groups"]]
+        if data.get("count") is None and all(
+                type(c) is int and 1 <= c <= MAX_AGENTS for c in counts) and counts:
+            data = {**data, "count": sum(counts)}
+        return data
+
+    @model_validator(mode="after")
+    def _check_groups(self) -> AgentsConfig:
+        if self.groups is not None:
+            total = sum(g.count for g in self.groups)
+            if total > MAX_AGENTS:
+                raise FieldError("groups", f"{total} agents in {len(self.groups)} groups, "
+                                 f"more than the limit of {MAX_AGENTS}")
+            if self.count != total:
+                counts = " + ".join(str(g.count) for g in self.groups)
+                raise FieldError("count", f"{self.count} does not match the {total} agents "
+                                 f"of agents.groups ({counts}); make agents.count their sum "
+                                 f"or leave it out")
+        return self
 
 
 class GoalsConfig(_Placed):
@@ -466,12 +577,14 @@ def _spawn_overlap(sc: Scenario) -> tuple[str, str] | None:
     can carry an agent through a wall; so random agents keep at least two radii between
     centres, and listed ones must be at least that far apart and, with walls, inside."""
     agents = sc.agents
-    r = agents.radius
+    # With groups every agent is placed as if it had the largest radius of any group.
+    r = sc.largest_agent_radius
     least = 2.0 * r
+    which = "agents.radius" if agents.groups is None else "the largest group radius"
     if agents.points is None:
         if agents.min_spacing < least:
             return ("agents.min_spacing",
-                    f"{agents.min_spacing:g} is less than 2 x agents.radius = {least:g}, so "
+                    f"{agents.min_spacing:g} is less than 2 x {which} = {least:g}, so "
                     f"agents could start overlapping (and push each other through walls); "
                     f"use at least {least:g}")
         return None
@@ -495,7 +608,7 @@ def _spawn_overlap(sc: Scenario) -> tuple[str, str] | None:
             if dist < close:
                 i0, j0 = sorted((i, j))
                 return ("agents.points", f"points {i0} and {j0} are {dist:.3g} apart, closer "
-                        f"than 2 x agents.radius = {least:g} (the agents would start "
+                        f"than 2 x {which} = {least:g} (the agents would start "
                         f"overlapping)")
     return None
 
@@ -545,6 +658,8 @@ class Scenario(_Strict):
             raise FieldError("walls", f"{self.n_walls} walls, more than the limit of {MAX_WALLS}")
         quarter = self.world.size / 4.0
         sized = [("agents", self.agents), ("goals", self.goals)]
+        sized += [(f"agents.groups.{k}", g) for k, g in enumerate(self.agents.groups or ())
+                  if g.radius is not None]
         sized += [(path, group) for path, group in zip(self._group_paths(), groups, strict=True)]
         for path, block in sized:
             radius = block.radius
@@ -554,16 +669,23 @@ class Scenario(_Strict):
         problem = _spawn_overlap(self)
         if problem is not None:
             raise FieldError(*problem)
-        accel = self.world.force * (math.sqrt(2.0) if self.agents.action == "continuous" else 1.0)
+        diagonal = math.sqrt(2.0) if self.agents.action == "continuous" else 1.0
         # Several groups: the fastest motion against the smallest obstacle (the worst case).
         placed = [g for g in groups if g.resolved_count(3)]
-        problem = tunnelling_problem(
-            self.world.dt, self.world.substeps, self.world.max_speed, accel, self.world.damping,
-            max(g.motion.top_speed for g in groups), self.agents.radius,
-            self.thinnest_wall, min(g.radius for g in placed) if placed else None,
-        )
-        if problem is not None:
-            raise FieldError("world.substeps", problem)
+        # Agent groups: each kind of agent with its own speed, acceleration and radius.
+        for k, kind in enumerate(self.agent_kinds):
+            accel = (self.world.force if self.agents.groups is None
+                     else kind.max_force / kind.mass)
+            problem = tunnelling_problem(
+                self.world.dt, self.world.substeps, kind.max_speed,
+                accel * diagonal, self.world.damping,
+                max(g.motion.top_speed for g in groups), kind.radius,
+                self.thinnest_wall, min(g.radius for g in placed) if placed else None,
+            )
+            if problem is not None:
+                if self.agents.groups is not None:  # the rule's radius is the group's
+                    problem = problem.replace("agents.radius", f"agents.groups.{k}.radius")
+                raise FieldError("world.substeps", problem)
         if self.formation is None:
             if self.n_goals < n_agents:
                 raise FieldError(
@@ -585,7 +707,7 @@ class Scenario(_Strict):
                 raise FieldError(
                     "formation.points", f"has {len(points)} points but agents.count is {n_agents}"
                 )
-            clash = slot_clash(self.formation, n_agents, self.agents.radius)
+            clash = slot_clash(self.formation, n_agents, self.largest_agent_radius)
             if clash is not None:
                 raise FieldError(f"formation.{self.formation.shape}", clash)
         return self
@@ -594,6 +716,48 @@ class Scenario(_Strict):
     @property
     def n_agents(self) -> int:
         return self.agents.resolved_count(3)
+
+    @property
+    def agent_kinds(self) -> list[AgentKind]:
+        """The resolved parameters of each agent group in order (agents are numbered group
+        after group); without groups one kind, every agent's."""
+        ag, w = self.agents, self.world
+        if ag.groups is None:
+            return [AgentKind(self.n_agents, ag.radius, ag.mass, w.max_speed, w.force * ag.mass)]
+        kinds = []
+        for g in ag.groups:
+            mass = ag.mass if g.mass is None else g.mass
+            kinds.append(AgentKind(
+                g.count,
+                ag.radius if g.radius is None else g.radius,
+                mass,
+                w.max_speed if g.max_speed is None else g.max_speed,
+                # The default force gives the group the acceleration world.force of every
+                # agent without groups (the same product as the env's force without them).
+                w.force * mass if g.max_force is None else g.max_force,
+            ))
+        return kinds
+
+    @property
+    def largest_agent_radius(self) -> float:
+        """The largest radius of any agent (``agents.radius`` without groups)."""
+        return max(kind.radius for kind in self.agent_kinds)
+
+    def agent_count_override(self, count: int) -> dict[str, Any]:
+        """Overrides that run this scenario with ``count`` agents at random places: the count
+        and, with agent groups, every group's count scaled to it in its proportion
+        (:func:`scale_group_counts`); a group left with no agent (only when ``count`` is
+        below the number of groups) is dropped."""
+        over: dict[str, Any] = {"agents.count": count, "agents.points": None}
+        groups = self.agents.groups
+        if groups is not None:
+            try:
+                sizes = scale_group_counts([g.count for g in groups], count)
+            except ValueError as exc:
+                raise ScenarioError(f"agents.groups: {exc}") from None
+            over["agents.groups"] = [{**g.model_dump(mode="json"), "count": c}
+                                     for g, c in zip(groups, sizes, strict=True) if c > 0]
+        return over
 
     @property
     def n_goals(self) -> int:
