@@ -31,7 +31,13 @@ import numpy as np
 from . import formation as formation_mod
 from .assign import assign_goals, claim_free_goals, random_assignment
 from .fairness import fairness_indices, fairness_reward, gini, jain_index
-from .observation import GraphSizes, ObservationBatch, ObservationBuilder, add_noise
+from .observation import (
+    GraphSizes,
+    ObservationBatch,
+    ObservationBuilder,
+    add_noise,
+    agent_features,
+)
 from .placement import Layout, place_episode
 from .scenario import Scenario
 from .world import RecordBank, World, step_worlds
@@ -130,19 +136,42 @@ class Core:
         bank.worlds = self.worlds
         first = self.worlds[0]
         self.moving_obstacles = first.moving_obstacles and sc.n_obstacles > 0
-        self.force = sc.world.force * sc.agents.mass
-        self.force_table = DIRECTIONS * self.force  # row a: the force of discrete action a
+        # agents.groups: every agent its own radius, mass, speed clamp and force, and the
+        # agents' physical parameters observed; without groups, the one set of today.
+        self.agent_groups = hetero = sc.agents.groups is not None
+        if hetero:
+            # force (N,): each agent's force of a unit action; force_table (N, 5, 2): row
+            # [i, a] the force of agent i's discrete action a.
+            self.force = first.agent_max_force.copy()
+            self.force_table = DIRECTIONS[None] * self.force[:, None, None]
+        else:
+            self.force = sc.world.force * sc.agents.mass
+            self.force_table = DIRECTIONS * self.force  # row a: the force of discrete action a
         self.builder = bd = ObservationBuilder(
             self.sizes, sc.observation.sensing_radius, sc.observation.ego_goals,
             sc.observation.first_goal, n_targets=g,
             goal_nodes_are_targets=not self.is_formation, num_envs=b,
+            agent_features=agent_features(
+                first.agent_radii, first.agent_masses, first.agent_max_speed,
+                first.agent_max_force) if hetero else None,
         )
-        r = sc.agents.radius
-        # One collision threshold per distance column up to the walls (goal nodes: -inf).
-        self.hit_threshold = np.full(bd.w0, -np.inf)
-        self.hit_threshold[: bd.g0] = sc.collision.agent_factor * 2 * r
+        # One collision threshold per distance column up to the walls (goal nodes: -inf);
+        # with agent groups one row per agent (N, columns), as each has its own radius.
+        if hetero:
+            r = first.agent_radii[:, None]
+            self.hit_threshold = np.full((n, bd.w0), -np.inf)
+            # factor x 2 x the mean radius: factor x (r_i + r_j), and bit for bit the
+            # threshold without groups when the radii are equal.
+            self.hit_threshold[:, : bd.g0] = sc.collision.agent_factor * 2 * (
+                (r + first.agent_radii[None, :]) / 2)
+            self._agent_radius_column = r  # the wall gaps' radius, per agent
+        else:
+            r = sc.agents.radius
+            self.hit_threshold = np.full(bd.w0, -np.inf)
+            self.hit_threshold[: bd.g0] = sc.collision.agent_factor * 2 * r
+            self._agent_radius_column = r
         # Each obstacle with its own radius (obstacle groups may differ).
-        self.hit_threshold[bd.o0 : bd.w0] = sc.collision.obstacle_factor * (
+        self.hit_threshold[..., bd.o0 : bd.w0] = sc.collision.obstacle_factor * (
             r + first.obstacle_radius
         )
         # An agent does not hit itself: False on the diagonal of the agent block.
@@ -375,7 +404,8 @@ class Core:
         n_walls = self.sizes.n_walls
         if n_walls:
             sc = self.scenario
-            gap = dist[:, :, w0 : w0 + n_walls] - self.wall_half[:, None, :] - sc.agents.radius
+            gap = (dist[:, :, w0 : w0 + n_walls] - self.wall_half[:, None, :]
+                   - self._agent_radius_column)
             near = gap < sc.collision.wall_margin
             if near.any():
                 counts += _sum(near, axis=2, dtype=np.int64)
@@ -442,6 +472,14 @@ class Core:
         finished = self.finished[rows]
         target_dist = self.builder.dist[rows][:, :, self.builder.target_cols]
         return self._assign(target_dist, ~finished, rows, bool(finished.any()), "optimal")
+
+    def action_forces(self, actions: np.ndarray) -> np.ndarray:
+        """Forces (B, N, 2) of discrete ``actions`` (B, N) (finished agents are sent no-op,
+        their only legal action), each agent's with its own force under agent groups."""
+        acts = np.where(self.finished, 0, actions)
+        if self.agent_groups:
+            return self.force_table[self._agent_index, acts]
+        return self.force_table[acts]
 
     def action_masks(self, rows: slice = slice(None)) -> np.ndarray:
         """Legal discrete actions (B', N, 5) int8: a finished agent may only no-op."""

@@ -27,7 +27,7 @@ from pettingzoo.utils.conversions import parallel_to_aec_wrapper
 from pettingzoo.utils.wrappers import OrderEnforcingWrapper
 
 from .core import DIRECTIONS, MASKS, N_ACTIONS, Core, CoreField
-from .observation import NODE_DIM, GraphSizes, ObservationBatch, ego_size
+from .observation import GraphSizes, ObservationBatch, ego_size, node_size
 from .scenario import Scenario, load_scenario
 
 __all__ = [
@@ -66,13 +66,15 @@ def dict_observation_space(scenario: Scenario, sizes: GraphSizes) -> spaces.Dict
     """One agent's dict observation space (``observation.mode: dict``) for ``scenario`` with
     padded graph sizes ``sizes``: float32 ``ego``, ``nodes``, ``edge_attr``, int64
     ``edge_index``, int8 ``node_mask``, ``edge_mask`` and, for discrete actions,
-    ``action_mask``. The PettingZoo env's spaces and the Gymnasium vector env's
+    ``action_mask``; with ``agents.groups`` the ego vector and every node have the agents'
+    physical parameters too. The PettingZoo env's spaces and the Gymnasium vector env's
     (:mod:`pymunk_fair.gym_vector`) are both built here."""
-    ego = ego_size(scenario.observation.ego_goals)
+    features = scenario.agents.groups is not None  # the agents' physical parameters
+    ego = ego_size(scenario.observation.ego_goals, features)
     m, emax = sizes.max_nodes, sizes.max_edges
     parts: dict[str, gymnasium.Space] = {
         "ego": spaces.Box(-np.inf, np.inf, (ego,), np.float32),
-        "nodes": spaces.Box(-np.inf, np.inf, (m, NODE_DIM), np.float32),
+        "nodes": spaces.Box(-np.inf, np.inf, (m, node_size(features)), np.float32),
         "node_mask": spaces.MultiBinary(m),
         "edge_index": spaces.Box(0, max(m - 1, 0), (2, emax), np.int64),
         "edge_attr": spaces.Box(0.0, np.float32(scenario.observation.sensing_radius), (emax, 1),
@@ -138,7 +140,9 @@ class FairNavEnv(ParallelEnv):
         self.sizes = core.sizes
         self.world = core.worlds[0]
         self.continuous = sc.agents.action == "continuous"
-        self._force = core.force
+        # Each agent's force of a unit action (one number for all without agent groups).
+        self._forces = (core.force.tolist() if core.agent_groups
+                        else [core.force] * self.n_agents)
         # Drawn from fresh entropy at the first unseeded reset, not here: copies of a new env
         # (SuperSuit's concat_vec_envs pickles one env N times) would otherwise share one stream.
         self._rng: np.random.Generator | None = None
@@ -207,9 +211,12 @@ class FairNavEnv(ParallelEnv):
 
     @property
     def flat_size(self) -> int:
-        """Length of the flat observation: ego + (M-1) neighbour nodes x 11 + (M-1) mask."""
+        """Length of the flat observation: ego + (M-1) neighbour nodes x 11 (15 with agent
+        groups) + (M-1) mask."""
         m = self.sizes.max_nodes
-        return ego_size(self.scenario.observation.ego_goals) + (m - 1) * (NODE_DIM + 1)
+        features = self._core.agent_groups
+        return (ego_size(self.scenario.observation.ego_goals, features)
+                + (m - 1) * (node_size(features) + 1))
 
     def observation_space(self, agent: str) -> gymnasium.Space:
         # Built once in __init__: the same object every call, as PettingZoo expects.
@@ -272,7 +279,7 @@ class FairNavEnv(ParallelEnv):
                     raise ValueError(f"actions: no action for live agent {name!r}")
                 direction = self._parse_one(name, actions[name])
                 if not finished[i]:  # a finished agent's valid action is a no-op
-                    forces[i] = direction * self._force
+                    forces[i] = direction * self._forces[i]
             return forces
         # Discrete: collect action indices, then one table lookup (row 0, no-op, is zero).
         index = [0] * self.n_agents
@@ -291,6 +298,8 @@ class FairNavEnv(ParallelEnv):
                 a = self._parse_discrete(name, action)
             if not finished[i]:  # a finished agent's valid action is a no-op
                 index[i] = a
+        if self._core.agent_groups:  # row [i, a]: agent i's force of action a
+            return self._force_table[self._core._agent_index, index]
         return self._force_table.take(index, axis=0)
 
     def _parse_one(self, name: str, action: Any) -> np.ndarray:

@@ -18,6 +18,8 @@ import numpy as np
 from .geometry import _segment_constants, pairwise_distances
 
 __all__ = [
+    "AGENT_FEATURE_FIELDS",
+    "AGENT_FEATURE_SCALE",
     "EGO_FIELDS",
     "FIRST_GOAL_RULES",
     "ENTITY_TYPES",
@@ -26,8 +28,11 @@ __all__ = [
     "GraphSizes",
     "ObservationBuilder",
     "add_noise",
+    "agent_features",
     "ego_size",
     "goal_occupancy",
+    "node_fields",
+    "node_size",
 ]
 
 #: Entity types, in the order of the one-hot ``type_*`` node columns.
@@ -49,6 +54,35 @@ NODE_FIELDS = (
 )
 NODE_DIM = len(NODE_FIELDS)
 
+#: With ``agents.groups``: an agent's physical parameters, appended to every node (0 on a
+#: node that is no agent) and to the ego vector (the agent's own), each divided by its
+#: :data:`AGENT_FEATURE_SCALE` entry.
+AGENT_FEATURE_FIELDS = ("radius", "mass", "max_speed", "max_force")
+#: The divisors: the schema's defaults for an agent (agents.radius 0.05, agents.mass 1,
+#: world.max_speed 2, world.force 5 x mass 1), so a default agent reads 1 in every column and
+#: the same body reads the same numbers in every scenario.
+AGENT_FEATURE_SCALE = (0.05, 1.0, 2.0, 5.0)
+
+
+def node_fields(agent_features: bool = False) -> tuple[str, ...]:
+    """Node feature columns; ``agent_features``: with the agents' physical parameters."""
+    return NODE_FIELDS + (AGENT_FEATURE_FIELDS if agent_features else ())
+
+
+def node_size(agent_features: bool = False) -> int:
+    """Features per graph node: 11, or 15 with the agents' physical parameters."""
+    return len(node_fields(agent_features))
+
+
+def agent_features(
+    radius: np.ndarray, mass: np.ndarray, max_speed: np.ndarray, max_force: np.ndarray
+) -> np.ndarray:
+    """The observed physical parameters (N, 4) of agents with these (N,) parameters: each
+    divided by its :data:`AGENT_FEATURE_SCALE` entry."""
+    values = np.stack([np.asarray(v, dtype=np.float64)
+                       for v in (radius, mass, max_speed, max_force)], axis=1)
+    return values / np.asarray(AGENT_FEATURE_SCALE)
+
 #: Rules for the first ego goal slot (``observation.first_goal``): "nearest" is the nearest
 #: target, unless no unoccupied target is within the sensing radius (then the nearest
 #: unoccupied one: the paper's request); "nearest_free" is always the nearest unoccupied target
@@ -56,16 +90,20 @@ NODE_DIM = len(NODE_FIELDS)
 FIRST_GOAL_RULES = ("nearest", "nearest_free")
 
 
-def EGO_FIELDS(ego_goals: int) -> tuple[str, ...]:  # noqa: N802 - reads as a constant table
-    """Ego vector columns for ``ego_goals`` goal slots (2 by default: 10 columns)."""
+def EGO_FIELDS(ego_goals: int, agent_features: bool = False) -> tuple[str, ...]:  # noqa: N802
+    """Ego vector columns for ``ego_goals`` goal slots (2 by default: 10 columns), then with
+    ``agent_features`` the agent's own physical parameters (reads as a constant table)."""
     fields = ["pos_x", "pos_y", "vel_x", "vel_y"]
     for k in range(1, ego_goals + 1):
         fields += [f"goal{k}_rel_x", f"goal{k}_rel_y", f"goal{k}_eta"]
+    if agent_features:
+        fields += AGENT_FEATURE_FIELDS
     return tuple(fields)
 
 
-def ego_size(ego_goals: int) -> int:
-    return 4 + 3 * ego_goals
+def ego_size(ego_goals: int, agent_features: bool = False) -> int:
+    """Length of the ego vector: 4 + 3 K, plus 4 with the agents' physical parameters."""
+    return 4 + 3 * ego_goals + (len(AGENT_FEATURE_FIELDS) if agent_features else 0)
 
 
 @dataclass(frozen=True)
@@ -182,6 +220,7 @@ class ObservationBuilder:
         self, sizes: GraphSizes, sensing_radius: float, ego_goals: int,
         first_goal: str = "nearest_free", *, n_targets: int,
         goal_nodes_are_targets: bool = True, num_envs: int = 1,
+        agent_features: np.ndarray | None = None,
     ) -> None:
         if first_goal not in FIRST_GOAL_RULES:
             raise ValueError(f"first_goal {first_goal!r}: expected one of {FIRST_GOAL_RULES}")
@@ -194,7 +233,12 @@ class ObservationBuilder:
         # Plain attributes: GraphSizes' properties cost a Python call each time.
         self.n_agents, self.n_entities, self.max_nodes = n, e, m
         self.max_edges = sizes.max_edges
-        self.ego_width = ego_size(self.k)
+        # agent_features (N, F): every agent's observed physical parameters (agent groups),
+        # extra node columns and the end of the ego vector; None: today's layout.
+        self.agent_features = agent_features
+        extra = 0 if agent_features is None else agent_features.shape[1]
+        self.node_dim = nd = NODE_DIM + extra
+        self.ego_width = ego_size(self.k) + extra
         self.g0 = n
         self.o0 = n + sizes.n_goal_nodes
         self.w0 = self.o0 + sizes.n_obstacles
@@ -221,11 +265,15 @@ class ObservationBuilder:
         # else (and the padding index E) the +inf row n.
         self._receiver_row = np.full(e + 1, n, dtype=np.int64)
         self._receiver_row[:n] = np.arange(n)
-        table = np.zeros((b, self.w0 + n * w, NODE_DIM))
+        table = np.zeros((b, self.w0 + n * w, nd))
         table[:, : self.g0, 7] = 1.0
         table[:, self.g0 : self.o0, 8] = 1.0
         table[:, self.o0 : self.w0, 9] = 1.0
         table[:, self.w0 :, 10] = 1.0
+        if agent_features is not None:
+            # Absolute, not relative to the ego: the ego's row is subtracted in columns 0-5
+            # only, so a node shows the parameters of the agent it is (its own at node 0).
+            table[:, : self.g0, NODE_DIM:] = agent_features
         self._table = table
         # Per-env episode constants (written by reset_env).
         self.points = np.zeros((b, self.n_columns, 2))
@@ -388,7 +436,8 @@ class ObservationBuilder:
         targets_eta = self._targets_eta[rows]
         targets_eta[:, :, 2] = eta
 
-        sub = np.zeros((b, n, NODE_DIM))
+        nd = self.node_dim
+        sub = np.zeros((b, n, nd))
         sub[..., 0:2] = pos
         sub[..., 2:4] = vel
         sub[..., 4:6] = pos
@@ -397,7 +446,10 @@ class ObservationBuilder:
         # Ego vector: own position and velocity (global), then K x (relative goal, eta).
         ego = np.empty((b, n, self.ego_width), dtype=np.float32)
         ego[..., 0:4] = sub[..., 0:4]
-        ego_slots = ego[..., 4:].reshape(b, n, k, 3)  # a view: splits the contiguous last axis
+        if self.agent_features is not None:
+            ego[..., 4 + 3 * k :] = self.agent_features
+        # A view: splits the contiguous goal columns.
+        ego_slots = ego[..., 4 : 4 + 3 * k].reshape(b, n, k, 3)
         if g >= k:  # every slot holds a target
             # (B, N, K, 3): x, y, eta (a flat take: cheaper than fancy indexing with several
             # arrays, same elements).
@@ -429,7 +481,7 @@ class ObservationBuilder:
         if self.goal_nodes_are_targets and self.o0 > self.g0:
             t[:, self.g0 : self.o0, 6] = eta
         if self.n_walls:
-            wall_rows = t[:, self.w0 :].reshape(b, n, self.n_walls, NODE_DIM)
+            wall_rows = t[:, self.w0 :].reshape(b, n, self.n_walls, nd)
             segment_points = self.segment_points[rows]
             wall_rows[..., 0:2] = segment_points
             wall_rows[..., 4:6] = segment_points
@@ -452,9 +504,9 @@ class ObservationBuilder:
         n_rows = t.shape[1]
         if b > 1:
             sel = sel + (envs * n_rows)[:, None, None]
-        feats = t.reshape(b * n_rows, NODE_DIM).take(sel, axis=0)
+        feats = t.reshape(b * n_rows, nd).take(sel, axis=0)
         feats -= sub[:, :, None, :]
-        nodes = np.zeros((b, n, m, NODE_DIM), dtype=np.float32)
+        nodes = np.zeros((b, n, m, nd), dtype=np.float32)
         # float64 differences rounded once to float32 (as astype); padding stays 0.
         np.copyto(nodes[:, :, :mu], feats, casting="same_kind", where=node_mask[:, :, :mu, None])
 

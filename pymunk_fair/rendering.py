@@ -283,7 +283,10 @@ class Renderer:
         self._frame = pg.Surface(self.size, 0, 24, _RGB_MASKS)
         self._static = pg.Surface(self.size, 0, 24, _RGB_MASKS)
         s = self.camera.scale
-        self._r_agent = max(2.0, sc.agents.radius * s)
+        # The largest agent's (agents.radius without agent groups): goal rings fit every agent.
+        self._r_agent = max(2.0, sc.largest_agent_radius * s)
+        # One pixel radius per agent (agent groups may differ in size).
+        self._r_agents = [max(2.0, r * s) for r in env.world.agent_radii.tolist()]
         # One pixel radius per obstacle (obstacle groups may differ in size).
         self._r_obstacle = [max(2.0, r * s) for r in env.world.obstacle_radius.tolist()]
         # A goal ring a few pixels wider than an agent: an agent sitting on its goal shows as
@@ -513,8 +516,8 @@ class Renderer:
         return self._labels[i]
 
     def _draw_agents(self, env: FairNavEnv, surf: Any, px: np.ndarray) -> None:
-        r = self._r_agent
         for i, c in enumerate(px):
+            r = self._r_agents[i]
             col = agent_color(i)
             if env.finished[i]:
                 # A finished agent gets a halo outside the goal ring: it is frozen on its goal.

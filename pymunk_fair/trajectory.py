@@ -40,13 +40,14 @@ class EpisodeRecord:
     ``env.episode_metrics()`` at the last step; ``path_length`` (N,): the env's own count of
     the distance travelled (physics substeps included, so a little more than the polyline
     through the recorded positions). ``obstacle_radius``: the radius of every obstacle, or a
-    list of one radius per obstacle when obstacle groups differ in size.
+    list of one radius per obstacle when obstacle groups differ in size; ``agent_radius``
+    likewise, a list of one radius per agent with agent groups.
     """
 
     scenario: str
     variant: str
     half_size: float
-    agent_radius: float
+    agent_radius: float | list[float]
     obstacle_radius: float | list[float]
     goal_threshold: float
     is_formation: bool
@@ -92,7 +93,8 @@ class TrajectoryRecorder:
             scenario=sc.name,
             variant=sc.reward.variant_name,
             half_size=sc.half_size,
-            agent_radius=sc.agents.radius,
+            agent_radius=(sc.agents.radius if sc.agents.groups is None
+                          else w.agent_radii.tolist()),
             obstacle_radius=(sc.obstacle_groups[0].radius if len(sc.obstacle_groups) == 1
                              else w.obstacle_radius.tolist()),
             goal_threshold=sc.goals.threshold,
@@ -190,7 +192,10 @@ def plot_trajectory(
     for s in ax.spines.values():
         s.set_visible(False)
 
-    r = record.agent_radius
+    n_agents = record.positions.shape[1]
+    agent_radii = np.broadcast_to(np.asarray(record.agent_radius, dtype=np.float64),
+                                  (n_agents,))
+    r = float(agent_radii.max()) if n_agents else 0.0  # goal rings fit the largest agent
     # Walls (true thickness) and obstacles (final positions; moving ones leave a faint path).
     for a, b, t in zip(record.wall_starts, record.wall_ends, record.wall_thickness, strict=True):
         d = b - a
@@ -227,9 +232,11 @@ def plot_trajectory(
         rgba[:, 3] = 1.0
         ax.scatter(pos[1:-1, i, 0], pos[1:-1, i, 1], s=9, c=rgba[1:-1], lw=0, zorder=4)
         # Start: hollow circle at true size; end: filled and numbered.
-        ax.add_patch(Circle(tuple(pos[0, i]), r, fc="white", ec=col, lw=1.2, ls="-", zorder=5))
+        r_i = float(agent_radii[i])
+        ax.add_patch(Circle(tuple(pos[0, i]), r_i, fc="white", ec=col, lw=1.2, ls="-",
+                            zorder=5))
         done = bool(record.finished[-1, i])
-        ax.add_patch(Circle(tuple(pos[-1, i]), r, fc=col, ec=col * 0.62,
+        ax.add_patch(Circle(tuple(pos[-1, i]), r_i, fc=col, ec=col * 0.62,
                             lw=1.8 if done else 0.8, zorder=7))
         lum = 0.299 * col[0] + 0.587 * col[1] + 0.114 * col[2]
         ax.text(pos[-1, i, 0], pos[-1, i, 1], str(i), ha="center", va="center",

@@ -217,7 +217,7 @@ class VectorEnv:
         actions = check_action_values(actions, self.num_envs, self.n_agents)
         core = self.core
         # Finished agents are sent no-op, their only legal action.
-        forces = core.force_table[np.where(core.finished, 0, actions)]
+        forces = core.action_forces(actions)
         out = core.step(forces)
         ended = out.all_done | out.time_up
         truncated = ended & ~out.all_done

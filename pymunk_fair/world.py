@@ -161,7 +161,10 @@ class World:
     ``frozen`` (N,) bool, ``time`` (seconds since build). Per obstacle, fixed by the scenario
     (obstacles are numbered group after group): ``obstacle_radius`` (O,), ``obstacle_group``
     (O,) int (the index in ``scenario.obstacle_groups``) and ``obstacle_moving`` (O,) bool (a
-    kinematic body following its group's motion; otherwise a static circle).
+    kinematic body following its group's motion; otherwise a static circle). Per agent, fixed
+    by the scenario (agents are numbered group after group; without ``agents.groups`` every
+    entry is the same): ``agent_group`` (N,) int, ``agent_radii``, ``agent_masses``,
+    ``agent_max_speed`` and ``agent_max_force`` (N,) (the force of a unit action, newtons).
     """
 
     def __init__(
@@ -183,6 +186,19 @@ class World:
         self.max_speed = w.max_speed
         self.agent_radius = scenario.agents.radius
         self.agent_mass = scenario.agents.mass
+        # Per agent (agents are numbered group after group; without groups every entry is the
+        # agents block's): group index, radius, mass, speed clamp and force of a unit action.
+        kinds = scenario.agent_kinds
+        self.agent_group = np.repeat(np.arange(len(kinds), dtype=np.int64),
+                                     [k.count for k in kinds])
+        self.agent_radii, self.agent_masses, self.agent_max_speed, self.agent_max_force = (
+            np.array(values, dtype=np.float64)[self.agent_group]
+            for values in zip(*[k[1:] for k in kinds], strict=True)
+        )
+        # Agent groups: the speed clamp is per agent ((N,), broadcast over the batch); without
+        # them the one number, whose clamp is tested in Python floats when agents are few.
+        if scenario.agents.groups is not None:
+            self.max_speed = self.agent_max_speed
         groups = scenario.obstacle_groups
         counts = scenario.obstacle_counts
         self._groups = groups
@@ -227,7 +243,7 @@ class World:
         space.iterations = 10
         # pymunk's default slop (0.1 world units) is two agent radii at our scale; allow a
         # small fraction of a radius only, so contacts look and count like contacts.
-        space.collision_slop = 0.02 * min(self.agent_radius, self._smallest_obstacle)
+        space.collision_slop = 0.02 * min(float(self.agent_radii.min()), self._smallest_obstacle)
         space.damping = self._space_damping
         space.gravity = (0.0, 0.0)
         self.space = space
@@ -278,16 +294,18 @@ class World:
 
     def _create_bodies(self, n_obstacles: int, n_walls: int) -> None:
         """The pymunk bodies and shapes of every episode (their places are set per episode)."""
-        r = self.agent_radius
-        self._moment = pymunk.moment_for_circle(self.agent_mass, 0.0, r)
+        radii = self.agent_radii.tolist()
+        masses = self.agent_masses.tolist()
+        self._moments = [pymunk.moment_for_circle(m, 0.0, r)
+                         for m, r in zip(masses, radii, strict=True)]
         # One static body owns the static obstacles and the walls; a shape cannot move to
         # another body, so it cannot be a space's own static_body.
         self._static = pymunk.Body(body_type=pymunk.Body.STATIC)
         self.agent_bodies: list[pymunk.Body] = []
         self._agent_shapes: list[pymunk.Circle] = []
-        for _ in range(self.n_agents):
-            body = pymunk.Body(self.agent_mass, self._moment)
-            shape = pymunk.Circle(body, r)  # elasticity and friction: Chipmunk's default 0
+        for i in range(self.n_agents):
+            body = pymunk.Body(masses[i], self._moments[i])
+            shape = pymunk.Circle(body, radii[i])  # elasticity, friction: Chipmunk's default 0
             shape.filter = _AGENT_FILTER
             self.agent_bodies.append(body)
             self._agent_shapes.append(shape)
@@ -311,14 +329,14 @@ class World:
         (``moved``: they come from the last episode's space, so their bias is cleared)."""
         space = self.space
         space.add(self._static)
-        mass, moment = self.agent_mass, self._moment
-        for body, shape, (x, y) in zip(self.agent_bodies, self._agent_shapes,
-                                       np.asarray(agents, dtype=np.float64).tolist(),
-                                       strict=True):
+        masses, moments = self.agent_masses.tolist(), self._moments
+        for i, (body, shape, (x, y)) in enumerate(zip(
+                self.agent_bodies, self._agent_shapes,
+                np.asarray(agents, dtype=np.float64).tolist(), strict=True)):
             if body.body_type != pymunk.Body.DYNAMIC:  # frozen in the last episode
                 body.body_type = pymunk.Body.DYNAMIC
-                body.mass = mass
-                body.moment = moment
+                body.mass = masses[i]
+                body.moment = moments[i]
             body.position = (x, y)
             body.velocity = (0.0, 0.0)
             body.force = (0.0, 0.0)
@@ -622,14 +640,27 @@ def _bank_of(worlds: list[World]) -> RecordBank:
     return bank
 
 
-def _clamp_speeds(states: np.ndarray, max_speed: float, python_test: bool) -> np.ndarray | None:
+def _clamp_speeds(
+    states: np.ndarray, max_speed: float | np.ndarray, python_test: bool
+) -> np.ndarray | None:
     """Scale every agent velocity faster than ``max_speed`` down to it, in place.
 
-    ``states`` (B, N, 4): px, py, vx, vy. Returns the (B,) bool mask of the worlds with a
-    clamped agent, or None when none was clamped. ``python_test``: few agents in all, so
-    look for a fast one in Python floats first (cheaper than numpy calls there);
-    sqrt(vx*vx + vy*vy) is the same IEEE arithmetic as numpy's, so it decides the same.
+    ``states`` (B, N, 4): px, py, vx, vy; ``max_speed``: one number, or one per agent (N,)
+    (agent groups). Returns the (B,) bool mask of the worlds with a clamped agent, or None
+    when none was clamped. ``python_test``: few agents in all, so look for a fast one in
+    Python floats first (cheaper than numpy calls there); sqrt(vx*vx + vy*vy) is the same
+    IEEE arithmetic as numpy's, so it decides the same.
     """
+    if isinstance(max_speed, np.ndarray):
+        vel = states[..., 2:4]
+        speed = np.sqrt(vel[..., 0] * vel[..., 0] + vel[..., 1] * vel[..., 1])
+        too_fast = speed > max_speed
+        clamped = too_fast.any(axis=1)
+        if not clamped.any():
+            return None
+        limit = np.broadcast_to(max_speed, speed.shape)[too_fast]
+        vel[too_fast] *= (limit / speed[too_fast])[:, None]
+        return clamped
     if python_test:
         values = states.ravel().tolist()  # px, py, vx, vy, px, py, ...
         for j in range(2, len(values), 4):
