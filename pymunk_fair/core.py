@@ -114,7 +114,8 @@ class Core:
 
     State (rows are envs): ``pos``/``vel`` (B, N, 2), ``path_length`` (B, N), ``finished``,
     ``held`` (target index or -1), ``arrival_step`` (-1: not arrived), ``assigned`` (every
-    agent's target: the held one once finished), ``last_collisions`` (B, N); ``step_count``,
+    agent's target: the held one once finished), ``last_collisions`` (B, N), ``energy``
+    (B, N): sum over the agent's steps of |F| dt of its commanded force; ``step_count``,
     ``collisions_total``, ``n_finished`` (B,); formations: ``shape_ok`` (B, N) and
     ``shape_since`` (B,) (first step of the current all-pass run, -1: none).
     """
@@ -174,6 +175,9 @@ class Core:
         self.hit_threshold[..., bd.o0 : bd.w0] = sc.collision.obstacle_factor * (
             r + first.obstacle_radius
         )
+        # Effort: the energy of the actuation so far, sum over steps of |F| dt (B, N).
+        self.energy = np.zeros((b, n))
+        self._dt = sc.world.dt
         # An agent does not hit itself: False on the diagonal of the agent block.
         self._not_self = ~np.eye(n, bd.w0, dtype=bool)
         # Flat index of (env, agent, first target column) in the distances (B, N, C): a
@@ -243,6 +247,7 @@ class Core:
         if sc.reward.assignment == "random":
             self.fixed_assignment[k] = random_assignment(n, self.n_targets, rng)
         self.path_length[k] = 0.0
+        self.energy[k] = 0.0
         self.finished[k] = False
         self.n_finished[k] = 0
         self.held[k] = -1
@@ -297,6 +302,11 @@ class Core:
         rw = sc.reward
         any_finished = self.any_finished  # before this step
         active = ~self.finished
+        # Energy: |F| dt of the force each agent commands (before the physics' gain, which
+        # only makes substeps match one integrator step); a finished agent applies none.
+        fx, fy = forces[..., 0], forces[..., 1]
+        effort = np.sqrt(fx * fx + fy * fy) * self._dt
+        self.energy += np.where(active, effort, 0.0) if any_finished else effort
         self.pos, self.vel, travelled = step_worlds(
             self.worlds, forces, self.pos, self.vel, self.finished, any_finished
         )
@@ -518,6 +528,16 @@ class Core:
             "path_length_max": max(lengths) if lengths else 0.0,
             "path_length_min": min(lengths) if lengths else 0.0,
         }
+        # Effort fairness: F of every agent's time t_i (its arrival step over the episode
+        # length, 1 while it has not arrived: T's rule per agent) and of its energy E_i.
+        eps = self.scenario.reward.fairness_epsilon
+        arrival = self.arrival_step[k]
+        times = np.where(arrival >= 0, arrival / length, 1.0)
+        energy = self.energy[k]
+        both = fairness_indices(np.stack([times, energy]), eps).tolist()
+        metrics["fairness_time"] = both[0]
+        metrics["fairness_energy"] = both[1]
+        metrics["energy_total"] = float(_sum(energy))
         if self.is_formation:
             # By shape test: the fraction of agents whose current position passes the shape's
             # success test, and the first step from which every agent passes at every step up

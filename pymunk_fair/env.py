@@ -52,6 +52,9 @@ INFO_KEYS = (
     "gini",
     "path_length_max",
     "path_length_min",
+    "fairness_time",
+    "fairness_energy",
+    "energy_total",
 )
 
 #: Keys formation scenarios add to every info dict (and to the episode metrics), at reset and

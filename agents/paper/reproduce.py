@@ -40,7 +40,8 @@ __all__ = ["RAY_MAX_RETRIES", "RAY_MISSING", "ReproduceError", "RunPlan", "evalu
 #: Per-episode metrics kept in the eval JSON (for violins and intervals); the rest is summary.
 EPISODE_KEYS = ("fairness", "success_rate", "time_fraction", "total_distance",
                 "collisions_total", "shape_success", "shape_time_fraction",
-                "first_pass_distance", "first_pass_time_fraction", "first_pass_fairness")
+                "first_pass_distance", "first_pass_time_fraction", "first_pass_fairness",
+                "fairness_time", "fairness_energy", "energy_total")
 
 #: glibc settings that make the graph network on CPU up to 3.5x faster (fewer page faults).
 MALLOC_ENV = {"MALLOC_MMAP_THRESHOLD_": "1000000000", "MALLOC_TRIM_THRESHOLD_": "1000000000"}
