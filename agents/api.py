@@ -180,10 +180,11 @@ def render_episode(
             # Asking for more steps than an episode has means a longer episode.
             sc = sc.override(**{"episode.length": steps})
         if agents is not None:  # as eval's --agents: the count, and as many goals if navigating
-            count = {"agents.count": agents, "agents.points": None}
-            if sc.formation is None:
-                count.update({"goals.count": agents, "goals.points": None})
             try:
+                # Agent groups keep their proportions.
+                count = sc.agent_count_override(agents)
+                if sc.formation is None:
+                    count.update({"goals.count": agents, "goals.points": None})
                 sc = sc.override(**count)
             except ScenarioError as exc:
                 raise InputError(f"--agents {agents}: {exc}") from None

@@ -22,7 +22,11 @@ METRICS = ("fairness", "success_rate", "time_fraction", "total_distance")
 OPTIONAL_METRICS = {"shape_success": "shape_success", "shape_time_fraction": "shape_time",
                     "first_pass_distance": "pass_distance",
                     "first_pass_time_fraction": "pass_time",
-                    "first_pass_fairness": "pass_fairness"}
+                    "first_pass_fairness": "pass_fairness",
+                    # Every scenario's env has these (fairness of time and of energy); an
+                    # episode recorded before they existed lacks them.
+                    "fairness_time": "fairness_time", "fairness_energy": "fairness_energy",
+                    "energy_total": "energy_total"}
 
 
 def eval_scenario(
@@ -31,12 +35,14 @@ def eval_scenario(
     world_size: float | None = None,
     episode_length: int | None = None,
 ) -> Scenario:
-    """The evaluation version of ``scenario``: any free goal finishes, no assignment."""
+    """The evaluation version of ``scenario``: any free goal finishes, no assignment.
+
+    ``n_agents``: that many agents at random places (as many goals when navigating); agent
+    groups keep their proportions (:meth:`~pymunk_fair.scenario.Scenario.agent_count_override`)."""
     over: dict[str, Any] = {"episode.finish_on": "any_free_goal", "reward.assignment": "none",
                             "reward.fairness_reward": False, "episode.remove_finished": False}
     if n_agents is not None:
-        over["agents.count"] = n_agents
-        over["agents.points"] = None
+        over.update(scenario.agent_count_override(n_agents))
         if scenario.formation is None:
             over["goals.count"] = n_agents
             over["goals.points"] = None

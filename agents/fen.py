@@ -39,7 +39,7 @@ import torch
 from pydantic import BaseModel, ConfigDict, Field
 from torch import Tensor, nn
 
-from pymunk_fair.observation import NODE_DIM, ego_size
+from pymunk_fair.observation import ego_size, node_size
 from pymunk_fair.scenario import Scenario
 from pymunk_fair.vector import OBS_KEYS, make_vector_env
 
@@ -255,9 +255,10 @@ class FenNetworks(nn.Module):
 
     @classmethod
     def for_scenario(cls, scenario: Scenario, cfg: FenConfig) -> FenNetworks:
+        features = scenario.agents.groups is not None  # agent groups: physical parameters
         sub = cfg.network.to_network_config(
-            node_dim=NODE_DIM, ego_dim=ego_size(scenario.observation.ego_goals),
-            n_actions=N_ACTIONS,
+            node_dim=node_size(features),
+            ego_dim=ego_size(scenario.observation.ego_goals, features), n_actions=N_ACTIONS,
         )
         return cls(sub, cfg.k, cfg.discriminator.hidden)
 

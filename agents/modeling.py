@@ -9,7 +9,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from pymunk_fair.observation import NODE_DIM, ego_size
+from pymunk_fair.observation import ego_size, node_size
 from pymunk_fair.scenario import Scenario
 
 from .config import TrainConfig
@@ -20,8 +20,10 @@ __all__ = ["build_model", "flat_agents_to_torch", "obs_to_torch"]
 
 def build_model(scenario: Scenario, cfg: TrainConfig) -> ActorCritic:
     """An ActorCritic sized for ``scenario``'s observations (independent of the agent count)."""
+    features = scenario.agents.groups is not None  # agent groups: physical parameters
     net = cfg.network.to_network_config(
-        node_dim=NODE_DIM, ego_dim=ego_size(scenario.observation.ego_goals), n_actions=5
+        node_dim=node_size(features), ego_dim=ego_size(scenario.observation.ego_goals, features),
+        n_actions=5,
     )
     return ActorCritic(net)
 

@@ -8,7 +8,7 @@ from typing import Any, Protocol
 import numpy as np
 import torch
 
-from pymunk_fair.observation import NODE_DIM, ego_size
+from pymunk_fair.observation import ego_size, node_size
 from pymunk_fair.scenario import Scenario
 
 from .checkpoint import CheckpointError, checkpoint_scenario, load_checkpoint
@@ -255,25 +255,35 @@ def check_policy_fits(payload: dict[str, Any], scenario: Scenario) -> None:
     """Refuse, in one line saying what differs, a checkpoint whose network cannot read
     ``scenario``'s observations or act in its action space.
 
-    The graph policy reads dict observations with ``NODE_DIM`` features per node and an ego
-    vector sized by ``observation.ego_goals``, and picks one of 5 discrete actions; the agent
-    count and arena may differ freely (the policy is shared and the graph has any size).
+    The graph policy reads dict observations with ``node_size`` features per node and an ego
+    vector sized by ``observation.ego_goals`` (both with the agents' physical parameters when
+    the scenario has ``agents.groups``), and picks one of 5 discrete actions; the agent count
+    and arena may differ freely (the policy is shared and the graph has any size).
     """
     path = payload.get("path", "checkpoint")
     network = payload.get("network", {})
     net = network.get("subpolicy", network) if isinstance(network, dict) else {}
-    want_ego = ego_size(scenario.observation.ego_goals)
+    features = scenario.agents.groups is not None
+    want_node = node_size(features)
+    if net.get("node_dim") is not None and net["node_dim"] != want_node:
+        if net["node_dim"] == node_size(not features):
+            had = "with" if not features else "without"
+            has = "has" if features else "has no"
+            raise CheckpointError(
+                f"{path}: trained {had} agent groups ({net['node_dim']} features per graph "
+                f"node); scenario {scenario.name} {has} agents.groups ({want_node}); evaluate "
+                f"on a scenario that {'has' if not features else 'has no'} agents.groups")
+        raise CheckpointError(f"{path}: trained with {net['node_dim']} features per graph node; "
+                              f"this version's observations have {want_node}")
+    want_ego = ego_size(scenario.observation.ego_goals, features)
     if net.get("ego_dim") is not None and net["ego_dim"] != want_ego:
         per_goal = ego_size(2) - ego_size(1)
-        goals, rest = divmod(net["ego_dim"] - ego_size(0), per_goal)
+        goals, rest = divmod(net["ego_dim"] - ego_size(0, features), per_goal)
         trained = f" (observation.ego_goals {goals})" if rest == 0 and goals > 0 else ""
         raise CheckpointError(
             f"{path}: trained with an ego vector of {net['ego_dim']}{trained}; scenario "
             f"{scenario.name} has observation.ego_goals {scenario.observation.ego_goals} "
             f"(ego vector of {want_ego}); evaluate on a scenario with the same ego_goals")
-    if net.get("node_dim") is not None and net["node_dim"] != NODE_DIM:
-        raise CheckpointError(f"{path}: trained with {net['node_dim']} features per graph node; "
-                              f"this version's observations have {NODE_DIM}")
     if scenario.observation.mode != "dict":
         raise CheckpointError(f"{path}: the graph policy reads dict observations; scenario "
                               f"{scenario.name} has observation.mode {scenario.observation.mode}")
