@@ -79,8 +79,9 @@ def test_bundled_scenarios_match_the_loop_bit_for_bit(scenario):
 @pytest.mark.parametrize("scenario", bundled_scenarios())
 def test_one_env_matches_the_single_env_bit_for_bit(scenario):
     # B = 1 is the core-backed vector env too (there is no other): auto-reset, final
-    # observations and metrics of one env.
-    assert _assert_same_run(scenario, steps=60, num_envs=1) > 0
+    # observations and metrics of one env. 75 steps: nav3-hetero's first finish at seed 11
+    # is step 61.
+    assert _assert_same_run(scenario, steps=75, num_envs=1) > 0
 
 
 @pytest.mark.parametrize(
