@@ -30,7 +30,14 @@ import numpy as np
 
 from . import formation as formation_mod
 from .assign import assign_goals, claim_free_goals, random_assignment
-from .fairness import fairness_indices, fairness_reward, gini, jain_index
+from .fairness import (
+    fairness_indices,
+    gini,
+    jain_index,
+    maxmin_ratio,
+    measure_indices,
+    measure_reward,
+)
 from .observation import (
     GraphSizes,
     ObservationBatch,
@@ -148,6 +155,7 @@ class Core:
         else:
             self.force = sc.world.force * sc.agents.mass
             self.force_table = DIRECTIONS * self.force  # row a: the force of discrete action a
+        comm = sc.observation.communication
         self.builder = bd = ObservationBuilder(
             self.sizes, sc.observation.sensing_radius, sc.observation.ego_goals,
             sc.observation.first_goal, n_targets=g,
@@ -155,7 +163,10 @@ class Core:
             agent_features=agent_features(
                 first.agent_radii, first.agent_masses, first.agent_max_speed,
                 first.agent_max_force) if hetero else None,
+            comm_range=comm.range, delay_steps=comm.delay_steps,
         )
+        # observation.communication.drop_probability: None when 0 (nothing drawn).
+        self._drop = comm.drop_probability if comm.drop_probability > 0 else None
         # One collision threshold per distance column up to the walls (goal nodes: -inf);
         # with agent groups one row per agent (N, columns), as each has its own radius.
         if hetero:
@@ -222,6 +233,9 @@ class Core:
         self.shape_first_step = np.full((b, n), -1, dtype=np.int64)
         self.shape_path_length = np.zeros((b, n))
         self.fairness: np.ndarray | None = None  # F of the last step's path lengths (B,)
+        # reward.fairness: the measure in R_fair and its (threshold, slope), defaults filled.
+        self._fair_measure = sc.reward.fairness
+        self._fair_threshold, self._fair_slope = sc.reward.fairness_shaping()
         # Whether any agent of any env has finished: until then (most steps of most episodes)
         # every mask below is all-true or all-false, and the step skips the work they select.
         self.any_finished = False
@@ -371,9 +385,13 @@ class Core:
         self.fairness = fairness = fairness_indices(self.path_length, rw.fairness_epsilon)
         r_fair = 0.0
         if rw.fairness_reward:
+            measure = self._fair_measure
+            # cv is F itself; the other measures are computed only when they are the reward's.
+            values = fairness if measure == "cv" else measure_indices(self.path_length, measure)
             r_fair = np.array([
-                fairness_reward(f, rw.fairness_lambda, rw.fairness_shift)
-                for f in fairness.tolist()
+                measure_reward(m, measure, rw.fairness_lambda, self._fair_threshold,
+                               self._fair_slope)
+                for m in values.tolist()
             ])[:, None]
         kappa = collisions
         if rw.collision_mode != "count":
@@ -460,17 +478,26 @@ class Core:
     ) -> ObservationBatch:
         """Observations of envs ``rows`` in their current state (leading env axis).
 
-        With ``observation.noise`` on, ``rngs`` (one generator per env of ``rows``, in order:
-        each env's own) draws the sensor noise (:func:`~pymunk_fair.observation.add_noise`);
-        with it off nothing is drawn and ``rngs`` is not read. Only the observations are
-        noisy: the state, the rewards and everything the step decides stay true."""
+        With ``observation.noise`` or ``observation.communication.drop_probability`` on,
+        ``rngs`` (one generator per env of ``rows``, in order: each env's own) draws first the
+        dropped links (one ``random((N, N))`` draw per env, [receiver, sender], the diagonal
+        unused), then the sensor noise (:func:`~pymunk_fair.observation.add_noise`); with both
+        off nothing is drawn and ``rngs`` is not read. Only the observations change: the
+        state, the rewards and everything the step decides stay true."""
         first = self.observed_targets(rows) if self._assigned_target else None
-        batch = self.builder.build(self.pos[rows], self.vel[rows], self.held[rows], rows, first)
+        if self._noise is not None or self._drop is not None:
+            n_rows = len(self._env_index[rows])
+            if len(rngs) != n_rows or any(r is None for r in rngs):
+                switch = "observation.noise" if self._noise is not None else (
+                    "observation.communication.drop_probability")
+                raise ValueError(f"{switch} is on: observe() needs one generator per env of rows")
+        link_up = None
+        if self._drop is not None:
+            n, p = self.n_agents, self._drop
+            link_up = np.stack([rng.random((n, n)) >= p for rng in rngs])
+        batch = self.builder.build(self.pos[rows], self.vel[rows], self.held[rows], rows, first,
+                                   link_up=link_up, steps=self.step_count[rows])
         if self._noise is not None:
-            if len(rngs) != batch.ego.shape[0] or any(r is None for r in rngs):
-                raise ValueError(
-                    "observation.noise is on: observe() needs one generator per env of rows"
-                )
             add_noise(batch, self._noise, rngs)
         return batch
 
@@ -538,6 +565,10 @@ class Core:
         metrics["fairness_time"] = both[0]
         metrics["fairness_energy"] = both[1]
         metrics["energy_total"] = float(_sum(energy))
+        # Every measure reward.fairness can name (cv is "fairness"), whichever the reward uses.
+        metrics["fairness_jain"] = metrics["jain_index"]
+        metrics["fairness_gini"] = metrics["gini"]
+        metrics["fairness_maxmin"] = maxmin_ratio(d)
         if self.is_formation:
             # By shape test: the fraction of agents whose current position passes the shape's
             # success test, and the first step from which every agent passes at every step up

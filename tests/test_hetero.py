@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 from loop_vector_env import LoopVectorEnv
 from test_batched import _actions, _assert_same_run
+from test_communication import _run as _comm_run
 
 import pymunk_fair
 from pymunk_fair.env import INFO_KEYS
@@ -18,6 +19,7 @@ from pymunk_fair.observation import (
     AGENT_FEATURE_FIELDS,
     AGENT_FEATURE_SCALE,
     NODE_DIM,
+    agent_features,
     ego_size,
     node_size,
 )
@@ -467,6 +469,57 @@ def test_vector_env_equals_single_envs_with_three_groups_and_walls():
     assert _assert_same_run(sc, steps=80, num_envs=3) > 0
     loop = LoopVectorEnv(sc, 2, seed=3)
     assert loop.envs[0].world.agent_group.tolist() == [0, 0, 1, 2]
+
+
+@pytest.mark.parametrize("delay", [1, 3])
+def test_delayed_agent_rows_keep_the_physical_columns(delay):
+    # observation.communication.delay_steps with groups: every other agent's node is its row
+    # of `delay` steps ago (relative to the ego now) and keeps its physical parameters.
+    sc = load_scenario("nav3-hetero", observation__sensing_radius=3.0,
+                       observation__communication={"delay_steps": delay})
+    env, records = _comm_run(sc, steps=30)
+    n = sc.n_agents
+    w = env.world
+    scaled = agent_features(w.agent_radii, w.agent_masses, w.agent_max_speed,
+                            w.agent_max_force).astype(np.float32)
+    assert len({tuple(r) for r in scaled.tolist()}) == 2  # two kinds really observed
+    checked = stale = 0
+    for t, now in enumerate(records):
+        then = records[max(t - delay, 0)]
+        for a, o in now["obs"].items():
+            i = int(a.rsplit("_", 1)[1])
+            nodes, entity = o["nodes"], now["entity"][i]
+            assert nodes.shape[1] == node_size(True)
+            np.testing.assert_array_equal(nodes[0, NODE_DIM:], scaled[i])
+            np.testing.assert_array_equal(o["ego"][ego_size(2):], scaled[i])
+            for local in range(1, len(entity)):
+                j = int(entity[local])
+                if not 0 <= j < n:
+                    continue
+                row = nodes[local]
+                np.testing.assert_array_equal(
+                    row[0:2], (then["pos"][j] - now["pos"][i]).astype(np.float32))
+                np.testing.assert_array_equal(
+                    row[2:4], (then["vel"][j] - now["vel"][i]).astype(np.float32))
+                goal = env.targets[then["slots"][j, 0]]
+                np.testing.assert_array_equal(
+                    row[4:6], (goal - now["pos"][i]).astype(np.float32))
+                assert row[6] == np.float32(then["eta"][then["slots"][j, 0]])
+                np.testing.assert_array_equal(row[7:NODE_DIM], [1.0, 0.0, 0.0, 0.0])
+                np.testing.assert_array_equal(row[NODE_DIM:], scaled[j])
+                checked += 1
+                stale |= not np.array_equal(
+                    row[0:2], (now["pos"][j] - now["pos"][i]).astype(np.float32))
+    assert checked > 60 and stale
+
+
+@pytest.mark.parametrize("fields", [
+    {"delay_steps": 2},
+    {"range": 0.6, "drop_probability": 0.2, "delay_steps": 3},
+], ids=str)
+def test_vector_env_equals_single_envs_with_groups_and_communication_limits(fields):
+    assert _assert_same_run("nav3-hetero", steps=60, num_envs=3,
+                            observation__communication=fields) > 0
 
 
 def test_placement_keeps_every_agent_apart_by_the_largest_radius():

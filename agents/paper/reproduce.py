@@ -38,7 +38,8 @@ __all__ = ["RAY_MAX_RETRIES", "RAY_MISSING", "ReproduceError", "RunPlan", "evalu
            "plan_runs", "reproduce", "run_sweep"]
 
 #: Per-episode metrics kept in the eval JSON (for violins and intervals); the rest is summary.
-EPISODE_KEYS = ("fairness", "success_rate", "time_fraction", "total_distance",
+EPISODE_KEYS = ("fairness", "fairness_jain", "fairness_gini", "fairness_maxmin",
+                "success_rate", "time_fraction", "total_distance",
                 "collisions_total", "shape_success", "shape_time_fraction",
                 "first_pass_distance", "first_pass_time_fraction", "first_pass_fairness",
                 "fairness_time", "fairness_energy", "energy_total")
@@ -210,7 +211,7 @@ def _write_json(path: Path, data: Any) -> None:
 
 def evaluate_run(plan: RunPlan, evals: list[EvalSpec] | None = None) -> None:
     """Evaluate ``final.pt`` of a trained run under each protocol; writes ``eval-NAME.json``."""
-    from pymunk_fair.scenario import Scenario, load_scenario
+    from pymunk_fair.scenario import Scenario, apply_overrides, load_scenario
 
     from ..evaluate import evaluate_policy, with_observation_of
     from ..policy import load_policy
@@ -234,13 +235,25 @@ def evaluate_run(plan: RunPlan, evals: list[EvalSpec] | None = None) -> None:
             # Another shape: its own world, formation and placement, with the observation the
             # model was trained on.
             base = with_observation_of(trained_on, load_scenario(spec.scenario))
+        if spec.overrides:
+            data = base.model_dump(mode="json")
+            apply_overrides(data, dict(spec.overrides))
+            base = Scenario.model_validate(data)
         results = []
         for m in spec.agents:
+            started = time.perf_counter()
             res = evaluate_policy(
                 policy, base, episodes=spec.episodes, seed=spec.seed, n_agents=m,
                 world_size=spec.world_size_for(m, base.world.size),
                 episode_length=spec.episode_length,
             )
+            if spec.timed:
+                import torch
+
+                # Policy inference included: the time a deployed team of m agents takes.
+                res["timing"] = {"wall_time_s": time.perf_counter() - started,
+                                 "env_steps": int(sum(e["episode_step"] for e in res["episodes"])),
+                                 "torch_threads": torch.get_num_threads()}
             res["episodes"] = [{k: e[k] for k in EPISODE_KEYS if k in e} for e in res["episodes"]]
             results.append(res)
         _write_json(plan.folder / f"eval-{spec.name}.json", {
@@ -641,7 +654,7 @@ def reproduce(
     names = list(EXPERIMENTS) if list(experiments) == ["all"] else list(experiments)
     chosen = tuple(variants) if variants is not None else None
     if chosen is not None and names and all(n in EXPERIMENTS for n in names):
-        known = {v for n in names for v in EXPERIMENTS[n].variants}
+        known = {v for n in names for v in EXPERIMENTS[n].all_variants}
         bad = [v for v in chosen if v not in known]
         if bad:
             raise ReproduceError(

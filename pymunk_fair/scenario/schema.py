@@ -13,8 +13,9 @@ from __future__ import annotations
 import math
 from typing import Annotated, Any, ClassVar, Literal, NamedTuple
 
-from pydantic import BaseModel, ConfigDict, Discriminator, Field, Tag, model_validator
+from pydantic import BaseModel, ConfigDict, Discriminator, Field, Strict, Tag, model_validator
 
+from ..fairness import DEFAULT_SLOPES, DEFAULT_THRESHOLDS
 from ..formation import FormationConfig, slot_clash
 from ..limits import (
     MAX_AGENTS,
@@ -35,8 +36,10 @@ __all__ = [
     "AgentKind",
     "AgentsConfig",
     "CollisionConfig",
+    "CommunicationConfig",
     "EpisodeConfig",
     "GoalsConfig",
+    "MAX_DELAY_STEPS",
     "MAX_REWARD",
     "MotionConfig",
     "NoiseConfig",
@@ -58,6 +61,13 @@ Box = tuple[Point, Point]
 _LONG = MAX_COORDINATE
 #: Largest magnitude of a reward term.
 MAX_REWARD = 1.0e6
+#: Largest ``observation.communication.delay_steps`` (the env keeps this many past states).
+MAX_DELAY_STEPS = 20
+#: Largest slope of the fairness reward's tanh: at 1e4 a change of 1e-4 in a measure already
+#: moves the term by most of lambda.
+MAX_FAIRNESS_SLOPE = 1.0e4
+#: A number and nothing else: a bool or a string such as "0.5" is refused (an int is taken).
+StrictNumber = Annotated[float, Strict()]
 
 
 class _Strict(BaseModel):
@@ -427,6 +437,42 @@ class NoiseConfig(_Strict):
         )
 
 
+class CommunicationConfig(_Strict):
+    """Limited communication: which other agents an agent hears from, and how late (off by
+    default: every agent within the sensing radius, at every step, without delay)."""
+
+    range: float | None = Field(
+        None, ge=0, le=_LONG,
+        description="Agents hear only from agents closer than this (world units; null: no "
+        "limit beyond the sensing radius; 0: no other agents at all).",
+    )
+    drop_probability: float = Field(
+        0.0, ge=0, le=1,
+        description="Probability that each receiver/sender link is dropped, drawn "
+        "independently at every step (0: never, 1: always).",
+    )
+    delay_steps: int = Field(
+        0, ge=0, le=MAX_DELAY_STEPS,
+        description="Steps by which what an agent hears about another agent is late "
+        "(0: current).",
+    )
+
+    @model_validator(mode="before")
+    @classmethod
+    def _refuse_bools(cls, data: Any) -> Any:
+        # A bool is an int to pydantic: `range: true` would silently mean 1.
+        if isinstance(data, dict):
+            for key in ("range", "drop_probability", "delay_steps"):
+                if isinstance(data.get(key), bool):
+                    raise FieldError(key, f"expected a number, got {data[key]!r}")
+        return data
+
+    @property
+    def active(self) -> bool:
+        """Whether the observations differ from unlimited, instant, lossless communication."""
+        return self.range is not None or self.drop_probability > 0 or self.delay_steps > 0
+
+
 class ObservationConfig(_Strict):
     sensing_radius: float = Field(
         1.0, gt=0, le=_LONG, description="Entities closer than this are graph nodes."
@@ -446,6 +492,10 @@ class ObservationConfig(_Strict):
     )
     noise: NoiseConfig = Field(
         default_factory=NoiseConfig, description="Gaussian sensor noise (std per part; 0: off)."
+    )
+    communication: CommunicationConfig = Field(
+        default_factory=CommunicationConfig,
+        description="Limited communication between agents (range, link drops, delay; off).",
     )
 
 
@@ -474,6 +524,19 @@ class RewardConfig(_Strict):
     )
     fairness_epsilon: float = Field(
         1e-4, gt=0, le=1, description="epsilon in F = mean/(std + epsilon)."
+    )
+    fairness: Literal["cv", "jain", "gini", "maxmin"] = Field(
+        "cv", description="Measure m in R_fair: cv (the paper's F), jain, gini or maxmin "
+        "(min/max distance)."
+    )
+    fairness_threshold: StrictNumber | None = Field(
+        None, ge=0, le=1,
+        description="jain, gini, maxmin: m where R_fair is 0; null: m at CV 0.2 "
+        "(cv uses fairness_shift).",
+    )
+    fairness_slope: StrictNumber | None = Field(
+        None, gt=0, le=MAX_FAIRNESS_SLOPE,
+        description="k in lambda*tanh(k*(m - threshold)); null: the measure's default.",
     )
     goal_reward: float = Field(
         30.0, ge=-MAX_REWARD, le=MAX_REWARD, description="R_goal, paid once when an agent finishes."
@@ -523,7 +586,28 @@ class RewardConfig(_Strict):
     def _check(self) -> RewardConfig:
         if self.clip is not None and not self.clip[0] < self.clip[1]:
             raise ValueError("clip must be [low, high] with low < high")
+        # Each measure has one threshold field: a second one would be ignored without a word.
+        if self.fairness == "cv" and self.fairness_threshold is not None:
+            raise FieldError("fairness_threshold", "is for jain, gini and maxmin; the threshold "
+                             "of cv is fairness_shift (tau0)")
+        default_shift = RewardConfig.model_fields["fairness_shift"].default
+        if self.fairness != "cv" and self.fairness_shift != default_shift:
+            raise FieldError("fairness_shift", f"is tau0 of cv; with fairness: {self.fairness} "
+                             "set fairness_threshold instead")
         return self
+
+    def fairness_shaping(self) -> tuple[float, float]:
+        """(threshold, slope) of R_fair = lambda * tanh(slope * (m - threshold)) for this
+        measure m, the defaults filled in (pymunk_fair.fairness: DEFAULT_THRESHOLDS,
+        DEFAULT_SLOPES)."""
+        if self.fairness == "cv":
+            threshold = self.fairness_shift
+        elif self.fairness_threshold is None:
+            threshold = DEFAULT_THRESHOLDS[self.fairness]
+        else:
+            threshold = self.fairness_threshold
+        slope = DEFAULT_SLOPES[self.fairness] if self.fairness_slope is None else self.fairness_slope
+        return threshold, slope
 
 
 class CollisionConfig(_Strict):

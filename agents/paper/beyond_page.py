@@ -1,0 +1,405 @@
+"""The page of the experiments beyond the paper (``docs/beyond.md``), generated from a sweep.
+
+``pymunk-fair reproduce --report`` writes it beside the paper's results page. Every number is
+computed from the run folders' JSON files, as on the results page: a cell is the mean over
+training seeds of each seed's statistic (median F, mean S, median T, median D over 100
+episodes) with a 95 % bootstrap interval over seeds x episodes
+(:func:`agents.paper.results_page.bootstrap_interval`). Each experiment's section has its
+tables, its figures and a list of findings, each finding a comparison read off the tables.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from .experiments import EXPERIMENTS, EvalSpec, Experiment
+from .results_page import _compute_line, _runs_of, _settings_line, cell_interval, load_sweep
+
+__all__ = ["GRID_STATS", "model_runs", "write_beyond_page"]
+
+#: The statistics of a grid's tables and figures: (summary key, column, scale, digits).
+GRID_STATS = (("success_mean", "S %", 100.0, 1), ("fairness_median", "F", 1.0, 2),
+              ("distance_median", "D", 1.0, 2), ("time_median", "T", 1.0, 2))
+
+def model_runs(sweep: dict[str, Any], exp: Experiment) -> dict[str, list[dict[str, Any]]]:
+    """Finished runs by model label, ``"VARIANT, LABEL"``: for the runs the experiment reuses
+    the label is their experiment's ``runs_label`` or else ``exp.reuse_label`` (``"OA,
+    trained clean"``); for its own, ``exp.runs_label`` (just the variant when it has none)."""
+    out: dict[str, list[dict[str, Any]]] = {}
+    for name, kept in exp.reuses:
+        reused = EXPERIMENTS[name]
+        by_variant = _runs_of(sweep, reused)
+        for variant in kept:
+            if by_variant.get(variant):
+                out[f"{variant}, {reused.runs_label or exp.reuse_label}"] = by_variant[variant]
+    own = _runs_of(sweep, exp)
+    for variant in exp.variants:
+        if own.get(variant):
+            out[f"{variant}, {exp.runs_label}" if exp.runs_label else variant] = own[variant]
+    return out
+
+
+def _cell(entries: list[dict[str, Any]], eval_name: str, m: int, key: str, scale: float,
+          digits: int) -> tuple[str, tuple[float, float, float] | None]:
+    got = cell_interval(entries, eval_name, m, key, scale)
+    if got is None:
+        return "–", None
+    value, lo, hi = got
+    return f"{value:.{digits}f} [{lo:.{digits}f}, {hi:.{digits}f}]", got
+
+
+# ------------------------------------------------------------------------------- grids
+
+
+def _grid_axes(exp: Experiment) -> dict[str, list[tuple[float, EvalSpec]]]:
+    """The experiment's evaluation grids: axis name -> (level, evaluation) in level order."""
+    axes: dict[str, list[tuple[float, EvalSpec]]] = {}
+    for ev in exp.evals:
+        for axis, level in ev.grid_points():
+            axes.setdefault(axis, []).append((level, ev))
+    return {axis: sorted(points, key=lambda p: p[0]) for axis, points in axes.items()}
+
+
+def grid_cells(models: dict[str, list[dict[str, Any]]],
+               points: list[tuple[float, EvalSpec]],
+               counts: tuple[int, ...]) -> dict[tuple[str, int, str, float], tuple]:
+    """Every cell of a grid: (model, m, stat column, level) -> (value, lo, hi)."""
+    cells: dict[tuple[str, int, str, float], tuple] = {}
+    for label, entries in models.items():
+        for m in counts:
+            for level, ev in points:
+                for key, column, scale, _ in GRID_STATS:
+                    got = cell_interval(entries, ev.name, m, key, scale)
+                    if got is not None:
+                        cells[(label, m, column, level)] = got
+    return cells
+
+
+def _grid_table(models: dict[str, list[dict[str, Any]]], axis: str,
+                points: list[tuple[float, EvalSpec]], counts: tuple[int, ...]) -> str:
+    header = ["m", axis, "model", "seeds"] + [c for _, c, _, _ in GRID_STATS]
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    for m in counts:
+        for level, ev in points:
+            for label, entries in models.items():
+                row = [str(m), f"{level:g}", label, str(len(entries))]
+                row += [_cell(entries, ev.name, m, key, scale, digits)[0]
+                        for key, _, scale, digits in GRID_STATS]
+                lines.append("| " + " | ".join(row) + " |")
+    return "\n".join(lines)
+
+
+def _grid_figure(cells: dict[tuple[str, int, str, float], tuple], models: list[str],
+                 axis: str, levels: list[float], counts: tuple[int, ...], path: Path) -> bool:
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    columns = [c for _, c, _, _ in GRID_STATS[:3]]
+    fig = Figure(figsize=(4.0 * len(columns), 3.2 * len(counts)), layout="constrained")
+    FigureCanvasAgg(fig)
+    axes = fig.subplots(len(counts), len(columns), squeeze=False)
+    drew = False
+    for row, m in enumerate(counts):
+        for col, column in enumerate(columns):
+            ax = axes[row][col]
+            for label in models:
+                pts = [(x, cells[(label, m, column, x)]) for x in levels
+                       if (label, m, column, x) in cells]
+                if not pts:
+                    continue
+                xs = [x for x, _ in pts]
+                ax.plot(xs, [c[0] for _, c in pts], marker="o", label=label)
+                ax.fill_between(xs, [c[1] for _, c in pts], [c[2] for _, c in pts], alpha=0.2)
+                drew = True
+            ax.set(xlabel=axis, ylabel=column, title=f"m = {m}: {column}")
+            ax.grid(alpha=0.3)
+    if not drew:
+        return False
+    axes[0][0].legend(fontsize=7)
+    fig.savefig(path, dpi=90)
+    return True
+
+
+def _grid_findings(cells: dict[tuple[str, int, str, float], tuple], models: list[str],
+                   axis: str, levels: list[float], counts: tuple[int, ...]) -> list[str]:
+    """Findings read off a grid: how far each model falls from the lowest level to the
+    highest, and, where a model of the same variant is reused and one trained on the grid's
+    condition, which holds up better at the highest level."""
+    if len(levels) < 2:
+        return []
+    low, high = levels[0], levels[-1]
+    out = []
+    for m in counts:
+        parts = []
+        for label in models:
+            a, b = cells.get((label, m, "S %", low)), cells.get((label, m, "S %", high))
+            fa, fb = cells.get((label, m, "F", low)), cells.get((label, m, "F", high))
+            if a and b and fa and fb:
+                parts.append(f"{label}: S {a[0]:.1f} → {b[0]:.1f} %, F {fa[0]:.2f} → "
+                             f"{fb[0]:.2f}")
+        if parts:
+            out.append(f"m = {m}, {axis} {low:g} → {high:g}: " + "; ".join(parts) + ".")
+    variants = sorted({label.split(",")[0] for label in models})
+    for m in counts:
+        for variant in variants:
+            pair = [label for label in models if label.split(",")[0] == variant]
+            if len(pair) != 2:
+                continue
+            a, b = (cells.get((label, m, "S %", high)) for label in pair)
+            if a and b:
+                overlap = not (a[2] < b[1] or b[2] < a[1])
+                better = pair[0] if a[0] >= b[0] else pair[1]
+                out.append(
+                    f"m = {m}, {axis} {high:g}, {variant}: {better} reaches the higher S "
+                    f"({max(a[0], b[0]):.1f} % against {min(a[0], b[0]):.1f} %); the "
+                    f"intervals {'overlap' if overlap else 'do not overlap'}.")
+    return out
+
+
+def _grid_section(exp: Experiment, models: dict[str, list[dict[str, Any]]], media: Path,
+                  rel_media: Path) -> list[str]:
+    parts: list[str] = []
+    counts = exp.evals[0].agents
+    for axis, points in _grid_axes(exp).items():
+        levels = [level for level, _ in points]
+        cells = grid_cells(models, points, counts)
+        changed = sorted({k for _, ev in points for k, _ in ev.overrides})
+        parts += [f"### {axis.capitalize()}", "",
+                  f"Evaluation: {points[0][1].caption.split(', observation')[0]}; the grid "
+                  "sets " + (", ".join(f"`{k}`" for k in changed) or "nothing") + ".", ""]
+        parts += [_grid_table(models, axis, points, counts), ""]
+        name = f"{exp.name}-{axis.replace(' ', '-')}.png"
+        if _grid_figure(cells, list(models), axis, levels, counts, media / name):
+            parts += [f"![{exp.name}: S, F and D against {axis}]({(rel_media / name).as_posix()})",
+                      ""]
+        findings = _grid_findings(cells, list(models), axis, levels, counts)
+        if findings:
+            parts += ["Findings:", ""] + [f"- {f}" for f in findings] + [""]
+    return parts
+
+
+# ------------------------------------------------------------------------------- the page
+
+# ------------------------------------------------------------------------------- measures
+
+#: The fairness measures side by side: (summary key, column, digits); Gini: lower is fairer.
+MEASURE_STATS = (("fairness_median", "F = 1/CV", 2), ("fairness_jain_median", "Jain", 3),
+                 ("fairness_gini_median", "Gini (lower fairer)", 3),
+                 ("fairness_maxmin_median", "min/max", 3))
+
+
+def _reward_of(label: str) -> str:
+    """``"FA+FR, reward jain"`` -> ``"jain"``."""
+    return label.split(", ", 1)[-1].removeprefix("reward ")
+
+
+def _measures_section(exp: Experiment, models: dict[str, list[dict[str, Any]]], media: Path,
+                      rel_media: Path) -> list[str]:
+    (ev,) = exp.evals
+    stats = [("success_mean", "S %", 100.0, 1)] + [(k, c, 1.0, d) for k, c, d in MEASURE_STATS]
+    stats += [("distance_median", "D", 1.0, 2), ("time_median", "T", 1.0, 2)]
+    header = ["m", "reward", "seeds"] + [c for _, c, _, _ in stats]
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    cells: dict[tuple[str, int, str], tuple[float, float, float]] = {}
+    for m in ev.agents:
+        for label, entries in models.items():
+            row = [str(m), _reward_of(label), str(len(entries))]
+            for key, column, scale, digits in stats:
+                text, got = _cell(entries, ev.name, m, key, scale, digits)
+                row.append(text)
+                if got is not None:
+                    cells[(label, m, column)] = got
+            lines.append("| " + " | ".join(row) + " |")
+    parts = [f"Evaluation: {ev.caption}. Every model is scored on every measure of the "
+             "per-agent distances (F = 1/CV is the paper's; Jain = 1/(1 + CV²); Gini: mean "
+             "absolute difference over twice the mean, 0 when all are equal; min/max: the "
+             "shortest distance over the longest). The reward's own measure is the row's "
+             "`reward`.", "", "\n".join(lines), ""]
+    findings = []
+    for m in ev.agents:
+        for _, column, _ in MEASURE_STATS:
+            scored = [(cells[(label, m, column)][0], _reward_of(label))
+                      for label in models if (label, m, column) in cells]
+            if len(scored) < 2:
+                continue
+            best = min(scored) if column.startswith("Gini") else max(scored)
+            findings.append(f"m = {m}: the best {column.split(' ')[0]} "
+                            f"({best[0]:.3f}) comes from the {best[1]} reward.")
+        base = next((label for label in models if label.endswith("reward cv")), None)
+        for label in models:
+            if base is None or label == base or (label, m, "D") not in cells \
+                    or (base, m, "D") not in cells:
+                continue
+            ratio = cells[(label, m, "D")][0] / cells[(base, m, "D")][0]
+            s_of = cells.get((label, m, "S %"), (float("nan"),))[0]
+            findings.append(f"m = {m}, {_reward_of(label)}: D {ratio:.3f}× the cv "
+                            f"reward's, S {s_of:.1f} %.")
+    if findings:
+        parts += ["Findings:", ""] + [f"- {f}" for f in findings] + [""]
+    return parts
+
+
+# ------------------------------------------------------------------------------- scale
+
+#: The goals of the scale experiment: (m, S of FA+FR at least, F(FA+FR) / F(OA) at least).
+SCALE_GOALS = ((100, 95.0, 1.15), (200, 90.0, 1.15))
+
+
+def _scale_section(exp: Experiment, models: dict[str, list[dict[str, Any]]], media: Path,
+                   rel_media: Path) -> list[str]:
+    stats = [(k, c, sc, d) for k, c, sc, d in GRID_STATS]
+    header = ["m", "episodes", "model", "seeds"] + [c for _, c, _, _ in stats] + [
+        "ms per env step", "µs per agent-step"]
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    cells: dict[tuple[str, int, str], tuple[float, float, float]] = {}
+    counts: list[int] = []
+    for ev in exp.evals:
+        for m in ev.agents:
+            counts.append(m)
+            for label, entries in models.items():
+                row = [str(m), str(ev.episodes), label.split(", ")[0], str(len(entries))]
+                for key, column, scale, digits in stats:
+                    text, got = _cell(entries, ev.name, m, key, scale, digits)
+                    row.append(text)
+                    if got is not None:
+                        cells[(label, m, column)] = got
+                timing = [r["timing"] for e in entries
+                          if (r := e["evals"].get(ev.name, {}).get("by_m", {}).get(m))
+                          and "timing" in r]
+                if timing:
+                    ms = 1e3 * sum(t["wall_time_s"] for t in timing) / sum(
+                        t["env_steps"] for t in timing)
+                    row += [f"{ms:.2f}", f"{1e3 * ms / m:.1f}"]
+                else:
+                    row += ["–", "–"]
+                lines.append("| " + " | ".join(row) + " |")
+    parts = [f"Evaluation: {exp.evals[0].caption}; {exp.evals[-1].episodes} episodes at "
+             f"m = {exp.evals[-1].agents[0]}. Time per env step: wall time of the whole "
+             "evaluation (50 episodes batched at once, the policy's inference included, one "
+             "torch thread) over its env steps, summed over seeds; it was measured while "
+             "another job shared the machine, so read it as a scale, not a benchmark "
+             "(`pymunk-fair bench` measures the env alone).", "", "\n".join(lines), ""]
+    oa = next((label for label in models if label.startswith("OA")), None)
+    fafr = next((label for label in models if label.startswith("FA+FR")), None)
+    if oa and fafr:
+        goal_lines = ["| goal | m | ours | met |", "|---|---|---|---|"]
+        for m, s_goal, f_goal in SCALE_GOALS:
+            s_got = cells.get((fafr, m, "S %"))
+            f_a, f_b = cells.get((fafr, m, "F")), cells.get((oa, m, "F"))
+            if s_got:
+                goal_lines.append(f"| S(FA+FR) ≥ {s_goal:g} % | {m} | {s_got[0]:.1f} % | "
+                                  f"{'yes' if s_got[0] >= s_goal else 'no'} |")
+            if f_a and f_b:
+                ratio = f_a[0] / f_b[0]
+                goal_lines.append(f"| F(FA+FR) ≥ {f_goal:g}·F(OA) | {m} | {ratio:.3f}× | "
+                                  f"{'yes' if ratio >= f_goal else 'no'} |")
+        if len(goal_lines) > 2:
+            parts += ["Goals:", "", "\n".join(goal_lines), ""]
+        name = f"{exp.name}-curves.png"
+        if _scale_figure(cells, [oa, fafr], sorted(set(counts)), media / name):
+            parts += [f"![{exp.name}: S and F against m]({(rel_media / name).as_posix()})", ""]
+    video = media / "scale-fafr-100.mp4"
+    if video.is_file():
+        parts += [f"A video of the seed-0 FA+FR model with 100 agents: "
+                  f"[{(rel_media / video.name).as_posix()}]({(rel_media / video.name).as_posix()})"
+                  " (`pymunk-fair render models/nav3-fafr.pt --agents 100 --world-size "
+                  "9.487 --episode-length 50 --out docs/media/scale-fafr-100.mp4`).", ""]
+    return parts
+
+
+def _scale_figure(cells: dict[tuple[str, int, str], tuple[float, float, float]],
+                  models: list[str], counts: list[int], path: Path) -> bool:
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(12.0, 3.2), layout="constrained")
+    FigureCanvasAgg(fig)
+    axes = fig.subplots(1, 3)
+    drew = False
+    for ax, column in zip(axes, ("S %", "F", "D"), strict=True):
+        for label in models:
+            pts = [(m, cells[(label, m, column)]) for m in counts if (label, m, column) in cells]
+            if pts:
+                ax.errorbar([m for m, _ in pts], [c[0] for _, c in pts],
+                            yerr=[[c[0] - c[1] for _, c in pts], [c[2] - c[0] for _, c in pts]],
+                            marker="o", capsize=3, label=label)
+                drew = True
+        ax.set(xscale="log", xlabel="agents m", ylabel=column, title=column)
+        ax.grid(alpha=0.3)
+    if not drew:
+        return False
+    axes[0].legend(fontsize=7)
+    fig.savefig(path, dpi=90)
+    return True
+
+
+#: Sections by how an experiment is shown; experiments with grids use :func:`_grid_section`.
+SECTIONS: dict[str, Callable[[Experiment, dict[str, list[dict[str, Any]]], Path, Path],
+                             list[str]]] = {"measures": _measures_section, "scale": _scale_section}
+
+
+def write_beyond_page(out: Path, page: Path, media: Path | None = None) -> Path:
+    """Generate the beyond-the-paper page from the sweep in ``out`` to ``page`` (figures in
+    ``media``, default ``media/`` beside the page); returns ``page``."""
+    out, page = Path(out), Path(page)
+    media = Path(media) if media is not None else page.parent / "media"
+    media.mkdir(parents=True, exist_ok=True)
+    rel_media = Path("media") if media.parent == page.parent else media
+    sweep = load_sweep(out)
+    parts = [
+        "# Beyond the paper",
+        "",
+        f"This page is generated by `pymunk-fair reproduce --report --out "
+        f"{out.as_posix()}` from the JSON files of the run folders under `{out.as_posix()}/`"
+        " (beside the paper's results page); do not edit it by hand.",
+        "",
+        "The experiments the paper names as future work, each run by `pymunk-fair reproduce "
+        "NAME` (resumable, three training seeds by default). How to read a cell: each "
+        "training seed's model plays the same 100 evaluation episodes (episode k seeded "
+        "`100000 + 1000 k`, never used for a training choice); per seed we take the median "
+        "F, the mean S, the median T and the median D over its episodes (the paper's "
+        "statistics); the cell is their mean over seeds with, in brackets, a 95 % bootstrap "
+        "interval over seeds × episodes (as on the results page). Unless a section says "
+        "otherwise evaluations use the paper's navigation protocol: a 3 × 3 arena and "
+        "50-step episodes.",
+        "",
+    ]
+    missing = []
+    for name, exp in EXPERIMENTS.items():
+        if exp.page != "beyond":
+            continue  # the paper's page shows it, or (a part) the experiment reusing it
+        names = {ev.name for ev in exp.evals}
+        # Models evaluated for this experiment (reused runs exist before their evaluations).
+        models = {label: entries for label, entries in model_runs(sweep, exp).items()
+                  if any(names & set(e["evals"]) for e in entries)}
+        if not models:
+            missing.append(name)
+            continue
+        parts += [f"## `{name}`: {exp.description}", ""]
+        own = _runs_of(sweep, exp)
+        for reused, kept in exp.reuses:  # parts trained for this experiment alone
+            if EXPERIMENTS[reused].page == "part":
+                for variant, entries in _runs_of(sweep, EXPERIMENTS[reused]).items():
+                    if variant in kept:
+                        own.setdefault(f"{reused}/{variant}", entries)
+        compute = _compute_line(own)
+        if compute:
+            parts += [compute, ""]
+        settings = _settings_line(exp, own)
+        if settings:
+            parts += [settings, ""]
+        absent = [v for v in exp.variants if not own.get(v)]
+        if absent:
+            parts += ["No finished runs of its own yet for: " + ", ".join(absent) + ".", ""]
+        section = SECTIONS.get(name, _grid_section)
+        parts += section(exp, models, media, rel_media)
+    if missing:
+        parts += ["## Not run yet", "",
+                  "No finished runs in this sweep for: " + ", ".join(f"`{n}`" for n in missing)
+                  + f" (`pymunk-fair reproduce {' '.join(missing)} --out {out.as_posix()}`).",
+                  ""]
+    page.parent.mkdir(parents=True, exist_ok=True)
+    page.write_text("\n".join(parts).rstrip() + "\n")
+    return page
