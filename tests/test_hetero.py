@@ -606,3 +606,60 @@ def test_render_and_trajectory_draw_each_agents_radius(tmp_path):
     plot_trajectory(record, tmp_path / "t.png", size_in=3.0, dpi=60)
     assert (tmp_path / "t.png").stat().st_size > 0
     env.close()
+
+
+# ---------------------------------------------------------------------------------------------
+# With a scripted leader (formation.landmark_motion kind leader)
+
+
+@pytest.mark.parametrize("groups", [
+    [{"count": 4}],
+    [{"count": 1, "mass": 2.0}, {"count": 3}],
+])
+def test_groups_with_a_leader_are_refused_in_one_line_naming_the_field(groups):
+    with pytest.raises(ScenarioError) as info:
+        load_scenario("formation-circle-leader", agents__groups=groups)
+    message = str(info.value)
+    assert "\n" not in message
+    assert message.startswith("formation-circle-leader: agents.groups: cannot be combined "
+                              "with formation.landmark_motion kind leader"), message
+    # A moving landmark without a leader takes groups.
+    moving = load_scenario("formation-circle-moving")
+    with_groups = moving.override(**{"agents.groups": [{"count": moving.n_agents}]})
+    assert with_groups.agents.groups is not None and with_groups.targets_move
+
+
+def test_leader_is_left_out_of_the_effort_metrics():
+    env = pymunk_fair.parallel_env("formation-circle-leader", **{
+        "formation__landmark_motion__agent": 1})
+    env.reset(seed=4)
+    rng = np.random.default_rng(2)
+    core = env._core
+    for _ in range(12):
+        actions = {a: int(rng.integers(1, 5)) for a in env.agents}  # every agent moves
+        env.step(actions)
+    energy = core.energy[0]
+    assert energy[1] == 0.0  # the leader's force is dropped: it spends nothing
+    followers = np.delete(energy, 1)
+    assert (followers > 0).all()
+    eps = env.scenario.reward.fairness_epsilon
+    m = env.episode_metrics()
+    assert m["energy_total"] == pytest.approx(float(followers.sum()))
+    assert m["fairness_energy"] == pytest.approx(followers.mean() / (followers.std() + eps))
+    # Over all four agents (the leader's 0 included) F would be much lower.
+    assert m["fairness_energy"] > energy.mean() / (energy.std() + eps) * 2
+    # Moving targets: nobody finishes, every follower's time is 1.
+    assert m["fairness_time"] == pytest.approx(1.0 / eps)
+
+
+def test_eval_of_a_leader_scenario_with_m_agents_keeps_the_leader():
+    from agents.evaluate import eval_scenario
+
+    sc = load_scenario("formation-circle-leader")
+    ev = eval_scenario(sc, 6)
+    assert ev.has_leader and ev.n_agents == 6 and ev.n_formation_agents == 5
+    assert ev.agents.groups is None
+    env = make_vector_env(ev, 2, seed=0)
+    env.reset()
+    res = env.step(np.zeros((2, 6), dtype=np.int64))
+    assert not res.active[:, 0].any() and res.active[:, 1:].all()

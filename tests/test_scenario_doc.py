@@ -7,10 +7,11 @@ import pydantic
 import pytest
 import yaml
 
-from pymunk_fair.formation.shapes import _FormationBase
+from pymunk_fair.formation.shapes import LandmarkMotion, _FormationBase
 from pymunk_fair.placement import place
 from pymunk_fair.scenario import (
     AgentGroupConfig,
+    AppearConfig,
     CommunicationConfig,
     MotionConfig,
     NoiseConfig,
@@ -53,6 +54,7 @@ BLOCKS += [("obstacles.motion", MotionConfig), ("walls.segments[]", WallSegment)
 BLOCKS += [("observation.noise", NoiseConfig), ("observation.communication", CommunicationConfig)]
 BLOCKS += [("agents.groups[]", AgentGroupConfig)]
 BLOCKS += [("formation", _FormationBase)]  # the fields every shape has (formations.md: the rest)
+BLOCKS += [("formation.landmark_motion", LandmarkMotion), ("goals.appear", AppearConfig)]
 
 
 @pytest.mark.parametrize("title, model", BLOCKS, ids=[b[0] for b in BLOCKS])
