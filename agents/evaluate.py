@@ -28,7 +28,11 @@ OPTIONAL_METRICS = {"fairness_jain": "fairness_jain", "fairness_gini": "fairness
                     "first_pass_distance": "pass_distance",
                     "first_pass_time_fraction": "pass_time",
                     "first_pass_fairness": "pass_fairness",
-                    "tracking_error": "tracking", "tracking_error_final": "tracking_final"}
+                    "tracking_error": "tracking", "tracking_error_final": "tracking_final",
+                    # Every scenario's env has these (fairness of time and of energy); an
+                    # episode recorded before they existed lacks them.
+                    "fairness_time": "fairness_time", "fairness_energy": "fairness_energy",
+                    "energy_total": "energy_total"}
 
 
 def eval_scenario(
@@ -37,12 +41,14 @@ def eval_scenario(
     world_size: float | None = None,
     episode_length: int | None = None,
 ) -> Scenario:
-    """The evaluation version of ``scenario``: any free goal finishes, no assignment."""
+    """The evaluation version of ``scenario``: any free goal finishes, no assignment.
+
+    ``n_agents``: that many agents at random places (as many goals when navigating); agent
+    groups keep their proportions (:meth:`~pymunk_fair.scenario.Scenario.agent_count_override`)."""
     over: dict[str, Any] = {"episode.finish_on": "any_free_goal", "reward.assignment": "none",
                             "reward.fairness_reward": False, "episode.remove_finished": False}
     if n_agents is not None:
-        over["agents.count"] = n_agents
-        over["agents.points"] = None
+        over.update(scenario.agent_count_override(n_agents))
         if scenario.formation is None:
             over["goals.count"] = n_agents
             over["goals.points"] = None

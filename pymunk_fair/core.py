@@ -40,7 +40,13 @@ from .fairness import (
     measure_reward,
 )
 from .motion import landmark_position, motion_positions
-from .observation import GraphSizes, ObservationBatch, ObservationBuilder, add_noise
+from .observation import (
+    GraphSizes,
+    ObservationBatch,
+    ObservationBuilder,
+    add_noise,
+    agent_features,
+)
 from .placement import Layout, place_episode
 from .scenario import Scenario
 from .world import RecordBank, World, step_worlds
@@ -117,7 +123,8 @@ class Core:
 
     State (rows are envs): ``pos``/``vel`` (B, N, 2), ``path_length`` (B, N), ``finished``,
     ``held`` (target index or -1), ``arrival_step`` (-1: not arrived), ``assigned`` (every
-    agent's target: the held one once finished), ``last_collisions`` (B, N); ``step_count``,
+    agent's target: the held one once finished), ``last_collisions`` (B, N), ``energy``
+    (B, N): sum over the agent's steps of |F| dt of its commanded force; ``step_count``,
     ``collisions_total``, ``n_finished`` (B,); formations: ``shape_ok`` (B, N) and
     ``shape_since`` (B,) (first step of the current all-pass run, -1: none).
     """
@@ -139,25 +146,51 @@ class Core:
         bank.worlds = self.worlds
         first = self.worlds[0]
         self.moving_obstacles = first.moving_obstacles and sc.n_obstacles > 0
-        self.force = sc.world.force * sc.agents.mass
-        self.force_table = DIRECTIONS * self.force  # row a: the force of discrete action a
+        # agents.groups: every agent its own radius, mass, speed clamp and force, and the
+        # agents' physical parameters observed; without groups, the one set of today.
+        self.agent_groups = hetero = sc.agents.groups is not None
+        if hetero:
+            # force (N,): each agent's force of a unit action; force_table (N, 5, 2): row
+            # [i, a] the force of agent i's discrete action a.
+            self.force = first.agent_max_force.copy()
+            self.force_table = DIRECTIONS[None] * self.force[:, None, None]
+        else:
+            self.force = sc.world.force * sc.agents.mass
+            self.force_table = DIRECTIONS * self.force  # row a: the force of discrete action a
         comm = sc.observation.communication
         self.builder = bd = ObservationBuilder(
             self.sizes, sc.observation.sensing_radius, sc.observation.ego_goals,
             sc.observation.first_goal, n_targets=g,
             goal_nodes_are_targets=not self.is_formation, num_envs=b,
+            agent_features=agent_features(
+                first.agent_radii, first.agent_masses, first.agent_max_speed,
+                first.agent_max_force) if hetero else None,
             comm_range=comm.range, delay_steps=comm.delay_steps,
         )
         # observation.communication.drop_probability: None when 0 (nothing drawn).
         self._drop = comm.drop_probability if comm.drop_probability > 0 else None
-        r = sc.agents.radius
-        # One collision threshold per distance column up to the walls (goal nodes: -inf).
-        self.hit_threshold = np.full(bd.w0, -np.inf)
-        self.hit_threshold[: bd.g0] = sc.collision.agent_factor * 2 * r
+        # One collision threshold per distance column up to the walls (goal nodes: -inf);
+        # with agent groups one row per agent (N, columns), as each has its own radius.
+        if hetero:
+            r = first.agent_radii[:, None]
+            self.hit_threshold = np.full((n, bd.w0), -np.inf)
+            # factor x 2 x the mean radius: factor x (r_i + r_j), and bit for bit the
+            # threshold without groups when the radii are equal.
+            self.hit_threshold[:, : bd.g0] = sc.collision.agent_factor * 2 * (
+                (r + first.agent_radii[None, :]) / 2)
+            self._agent_radius_column = r  # the wall gaps' radius, per agent
+        else:
+            r = sc.agents.radius
+            self.hit_threshold = np.full(bd.w0, -np.inf)
+            self.hit_threshold[: bd.g0] = sc.collision.agent_factor * 2 * r
+            self._agent_radius_column = r
         # Each obstacle with its own radius (obstacle groups may differ).
-        self.hit_threshold[bd.o0 : bd.w0] = sc.collision.obstacle_factor * (
+        self.hit_threshold[..., bd.o0 : bd.w0] = sc.collision.obstacle_factor * (
             r + first.obstacle_radius
         )
+        # Effort: the energy of the actuation so far, sum over steps of |F| dt (B, N).
+        self.energy = np.zeros((b, n))
+        self._dt = sc.world.dt
         # An agent does not hit itself: False on the diagonal of the agent block.
         self._not_self = ~np.eye(n, bd.w0, dtype=bool)
         # Flat index of (env, agent, first target column) in the distances (B, N, C): a
@@ -365,6 +398,7 @@ class Core:
                 self.appear_step[k, late] = rng.integers(low, high + 1, appear.count)
             self.builder.hidden[k] = self.appear_step[k] > 0
         self.path_length[k] = 0.0
+        self.energy[k] = 0.0
         self.finished[k] = False
         self.n_finished[k] = 0
         self.held[k] = -1
@@ -443,6 +477,12 @@ class Core:
             forces = forces.copy()
             forces[:, self.leader_agent] = 0.0
             active[:, self.leader_agent] = False
+        # Energy: |F| dt of the force each agent commands (before the physics' gain, which
+        # only makes substeps match one integrator step); a finished agent applies none, nor
+        # does a scripted leader (its force is dropped above).
+        fx, fy = forces[..., 0], forces[..., 1]
+        effort = np.sqrt(fx * fx + fy * fy) * self._dt
+        self.energy += np.where(active, effort, 0.0) if any_finished else effort
         self.pos, self.vel, travelled = step_worlds(
             self.worlds, forces, self.pos, self.vel, self.finished, any_finished
         )
@@ -572,7 +612,8 @@ class Core:
         n_walls = self.sizes.n_walls
         if n_walls:
             sc = self.scenario
-            gap = dist[:, :, w0 : w0 + n_walls] - self.wall_half[:, None, :] - sc.agents.radius
+            gap = (dist[:, :, w0 : w0 + n_walls] - self.wall_half[:, None, :]
+                   - self._agent_radius_column)
             near = gap < sc.collision.wall_margin
             if near.any():
                 counts += _sum(near, axis=2, dtype=np.int64)
@@ -662,6 +703,14 @@ class Core:
         target_dist = self.builder.dist[rows][:, :, self.builder.target_cols]
         return self._assign(target_dist, ~finished, rows, bool(finished.any()), "optimal")
 
+    def action_forces(self, actions: np.ndarray) -> np.ndarray:
+        """Forces (B, N, 2) of discrete ``actions`` (B, N) (finished agents are sent no-op,
+        their only legal action), each agent's with its own force under agent groups."""
+        acts = np.where(self.finished, 0, actions)
+        if self.agent_groups:
+            return self.force_table[self._agent_index, acts]
+        return self.force_table[acts]
+
     def action_masks(self, rows: slice = slice(None)) -> np.ndarray:
         """Legal discrete actions (B', N, 5) int8: a finished agent, or a scripted leader,
         may only no-op."""
@@ -711,6 +760,17 @@ class Core:
             "path_length_max": max(lengths) if lengths else 0.0,
             "path_length_min": min(lengths) if lengths else 0.0,
         }
+        # Effort fairness: F of every agent's time t_i (its arrival step over the episode
+        # length, 1 while it has not arrived: T's rule per agent) and of its energy E_i; with
+        # a scripted leader, of the followers only (as D and F).
+        eps = self.scenario.reward.fairness_epsilon
+        arrival = self.arrival_step[k, f] if self.leader else self.arrival_step[k]
+        times = np.where(arrival >= 0, arrival / length, 1.0)
+        energy = self.energy[k, f] if self.leader else self.energy[k]
+        both = fairness_indices(np.stack([times, energy]), eps).tolist()
+        metrics["fairness_time"] = both[0]
+        metrics["fairness_energy"] = both[1]
+        metrics["energy_total"] = float(_sum(energy))
         # Every measure reward.fairness can name (cv is "fairness"), whichever the reward uses.
         metrics["fairness_jain"] = metrics["jain_index"]
         metrics["fairness_gini"] = metrics["gini"]

@@ -10,6 +10,7 @@ import yaml
 from pymunk_fair.formation.shapes import LandmarkMotion, _FormationBase
 from pymunk_fair.placement import place
 from pymunk_fair.scenario import (
+    AgentGroupConfig,
     AppearConfig,
     CommunicationConfig,
     MotionConfig,
@@ -51,6 +52,7 @@ BLOCKS = [(n, f.annotation) for n, f in Scenario.model_fields.items()
 BLOCKS += [("obstacles", ObstaclesConfig)]
 BLOCKS += [("obstacles.motion", MotionConfig), ("walls.segments[]", WallSegment)]
 BLOCKS += [("observation.noise", NoiseConfig), ("observation.communication", CommunicationConfig)]
+BLOCKS += [("agents.groups[]", AgentGroupConfig)]
 BLOCKS += [("formation", _FormationBase)]  # the fields every shape has (formations.md: the rest)
 BLOCKS += [("formation.landmark_motion", LandmarkMotion), ("goals.appear", AppearConfig)]
 

@@ -44,7 +44,8 @@ EPISODE_KEYS = ("fairness", "fairness_jain", "fairness_gini", "fairness_maxmin",
                 "success_rate", "time_fraction", "total_distance",
                 "collisions_total", "shape_success", "shape_time_fraction",
                 "first_pass_distance", "first_pass_time_fraction", "first_pass_fairness",
-                "tracking_error", "tracking_error_final")
+                "tracking_error", "tracking_error_final",
+                "fairness_time", "fairness_energy", "energy_total")
 
 #: glibc settings that make the graph network on CPU up to 3.5x faster (fewer page faults).
 MALLOC_ENV = {"MALLOC_MMAP_THRESHOLD_": "1000000000", "MALLOC_TRIM_THRESHOLD_": "1000000000"}
