@@ -324,3 +324,36 @@ def test_grid_findings_compare_both_ends_and_flag_wandering() -> None:
             "97.0 %); the intervals overlap.") in found  # [98, 100] and [96, 98] touch
     assert ("m = 3, noise std 0.4, OA: OA, trained under noise 0.1 reaches the higher S "
             "(95.0 % against 70.0 %); the intervals do not overlap.") in found
+
+
+def test_hetero_section_from_a_fixture(tmp_path: Path) -> None:
+    hetero = EXPERIMENTS["hetero"]
+    groups = load_scenario(hetero.scenario).agents.groups
+    assert [g.count for g in groups] == [2, 1] and groups[0].max_speed > groups[1].max_speed
+    assert {r.variant for r in hetero.runs(3)} == {"OA", "FA", "FA+FR"}
+    out = tmp_path / "sweep"
+    for variant, (f, ft, fe) in {"OA": (1.5, 2.0, 1.8), "FA+FR": (1.8, 2.2, 1.7)}.items():
+        results = []
+        for m in (3, 10):
+            ep = {"fairness": f, "success_rate": 0.98, "time_fraction": 0.5,
+                  "total_distance": 4.0, "fairness_time": ft, "fairness_energy": fe,
+                  "energy_total": 20.0}
+            results.append({"protocol": {"agents": m}, "summary": {}, "episodes": [ep] * 3})
+        for seed in range(2):
+            folder = out / "hetero" / f"{variant_slug(variant)}-s{seed}"
+            folder.mkdir(parents=True)
+            spec = {"group": "hetero", "scenario": "nav3-hetero", "variant": variant,
+                    "seed": seed, "algorithm": "mappo"}
+            (folder / "run.json").write_text(json.dumps({"spec": spec, "scenario": {},
+                                                         "train": {}}))
+            (folder / "final.pt").write_bytes(b"")
+            (folder / "eval-beyond.json").write_text(json.dumps(
+                {"eval": "beyond", "caption": "fixture", "spec": spec, "env_steps": 1,
+                 "results": results}))
+    text = write_beyond_page(out, tmp_path / "beyond.md", tmp_path / "media").read_text()
+    section = text.split("## `hetero`")[1]
+    assert ("| 3 | FA+FR | 2 | 98.0 [98.0, 98.0] | 1.80 [1.80, 1.80] | 2.20 [2.20, 2.20] | "
+            "1.70 [1.70, 1.70] |") in section
+    assert "m = 10: the highest F energy (1.80) is OA's." in section
+    assert "m = 3, FA+FR against OA: F distance 1.20×, F time 1.10×, F energy 0.94×." in section
+    assert "No finished runs of its own yet for: FA." in section

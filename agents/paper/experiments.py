@@ -422,6 +422,18 @@ EXPERIMENTS: dict[str, Experiment] = {
             page="beyond",
         ),
         Experiment(
+            name="hetero",
+            description="Heterogeneous agents: OA, FA and FA+FR trained on nav3-hetero (two "
+                        "fast, light agents and one slow, heavy one), with the fairness of "
+                        "distance, of time and of energy side by side, evaluated with 3 and 10 "
+                        "agents",
+            scenario="nav3-hetero",
+            variants=("OA", "FA", "FA+FR"),
+            evals=(BEYOND,),
+            ships_models=False,
+            page="beyond",
+        ),
+        Experiment(
             name="leader",
             description="Moving formations: the formation OA, FA and FA+FR models (trained on "
                         "a static circle) keeping a circle around a landmark that moves on a "
