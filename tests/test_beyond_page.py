@@ -151,11 +151,11 @@ def test_measures_reuse_the_cv_runs_and_train_each_other_measure() -> None:
 
 
 def _write_runs(out: Path, group: str, variant: str, evals: dict[str, list[dict]],
-                seeds: int = 2) -> None:
+                seeds: int = 2, scenario: str = "nav3") -> None:
     for seed in range(seeds):
         folder = out / group / f"{variant_slug(variant)}-s{seed}"
         folder.mkdir(parents=True, exist_ok=True)  # one run, evaluations of two experiments
-        spec = {"group": group, "scenario": "nav3", "variant": variant, "seed": seed,
+        spec = {"group": group, "scenario": scenario, "variant": variant, "seed": seed,
                 "algorithm": "mappo"}
         (folder / "run.json").write_text(json.dumps(
             {"spec": spec, "scenario": {}, "train": {"total_steps": 1000}}))
@@ -284,18 +284,7 @@ def test_leader_section_from_a_fixture(tmp_path: Path) -> None:
                 res["tracking_error_series"] = [err * 3, err * 2, err]
                 results.append(res)
             evals[ev.name] = results
-        for seed in range(2):
-            folder = out / "formation" / f"{variant_slug(variant)}-s{seed}"
-            folder.mkdir(parents=True)
-            spec = {"group": "formation", "scenario": "formation-circle", "variant": variant,
-                    "seed": seed, "algorithm": "mappo"}
-            (folder / "run.json").write_text(json.dumps({"spec": spec, "scenario": {},
-                                                         "train": {}}))
-            (folder / "final.pt").write_bytes(b"")
-            for name, results in evals.items():
-                (folder / f"eval-{name}.json").write_text(json.dumps(
-                    {"eval": name, "caption": "fixture", "spec": spec, "env_steps": 1,
-                     "results": results}))
+        _write_runs(out, "formation", variant, evals, scenario="formation-circle")
     models = model_runs(load_sweep(out), leader)
     assert tracking_series(models["FA+FR, static circle"], "moving", 3) == pytest.approx(
         [0.18, 0.12, 0.06])
@@ -339,17 +328,7 @@ def test_hetero_section_from_a_fixture(tmp_path: Path) -> None:
                   "total_distance": 4.0, "fairness_time": ft, "fairness_energy": fe,
                   "energy_total": 20.0}
             results.append({"protocol": {"agents": m}, "summary": {}, "episodes": [ep] * 3})
-        for seed in range(2):
-            folder = out / "hetero" / f"{variant_slug(variant)}-s{seed}"
-            folder.mkdir(parents=True)
-            spec = {"group": "hetero", "scenario": "nav3-hetero", "variant": variant,
-                    "seed": seed, "algorithm": "mappo"}
-            (folder / "run.json").write_text(json.dumps({"spec": spec, "scenario": {},
-                                                         "train": {}}))
-            (folder / "final.pt").write_bytes(b"")
-            (folder / "eval-beyond.json").write_text(json.dumps(
-                {"eval": "beyond", "caption": "fixture", "spec": spec, "env_steps": 1,
-                 "results": results}))
+        _write_runs(out, "hetero", variant, {"beyond": results}, scenario="nav3-hetero")
     text = write_beyond_page(out, tmp_path / "beyond.md", tmp_path / "media").read_text()
     section = text.split("## `hetero`")[1]
     assert ("| 3 | FA+FR | 2 | 98.0 [98.0, 98.0] | 1.80 [1.80, 1.80] | 2.20 [2.20, 2.20] | "

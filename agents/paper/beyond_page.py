@@ -50,6 +50,30 @@ def _cell(entries: list[dict[str, Any]], eval_name: str, m: int, key: str, scale
     return f"{value:.{digits}f} [{lo:.{digits}f}, {hi:.{digits}f}]", got
 
 
+Cells = dict[tuple[str, int, str], tuple[float, float, float]]
+
+
+def _stat_table(first: list[str], rows: list[tuple[list[str], str, list[dict[str, Any]], str,
+                                                   int]],
+                stats: tuple[tuple[str, str, float, int], ...] | list) -> tuple[str, Cells]:
+    """A markdown table: per row its first columns, then each of ``stats`` (summary key,
+    column, scale, digits) with its interval. ``rows``: (first columns, model label, its runs,
+    evaluation name, m). Returns the table and its cells, (label, m, column) -> (value, lo,
+    hi)."""
+    header = first + [c for _, c, _, _ in stats]
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    cells: Cells = {}
+    for lead, label, entries, eval_name, m in rows:
+        row = list(lead)
+        for key, column, scale, digits in stats:
+            text, got = _cell(entries, eval_name, m, key, scale, digits)
+            row.append(text)
+            if got is not None:
+                cells[(label, m, column)] = got
+        lines.append("| " + " | ".join(row) + " |")
+    return "\n".join(lines), cells
+
+
 # ------------------------------------------------------------------------------- grids
 
 
@@ -79,16 +103,11 @@ def grid_cells(models: dict[str, list[dict[str, Any]]],
 
 def _grid_table(models: dict[str, list[dict[str, Any]]], axis: str,
                 points: list[tuple[float, EvalSpec]], counts: tuple[int, ...]) -> str:
-    header = ["m", axis, "model", "seeds"] + [c for _, c, _, _ in GRID_STATS]
-    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
-    for m in counts:
-        for level, ev in points:
-            for label, entries in models.items():
-                row = [str(m), f"{level:g}", label, str(len(entries))]
-                row += [_cell(entries, ev.name, m, key, scale, digits)[0]
-                        for key, _, scale, digits in GRID_STATS]
-                lines.append("| " + " | ".join(row) + " |")
-    return "\n".join(lines)
+    return _stat_table(
+        ["m", axis, "model", "seeds"],
+        [([str(m), f"{level:g}", label, str(len(entries))], label, entries, ev.name, m)
+         for m in counts for level, ev in points for label, entries in models.items()],
+        GRID_STATS)[0]
 
 
 def _grid_figure(cells: dict[tuple[str, int, str, float], tuple], models: list[str],
@@ -209,23 +228,15 @@ def _measures_section(exp: Experiment, models: dict[str, list[dict[str, Any]]], 
     (ev,) = exp.evals
     stats = [("success_mean", "S %", 100.0, 1)] + [(k, c, 1.0, d) for k, c, d in MEASURE_STATS]
     stats += [("distance_median", "D", 1.0, 2), ("time_median", "T", 1.0, 2)]
-    header = ["m", "reward", "seeds"] + [c for _, c, _, _ in stats]
-    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
-    cells: dict[tuple[str, int, str], tuple[float, float, float]] = {}
-    for m in ev.agents:
-        for label, entries in models.items():
-            row = [str(m), _reward_of(label), str(len(entries))]
-            for key, column, scale, digits in stats:
-                text, got = _cell(entries, ev.name, m, key, scale, digits)
-                row.append(text)
-                if got is not None:
-                    cells[(label, m, column)] = got
-            lines.append("| " + " | ".join(row) + " |")
+    table, cells = _stat_table(
+        ["m", "reward", "seeds"],
+        [([str(m), _reward_of(label), str(len(entries))], label, entries, ev.name, m)
+         for m in ev.agents for label, entries in models.items()], stats)
     parts = [f"Evaluation: {ev.caption}. Every model is scored on every measure of the "
              "per-agent distances (F = 1/CV is the paper's; Jain = 1/(1 + CV²); Gini: mean "
              "absolute difference over twice the mean, 0 when all are equal; min/max: the "
              "shortest distance over the longest). The reward's own measure is the row's "
-             "`reward`.", "", "\n".join(lines), ""]
+             "`reward`.", "", table, ""]
     findings = []
     for m in ev.agents:
         for _, column, _ in MEASURE_STATS:
@@ -263,24 +274,15 @@ HETERO_STATS = (("success_mean", "S %", 100.0, 1), ("fairness_median", "F distan
 def _hetero_section(exp: Experiment, models: dict[str, list[dict[str, Any]]], media: Path,
                     rel_media: Path) -> list[str]:
     (ev,) = exp.evals
-    header = ["m", "model", "seeds"] + [c for _, c, _, _ in HETERO_STATS]
-    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
-    cells: dict[tuple[str, int, str], tuple[float, float, float]] = {}
-    for m in ev.agents:
-        for label, entries in models.items():
-            row = [str(m), label, str(len(entries))]
-            for key, column, scale, digits in HETERO_STATS:
-                text, got = _cell(entries, ev.name, m, key, scale, digits)
-                row.append(text)
-                if got is not None:
-                    cells[(label, m, column)] = got
-            lines.append("| " + " | ".join(row) + " |")
+    table, cells = _stat_table(
+        ["m", "model", "seeds"],
+        [([str(m), label, str(len(entries))], label, entries, ev.name, m)
+         for m in ev.agents for label, entries in models.items()], HETERO_STATS)
     parts = [f"Evaluation: {ev.caption}; the groups keep their proportions at every m "
              "([scenarios.md](scenarios.md)). F of each quantity is mean / (std + 1e-4) over "
              "the agents: of the distance each travelled (the paper's F), of the time each "
              "took to finish (the episode length for an agent that did not) and of the energy "
-             "each spent (Σ |force|·dt); energy is the team's total.", "",
-             "\n".join(lines), ""]
+             "each spent (Σ |force|·dt); energy is the team's total.", "", table, ""]
     findings = []
     for m in ev.agents:
         for column in ("F distance", "F time", "F energy"):
@@ -319,17 +321,13 @@ def _tracking_section(exp: Experiment, models: dict[str, list[dict[str, Any]]], 
              "assigned slot, the final one its last step's value; with a leader, the leader "
              "is left out of every statistic ([formations.md](formations.md)). Models trained "
              "on the static circle, observing the assigned slot.", ""]
-    header = ["scenario", "m", "model", "seeds"] + [c for _, c, _, _ in TRACKING_STATS]
-    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
-    for ev in exp.evals:
-        for m in ev.agents:
-            for label, entries in models.items():
-                row = [ev.scenario or exp.scenario, str(m), label.split(", ")[0],
-                       str(len(entries))]
-                row += [_cell(entries, ev.name, m, key, scale, digits)[0]
-                        for key, _, scale, digits in TRACKING_STATS]
-                lines.append("| " + " | ".join(row) + " |")
-    parts += ["\n".join(lines), ""]
+    table, _ = _stat_table(
+        ["scenario", "m", "model", "seeds"],
+        [([ev.scenario or exp.scenario, str(m), label.split(", ")[0], str(len(entries))],
+          label, entries, ev.name, m)
+         for ev in exp.evals for m in ev.agents for label, entries in models.items()],
+        TRACKING_STATS)
+    parts += [table, ""]
     name = f"{exp.name}-tracking.png"
     if _tracking_figure(exp, models, media / name):
         parts += [f"![{exp.name}: tracking error over time]({(rel_media / name).as_posix()})",
@@ -484,22 +482,14 @@ def _frontier_section(exp: Experiment, models: dict[str, list[dict[str, Any]]], 
     for variant in ("OA", "RA"):
         names[f"{variant}, {exp.reuse_label}"] = variant
     shown = [label for label in names if label in models]
-    header = ["m", "reward", "seeds"] + [c for _, c, _, _ in GRID_STATS]
-    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
-    cells: dict[tuple[str, int, str], tuple[float, float, float]] = {}
-    for m in ev.agents:
-        for label in shown:
-            row = [str(m), names[label], str(len(models[label]))]
-            for key, column, scale, digits in GRID_STATS:
-                text, got = _cell(models[label], ev.name, m, key, scale, digits)
-                row.append(text)
-                if got is not None:
-                    cells[(label, m, column)] = got
-            lines.append("| " + " | ".join(row) + " |")
+    table, cells = _stat_table(
+        ["m", "reward", "seeds"],
+        [([str(m), names[label], str(len(models[label]))], label, models[label], ev.name, m)
+         for m in ev.agents for label in shown], GRID_STATS)
     missing = [n for label, n in names.items() if label not in models]
     parts = [f"Evaluation: {ev.caption}. Each row is FA+FR trained with R_fair = λ·tanh(F − τ0)"
              " at that (λ, τ0), the paper's reward constants otherwise; OA and RA are the nav "
-             "runs.", "", "\n".join(lines), ""]
+             "runs.", "", table, ""]
     if missing:
         parts += ["Not trained yet: " + ", ".join(missing) + ".", ""]
     findings = []
