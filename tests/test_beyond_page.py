@@ -191,10 +191,12 @@ def test_measures_and_scale_sections_from_a_fixture(tmp_path: Path) -> None:
     assert "| 3 | cv | 2 | 99.0 [99.0, 99.0] | 2.00 [2.00, 2.00] | 0.950 [0.950, 0.950] |" \
         in measures
     assert "| 10 | jain | 2 |" in measures
-    assert "m = 3: the best Jain (0.970) comes from the jain reward." in measures
-    assert "m = 3: the best Gini (0.100) comes from the jain reward." in measures  # lower
-    assert "m = 3: the best F (2.000) comes from the cv reward." in measures
-    assert "m = 10, jain: D 1.100× the cv reward's, S 99.0 %." in measures
+    # Every episode alike: the intervals are points, apart unless the values are equal.
+    assert ("m = 3: the best Jain (0.970) comes from the jain reward; its interval does not "
+            "overlap those of the cv reward.") in measures
+    assert "m = 3: the best Gini (0.100) comes from the jain reward;" in measures  # lower
+    assert "m = 3: the best F (2.000) comes from the cv reward;" in measures
+    assert "m = 10, jain: D 1.100× the cv reward's (intervals apart), S 99.0 %." in measures
     scale = text.split("## `scale`")[1]
     # 2 seeds x 2 s over 2 x 200 m env steps: 10 / m ms per step, 10 000 / m^2 us per agent.
     assert "| 100 | 100 | FA+FR | 2 | 96.0 [96.0, 96.0] |" in scale
@@ -333,6 +335,7 @@ def test_hetero_section_from_a_fixture(tmp_path: Path) -> None:
     section = text.split("## `hetero`")[1]
     assert ("| 3 | FA+FR | 2 | 98.0 [98.0, 98.0] | 1.80 [1.80, 1.80] | 2.20 [2.20, 2.20] | "
             "1.70 [1.70, 1.70] |") in section
-    assert "m = 10: the highest F energy (1.80) is OA's." in section
+    assert ("m = 10: the highest F energy (1.80) is OA's; its interval does not overlap "
+            "FA+FR's.") in section
     assert "m = 3, FA+FR against OA: F distance 1.20×, F time 1.10×, F energy 0.94×." in section
     assert "No finished runs of its own yet for: FA." in section

@@ -177,7 +177,7 @@ def _grid_findings(cells: dict[tuple[str, int, str, float], tuple], models: list
             for level in (low, high):
                 a, b = (cells.get((label, m, "S %", level)) for label in pair)
                 if a and b:
-                    overlap = not (a[2] < b[1] or b[2] < a[1])
+                    overlap = _overlap(a, b)
                     better = pair[0] if a[0] >= b[0] else pair[1]
                     out.append(
                         f"m = {m}, {axis} {level:g}, {variant}: {better} reaches the higher S "
@@ -218,6 +218,11 @@ MEASURE_STATS = (("fairness_median", "F = 1/CV", 2), ("fairness_jain_median", "J
                  ("fairness_maxmin_median", "min/max", 3))
 
 
+def _overlap(a: tuple[float, float, float], b: tuple[float, float, float]) -> bool:
+    """Whether two cells' intervals (value, lo, hi) overlap (touching counts)."""
+    return not (a[2] < b[1] or b[2] < a[1])
+
+
 def _reward_of(label: str) -> str:
     """``"FA+FR, reward jain"`` -> ``"jain"``."""
     return label.split(", ", 1)[-1].removeprefix("reward ")
@@ -240,13 +245,19 @@ def _measures_section(exp: Experiment, models: dict[str, list[dict[str, Any]]], 
     findings = []
     for m in ev.agents:
         for _, column, _ in MEASURE_STATS:
-            scored = [(cells[(label, m, column)][0], _reward_of(label))
+            scored = [(cells[(label, m, column)], _reward_of(label))
                       for label in models if (label, m, column) in cells]
             if len(scored) < 2:
                 continue
-            best = min(scored) if column.startswith("Gini") else max(scored)
-            findings.append(f"m = {m}: the best {column.split(' ')[0]} "
-                            f"({best[0]:.3f}) comes from the {best[1]} reward.")
+            lower = column.startswith("Gini")
+            best = (min if lower else max)(scored, key=lambda c: c[0][0])
+            apart = [name for cell, name in scored if not _overlap(cell, best[0])]
+            findings.append(
+                f"m = {m}: the best {column.split(' ')[0]} ({best[0][0]:.3f}) comes from the "
+                f"{best[1]} reward; " + (
+                    "its interval overlaps every other reward's." if not apart else
+                    "its interval does not overlap those of the " + ", ".join(apart)
+                    + " reward" + ("s" if len(apart) > 1 else "") + "."))
         base = next((label for label in models if label.endswith("reward cv")), None)
         for label in models:
             if base is None or label == base or (label, m, "D") not in cells \
@@ -254,8 +265,10 @@ def _measures_section(exp: Experiment, models: dict[str, list[dict[str, Any]]], 
                 continue
             ratio = cells[(label, m, "D")][0] / cells[(base, m, "D")][0]
             s_of = cells.get((label, m, "S %"), (float("nan"),))[0]
+            same = _overlap(cells[(label, m, "D")], cells[(base, m, "D")])
             findings.append(f"m = {m}, {_reward_of(label)}: D {ratio:.3f}× the cv "
-                            f"reward's, S {s_of:.1f} %.")
+                            f"reward's (intervals {'overlap' if same else 'apart'}), "
+                            f"S {s_of:.1f} %.")
     if findings:
         parts += ["Findings:", ""] + [f"- {f}" for f in findings] + [""]
     return parts
@@ -286,11 +299,16 @@ def _hetero_section(exp: Experiment, models: dict[str, list[dict[str, Any]]], me
     findings = []
     for m in ev.agents:
         for column in ("F distance", "F time", "F energy"):
-            scored = [(cells[(label, m, column)][0], label) for label in models
+            scored = [(cells[(label, m, column)], label) for label in models
                       if (label, m, column) in cells]
             if len(scored) >= 2:
-                best = max(scored)
-                findings.append(f"m = {m}: the highest {column} ({best[0]:.2f}) is {best[1]}'s.")
+                best = max(scored, key=lambda c: c[0][0])
+                apart = [name for cell, name in scored if not _overlap(cell, best[0])]
+                findings.append(
+                    f"m = {m}: the highest {column} ({best[0][0]:.2f}) is {best[1]}'s; "
+                    + ("its interval overlaps every other model's." if not apart else
+                       "its interval does not overlap " + ", ".join(f"{a}'s" for a in apart)
+                       + "."))
         oa = "OA" if "OA" in models else None
         for label in models:
             if oa is None or label == oa:
