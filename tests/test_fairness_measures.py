@@ -4,6 +4,8 @@ and fairness_maxmin (docs/scenarios.md, Reward)."""
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 import pytest
 
@@ -39,9 +41,15 @@ def _scalar(measure: str, d: np.ndarray) -> float:
             "maxmin": maxmin_ratio}[measure](d)
 
 
+@functools.cache
+def _shaping(measure: str) -> tuple[float, float]:
+    """The measure's default (threshold, slope), as a scenario resolves them (loading a
+    scenario is the slow part, so once per measure)."""
+    return load_scenario("nav3", reward__fairness=measure).reward.fairness_shaping()
+
+
 def _reward_of(d: np.ndarray, measure: str, scale: float = 1.0) -> float:
-    rw = load_scenario("nav3", reward__fairness=measure).reward
-    threshold, slope = rw.fairness_shaping()
+    threshold, slope = _shaping(measure)
     return measure_reward(_scalar(measure, d), measure, scale, threshold, slope)
 
 
