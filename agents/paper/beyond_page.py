@@ -422,12 +422,14 @@ def _scale_section(exp: Experiment, models: dict[str, list[dict[str, Any]]], med
                 else:
                     row += ["–", "–"]
                 lines.append("| " + " | ".join(row) + " |")
-    parts = [f"Evaluation: {exp.evals[0].caption}; {exp.evals[-1].episodes} episodes at "
-             f"m = {exp.evals[-1].agents[0]}. Time per env step: wall time of the whole "
-             "evaluation (50 episodes batched at once, the policy's inference included, one "
-             "torch thread) over its env steps, summed over seeds; it was measured while "
-             "another job shared the machine, so read it as a scale, not a benchmark "
-             "(`pymunk-fair bench` measures the env alone).", "", "\n".join(lines), ""]
+    last = exp.evals[-1]
+    parts = [f"Evaluation: {exp.evals[0].caption}; {last.episodes} episodes per seed at "
+             f"m = {last.agents[0]}. Time per env step: wall time of the whole evaluation "
+             f"({exp.evals[0].batch_envs} episodes batched at once, {last.batch_envs} at "
+             f"m = {last.agents[0]}; the policy's inference included; one torch thread) over "
+             "its env steps, summed over seeds. It was measured while other jobs shared the "
+             "machine, so read it as a scale, not a benchmark (`pymunk-fair bench` measures "
+             "the env alone).", "", "\n".join(lines), ""]
     oa = next((label for label in models if label.startswith("OA")), None)
     fafr = next((label for label in models if label.startswith("FA+FR")), None)
     if oa and fafr:

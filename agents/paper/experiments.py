@@ -101,6 +101,10 @@ class EvalSpec:
     with every switch off is the origin of each grid of an experiment."""
     timed: bool = False
     """Record the wall time of the evaluation and its env steps (``timing`` in the JSON)."""
+    batch_envs: int = 50
+    """Episodes played at once (one vector env); fewer for very large teams, whose
+    observations take memory in proportion to the envs batched (results do not depend on
+    it: episode k is seeded on its own)."""
 
     def grid_points(self) -> tuple[tuple[str, float], ...]:
         """Every (axis, level) point of a grid this evaluation stands for."""
@@ -462,8 +466,10 @@ EXPERIMENTS: dict[str, Experiment] = {
             reuses=(("nav", ("OA", "FA+FR")),),
             evals=(
                 EvalSpec("scale", SCALE_COUNTS, density_from=10, timed=True, **PAPER),
+                # 200 agents: each env's graphs take about 0.7 GB, and an episode about
+                # 30 s of one core, so 10 episodes per seed, 5 at once.
                 EvalSpec(f"scale-{SCALE_LARGEST}", (SCALE_LARGEST,), density_from=10,
-                         episodes=50, timed=True, **PAPER),
+                         episodes=10, batch_envs=5, timed=True, **PAPER),
             ),
             ships_models=False,
             page="beyond",

@@ -248,7 +248,7 @@ def evaluate_run(plan: RunPlan, evals: list[EvalSpec] | None = None) -> None:
             res = evaluate_policy(
                 policy, base, episodes=spec.episodes, seed=spec.seed, n_agents=m,
                 world_size=spec.world_size_for(m, base.world.size),
-                episode_length=spec.episode_length,
+                episode_length=spec.episode_length, batch_envs=spec.batch_envs,
             )
             if spec.timed:
                 import torch
