@@ -202,6 +202,9 @@ def test_measures_and_scale_sections_from_a_fixture(tmp_path: Path) -> None:
     assert "| 100 | 100 | FA+FR | 2 | 96.0 [96.0, 96.0] |" in scale
     assert "| 0.10 | 1.0 |" in scale.split("| 100 | 100 | FA+FR |")[1].splitlines()[0]
     assert "| S(FA+FR) ≥ 95 % | 100 | 96.0 % | yes |" in scale
+    # 10 000 / m^2 us per agent-step: 25 at m = 20, 0.25 at m = 200.
+    assert ("does not grow with the team: 25 µs at m = 20, 0 µs at m = 200 (0.0× for 10× the "
+            "agents).") in scale
     assert "| S(FA+FR) ≥ 90 % | 200 | 86.0 % | no |" in scale
     assert "| F(FA+FR) ≥ 1.15·F(OA) | 200 | 1.200× | yes |" in scale
     assert (tmp_path / "media" / "scale-curves.png").is_file()

@@ -402,6 +402,7 @@ def _scale_section(exp: Experiment, models: dict[str, list[dict[str, Any]]], med
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     cells: dict[tuple[str, int, str], tuple[float, float, float]] = {}
     counts: list[int] = []
+    per_agent: dict[int, list[float]] = {}  # µs per agent-step of each model
     for ev in exp.evals:
         for m in ev.agents:
             counts.append(m)
@@ -419,6 +420,7 @@ def _scale_section(exp: Experiment, models: dict[str, list[dict[str, Any]]], med
                     ms = 1e3 * sum(t["wall_time_s"] for t in timing) / sum(
                         t["env_steps"] for t in timing)
                     row += [f"{ms:.2f}", f"{1e3 * ms / m:.1f}"]
+                    per_agent.setdefault(m, []).append(1e3 * ms / m)
                 else:
                     row += ["–", "–"]
                 lines.append("| " + " | ".join(row) + " |")
@@ -430,6 +432,16 @@ def _scale_section(exp: Experiment, models: dict[str, list[dict[str, Any]]], med
              "its env steps, summed over seeds. It was measured while other jobs shared the "
              "machine, so read it as a scale, not a benchmark (`pymunk-fair bench` measures "
              "the env alone).", "", "\n".join(lines), ""]
+    if len(per_agent) >= 2:
+        lo, hi = min(per_agent), max(per_agent)
+        a, b = (sum(per_agent[k]) / len(per_agent[k]) for k in (lo, hi))
+        grows = b > a
+        parts += [f"The cost per agent-step {'grows' if grows else 'does not grow'} with the "
+                  f"team: {a:.0f} µs at m = {lo}, {b:.0f} µs at m = {hi} ({b / a:.1f}× for "
+                  f"{hi / lo:g}× the agents)" + (
+                      ", so a step costs more than in proportion to m: each agent's graph is "
+                      "chosen from its distances to every other entity." if grows else "."),
+                  ""]
     oa = next((label for label in models if label.startswith("OA")), None)
     fafr = next((label for label in models if label.startswith("FA+FR")), None)
     if oa and fafr:
