@@ -259,16 +259,19 @@ def test_frontier_section_from_a_fixture(tmp_path: Path) -> None:
     # (F, D): lambda 2 is fairer and longer than the paper's point; FA is dominated by it.
     for group, variant, f, d in (("nav", "RA", 1.5, 6.0), ("nav", "OA", 1.6, 4.0),
                                  ("nav", "FA", 1.7, 4.6), ("nav", "FA+FR", 1.8, 4.2),
-                                 ("frontier-l2-t5", "FA+FR", 2.2, 4.5)):
-        _write_runs(out, group, variant, {"beyond": [_result(m, 0.99, f, d)
-                                                       for m in (3, 10)]})
+                                 ("frontier-l2-t5", "FA+FR", 2.2, 4.5),
+                                 ("frontier-l4-t5", "FA+FR", 20.0, 9.0)):
+        s = 0.01 if group == "frontier-l4-t5" else 0.99  # lambda 4 stops covering the goals
+        _write_runs(out, group, variant, {"beyond": [_result(m, s, f, d) for m in (3, 10)]})
     text = write_beyond_page(out, tmp_path / "beyond.md", tmp_path / "media").read_text()
     section = text.split("## `frontier`")[1]
     assert "| 3 | λ 1, τ0 5 (paper) | 2 | 99.0 [99.0, 99.0] | 1.80 [1.80, 1.80] |" in section
     assert "| 10 | OA | 2 |" in section and "| 3 | λ 2, τ0 5 | 2 |" in section
     assert ("m = 3: on the frontier (no other reward is both fairer and shorter): λ 1, τ0 5 "
             "(paper) (F 1.80, D 4.20); λ 2, τ0 5 (F 2.20, D 4.50).") in section
-    assert "Not trained yet: λ 0.25, τ0 3," in section
+    assert "Not trained yet: λ 0.25, τ0 3; λ 0.25, τ0 5;" in section
+    assert ("m = 3: λ 4, τ0 5 collapses (S 1.0 %, F 20.00, D 9.00): below S 50 % the fairness "
+            "term wins over covering the goals") in section
     assert (tmp_path / "media" / "frontier-f-d.png").is_file()
 
 

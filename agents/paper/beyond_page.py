@@ -500,6 +500,11 @@ def _scale_figure(cells: dict[tuple[str, int, str], tuple[float, float, float]],
 # ------------------------------------------------------------------------------- frontier
 
 
+#: Rewards whose S falls below this (percent) are not trade-offs but failures: left out of the
+#: frontier and named as collapsed.
+FRONTIER_MIN_S = 50.0
+
+
 def _frontier_section(exp: Experiment, models: dict[str, list[dict[str, Any]]], media: Path,
                       rel_media: Path) -> list[str]:
     from .experiments import frontier_points
@@ -523,12 +528,24 @@ def _frontier_section(exp: Experiment, models: dict[str, list[dict[str, Any]]], 
              " at that (λ, τ0), the paper's reward constants otherwise; OA and RA are the nav "
              "runs.", "", table, ""]
     if missing:
-        parts += ["Not trained yet: " + ", ".join(missing) + ".", ""]
+        parts += ["Not trained yet: " + "; ".join(missing) + ".", ""]
     findings = []
     for m in ev.agents:
         pts = [(cells[(label, m, "F")][0], cells[(label, m, "D")][0], label) for label in shown
                if (label, m, "F") in cells and (label, m, "D") in cells
                and names[label] not in ("OA", "RA")]
+        # A reward under which the team no longer covers the goals is no trade-off: its F
+        # comes from every agent wandering as far as the others, not from sharing the work.
+        failed = [p for p in pts if cells.get((p[2], m, "S %"), (0.0,))[0] < FRONTIER_MIN_S]
+        if failed:
+            findings.append(
+                f"m = {m}: " + "; ".join(
+                    f"{names[p[2]]} collapses (S {cells[(p[2], m, 'S %')][0]:.1f} %, F "
+                    f"{p[0]:.2f}, D {p[1]:.2f})" for p in failed)
+                + f": below S {FRONTIER_MIN_S:g} % the fairness term wins over covering the "
+                "goals, and the agents wander so that their distances come out equal. These "
+                "points are left out of the frontier.")
+        pts = [p for p in pts if p not in failed]
         # Pareto-efficient: no other point is at least as fair and at least as short, and
         # strictly better in one.
         front = [p for p in pts if not any(q[0] >= p[0] and q[1] <= p[1] and q[:2] != p[:2]
