@@ -663,17 +663,8 @@ def _clamp_speeds(
     Python floats first (cheaper than numpy calls there); sqrt(vx*vx + vy*vy) is the same
     IEEE arithmetic as numpy's, so it decides the same.
     """
-    if isinstance(max_speed, np.ndarray):
-        vel = states[..., 2:4]
-        speed = np.sqrt(vel[..., 0] * vel[..., 0] + vel[..., 1] * vel[..., 1])
-        too_fast = speed > max_speed
-        clamped = too_fast.any(axis=1)
-        if not clamped.any():
-            return None
-        limit = np.broadcast_to(max_speed, speed.shape)[too_fast]
-        vel[too_fast] *= (limit / speed[too_fast])[:, None]
-        return clamped
-    if python_test:
+    per_agent = isinstance(max_speed, np.ndarray)
+    if python_test and not per_agent:
         values = states.ravel().tolist()  # px, py, vx, vy, px, py, ...
         for j in range(2, len(values), 4):
             vx = values[j]
@@ -688,7 +679,9 @@ def _clamp_speeds(
     clamped = too_fast.any(axis=1)
     if not clamped.any():
         return None
-    vel[too_fast] *= (max_speed / speed[too_fast])[:, None]
+    # Each clamped agent's own limit (agent groups); the same division as by one number.
+    limit = np.broadcast_to(max_speed, speed.shape)[too_fast] if per_agent else max_speed
+    vel[too_fast] *= (limit / speed[too_fast])[:, None]
     return clamped
 
 
