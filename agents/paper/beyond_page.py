@@ -223,6 +223,14 @@ def _overlap(a: tuple[float, float, float], b: tuple[float, float, float]) -> bo
     return not (a[2] < b[1] or b[2] < a[1])
 
 
+def _best_of(scored: list[tuple[tuple[float, float, float], str]], lower: bool = False
+             ) -> tuple[tuple[tuple[float, float, float], str], list[str]]:
+    """The best of (cell, name) pairs (the highest value, or the lowest with ``lower``) and
+    the names whose intervals do not overlap its interval."""
+    best = (min if lower else max)(scored, key=lambda c: c[0][0])
+    return best, [name for cell, name in scored if not _overlap(cell, best[0])]
+
+
 def _reward_of(label: str) -> str:
     """``"FA+FR, reward jain"`` -> ``"jain"``."""
     return label.split(", ", 1)[-1].removeprefix("reward ")
@@ -249,9 +257,7 @@ def _measures_section(exp: Experiment, models: dict[str, list[dict[str, Any]]], 
                       for label in models if (label, m, column) in cells]
             if len(scored) < 2:
                 continue
-            lower = column.startswith("Gini")
-            best = (min if lower else max)(scored, key=lambda c: c[0][0])
-            apart = [name for cell, name in scored if not _overlap(cell, best[0])]
+            best, apart = _best_of(scored, lower=column.startswith("Gini"))
             findings.append(
                 f"m = {m}: the best {column.split(' ')[0]} ({best[0][0]:.3f}) comes from the "
                 f"{best[1]} reward; " + (
@@ -302,8 +308,7 @@ def _hetero_section(exp: Experiment, models: dict[str, list[dict[str, Any]]], me
             scored = [(cells[(label, m, column)], label) for label in models
                       if (label, m, column) in cells]
             if len(scored) >= 2:
-                best = max(scored, key=lambda c: c[0][0])
-                apart = [name for cell, name in scored if not _overlap(cell, best[0])]
+                best, apart = _best_of(scored)
                 findings.append(
                     f"m = {m}: the highest {column} ({best[0][0]:.2f}) is {best[1]}'s; "
                     + ("its interval overlaps every other model's." if not apart else
