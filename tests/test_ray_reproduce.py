@@ -24,11 +24,13 @@ from agents.cli import app  # noqa: E402
 from agents.paper.reproduce import _train_and_evaluate, plan_runs  # noqa: E402
 
 CLI = [sys.executable, "-c", "from agents.cli import main; main()"]
-#: Two nav runs of 5 updates of 4 envs x 25 steps, a checkpoint after each update (all kept:
-#: the test compares them), one episode per evaluation.
+#: Two nav runs of 20 updates of 4 envs x 25 steps, a checkpoint after each update (all kept:
+#: the test compares them), one episode per evaluation. 20 updates, so that on a fast machine
+#: the run on the node that is killed is still training when the node dies.
+STEPS = 2000
 SETS = {"train.num_envs": 4, "train.eval_every": 0, "train.eval_episodes": 1,
-        "train.checkpoint_every": 1, "train.keep_checkpoints": 10}
-TINY = ["nav", "--seeds", "1", "--variants", "OA,FA+FR", "--steps", "500", "--agents", "3",
+        "train.checkpoint_every": 1, "train.keep_checkpoints": STEPS // 100}
+TINY = ["nav", "--seeds", "1", "--variants", "OA,FA+FR", "--steps", str(STEPS), "--agents", "3",
         "--episodes", "1", *(a for key, value in SETS.items() for a in ("--set", f"{key}={value}"))]
 RUNS = ("oa-s0", "fafr-s0")
 
@@ -124,7 +126,8 @@ def test_a_sweep_on_a_two_node_cluster_matches_jobs_and_survives_a_lost_node(tmp
 
         # Meanwhile: what resuming from its newest checkpoint gives without Ray, by the run
         # function itself (a resumed run plays fresh episodes: not the uninterrupted weights).
-        (plan,) = [p for p in plan_runs(["nav"], tmp_path / "resumed", 1, SETS, 500, (3,), 1)
+        (plan,) = [p for p in plan_runs(["nav"], tmp_path / "resumed", 1, SETS, STEPS, (3,),
+                                               1)
                    if p.folder.name == lost_run]
         plan.folder.mkdir(parents=True)
         for u in range(1, k + 1):
@@ -150,7 +153,7 @@ def test_a_sweep_on_a_two_node_cluster_matches_jobs_and_survives_a_lost_node(tmp
     assert json.loads((kept / "result.json").read_text())["resumed_from"] is None
     result = json.loads((lost / "result.json").read_text())
     assert result["resumed_from"] == {"updates": k, "env_steps": 100 * k}
-    assert result["env_steps"] == 500
+    assert result["env_steps"] == STEPS
     for folder in (kept, lost):
         names = {p.name for p in folder.glob("eval-*.json")}
         assert names == {"eval-paper.json", "eval-training.json", "eval-check.json"}
