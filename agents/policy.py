@@ -12,7 +12,7 @@ from pymunk_fair.observation import ego_size, node_size
 from pymunk_fair.scenario import Scenario
 
 from .checkpoint import CheckpointError, checkpoint_scenario, load_checkpoint
-from .modeling import obs_to_torch
+from .modeling import obs_to_torch, trim_padding
 from .networks import ActorCritic, NetworkConfig
 
 __all__ = ["Policy", "TrainedPolicy", "check_network", "check_policy_fits", "load_policy",
@@ -89,7 +89,7 @@ class TrainedPolicy:
         """Actions ``(S,)`` for every agent of the envs of :meth:`begin_episodes`, env-major;
         a recurrent policy's state runs on from the last call (zero after
         :meth:`begin_episodes`)."""
-        t_obs = obs_to_torch(obs, self.device)
+        t_obs = obs_to_torch(trim_padding(obs), self.device)
         if self.model.recurrent:
             state = self.batch_state
             if state is None:
@@ -114,7 +114,7 @@ class TrainedPolicy:
         are (an agent not seen since :meth:`begin_episodes` starts from a zero state); it is
         required for a recurrent policy.
         """
-        t_obs = obs_to_torch(obs, self.device)
+        t_obs = obs_to_torch(trim_padding(obs), self.device)
         if self.model.recurrent:
             if names is None or len(names) != t_obs["ego"].shape[0]:
                 raise ValueError("TrainedPolicy.act_arrays: a recurrent policy needs the name "
