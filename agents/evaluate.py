@@ -126,6 +126,7 @@ def evaluate_policy(
     results: list[dict[str, float]] = []
     tracked: list[np.ndarray] = []
     done = 0
+    graphs_cut = 0
     while done < episodes:
         count = min(batch_envs, episodes - done)
         envs = make_vector_env(sc, count, seed=seed + 1000 * done)
@@ -150,11 +151,17 @@ def evaluate_policy(
                 progress(ended)
             obs = res.obs
         results.extend(got[k] for k in range(count))
+        graphs_cut += envs.core.builder.graphs_cut
         tracked.extend(series[k] for k in range(count) if k in series)
         done += count
     protocol = {"scenario": sc.name, "agents": sc.n_agents, "world_size": sc.world.size,
                 "episode_length": sc.episode.length, "episodes": episodes, "seed": seed,
                 "finish_on": "any_free_goal", "assignment": "none", "actions": "greedy"}
+    if sc.observation.max_nodes is not None:
+        # How often the cap changed what an agent saw: 0 means every graph was whole, so the
+        # results equal those without the cap.
+        protocol["max_nodes"] = sc.observation.max_nodes
+        protocol["graphs_cut"] = graphs_cut
     out = {"episodes": results, "summary": summarise(results), "protocol": protocol}
     if sc.targets_move:
         out["tracking_error_series"] = mean_series(tracked)

@@ -34,6 +34,15 @@ def results_table(runs: list[dict[str, Any]], in_order: bool = False) -> str:
             "per row, no assignment (an agent finishes on any free goal), greedy actions. "
             "Median [10th, 90th percentile]; S is the mean."
         )
+    capped = [r["protocol"] for r in runs if "max_nodes" in r["protocol"]]
+    if capped:
+        cut = sum(p["graphs_cut"] for p in capped)
+        caps = sorted({p["max_nodes"] for p in capped})
+        lines.append(
+            f"Graphs hold at most {'/'.join(map(str, caps))} nodes (observation.max_nodes): "
+            + ("no graph had more entities in range, so the results are those without the cap."
+               if cut == 0 else f"{cut:,} graphs had more entities in range and lost their "
+               "farthest."))
     # Formations: S, T and D both ways (at finishing, and by shape test / at the first pass
     # of the shape test, as the reference code measures them).
     shape = all("pass_distance_median" in r["summary"] for r in runs)

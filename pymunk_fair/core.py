@@ -138,7 +138,8 @@ class Core:
         self.n_targets = g = sc.n_goals
         self.is_formation = sc.formation is not None
         n_goal_nodes = formation_mod.landmark_count(sc.formation) if self.is_formation else g
-        self.sizes = GraphSizes(n, n_goal_nodes, sc.n_obstacles, sc.n_walls)
+        self.sizes = GraphSizes(n, n_goal_nodes, sc.n_obstacles, sc.n_walls,
+                                sc.observation.max_nodes)
         # The worlds' pymunk.batch records live in one bank, so that each substep writes and
         # reads the agents of all worlds at once.
         bank = RecordBank(b, n)

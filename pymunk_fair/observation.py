@@ -114,6 +114,8 @@ class GraphSizes:
     n_goal_nodes: int
     n_obstacles: int
     n_walls: int
+    node_cap: int | None = None
+    """``observation.max_nodes``: nodes per graph at most (None: every entity)."""
 
     @property
     def n_entities(self) -> int:
@@ -121,13 +123,16 @@ class GraphSizes:
 
     @property
     def max_nodes(self) -> int:
-        """Ego plus every other entity: E."""
-        return self.n_entities
+        """Ego plus every other entity: E; at most ``node_cap``."""
+        e = self.n_entities
+        return e if self.node_cap is None else min(e, self.node_cap)
 
     @property
     def max_edges(self) -> int:
-        """Edges only point at agents: at most N agents x (E - 1) senders."""
-        return self.n_agents * (self.n_entities - 1)
+        """Edges only point at agents: at most min(N, M) agent nodes x (M - 1) senders, so
+        N x (E - 1) without a cap."""
+        m = self.max_nodes
+        return min(self.n_agents, m) * (m - 1)
 
 
 @dataclass
@@ -305,6 +310,9 @@ class ObservationBuilder:
         # goals.appear: (B, G) targets not yet appeared (None: every target is there). Their
         # distances are +inf, so no agent senses, is shown, is assigned or reaches them.
         self.hidden: np.ndarray | None = None
+        #: ``observation.max_nodes``: graphs built so far that had more entities in range than
+        #: the cap, so that their farthest were left out (always 0 without a cap).
+        self.graphs_cut = 0
         # A formation's scripted leader (formation.landmark_motion.agent; -1: none) takes no
         # target: its target distances are +inf (no occupancy, assignment or tracking counts
         # it).
@@ -659,10 +667,15 @@ class ObservationBuilder:
         in_range = dist_e < radius
         key = np.where(in_range, dist_e, np.inf)
         key[:, self._agent_index, self._agent_index] = -1.0
-        order = key.argsort(axis=2, kind="stable")  # (B, N, E); E == M
+        order = key.argsort(axis=2, kind="stable")  # (B, N, E)
         counts = _sum(in_range, axis=2, dtype=np.intp)
+        if m < e:  # observation.max_nodes: the ego and the nearest m - 1 others
+            over = counts > m
+            if over.any():
+                self.graphs_cut += int(over.sum())
+                np.minimum(counts, m, out=counts)
         node_mask = self._local < counts[..., None]
-        node_entity = np.where(node_mask, order, -1)
+        node_entity = np.where(node_mask, order[:, :, :m], -1)
         # Only the first mu = max(counts) nodes of any graph exist; the rest is padding.
         mu = int(counts.max())
         sel = order[:, :, :mu]
@@ -704,9 +717,19 @@ class ObservationBuilder:
         emax = self.max_edges
         edge_index = np.zeros((b, n, 2, emax), dtype=np.int64)
         edge_attr = np.zeros((b, n, emax, 1), dtype=np.float32)
-        edge_index[:, :, 0][slot] = pair % mu  # the sender's local index a
-        edge_index[:, :, 1][slot] = receiver_local
-        edge_attr.reshape(b, n, emax)[slot] = d_ab.take(hit)
+        # Where each edge goes: graph r's j-th edge to slot j of row r. The same slots as a
+        # boolean assignment with ``slot``, which would walk all N x Emax slots of every graph
+        # (80,400 per graph at 200 agents) to write the few dozen edges.
+        graph = np.arange(b * n, dtype=np.int64)
+        first_edge = np.cumsum(n_edges.reshape(-1)) - n_edges.reshape(-1)
+        place = np.arange(hit.size, dtype=np.int64) + np.repeat(
+            graph * emax - first_edge, n_edges.reshape(-1))
+        # edge_index rows: graph r's senders start at 2 r Emax, its receivers Emax later.
+        at_sender = place + np.repeat(graph * emax, n_edges.reshape(-1))
+        flat_index = edge_index.reshape(-1)
+        flat_index[at_sender] = pair % mu  # the sender's local index a
+        flat_index[at_sender + emax] = receiver_local
+        edge_attr.reshape(-1)[place] = d_ab.take(hit)
         return ObservationBatch(
             ego=ego,
             nodes=nodes,

@@ -550,6 +550,11 @@ class ObservationConfig(_Strict):
         1.0, gt=0, le=_LONG, description="Entities closer than this are graph nodes."
     )
     ego_goals: int = Field(2, ge=1, le=8, description="Nearest goals in the ego vector.")
+    max_nodes: int | None = Field(
+        None, ge=2, le=100_000, strict=True,
+        description="Nodes per graph at most: the ego and the nearest others within the "
+        "sensing radius (null: every entity; the padded arrays then grow with the entities).",
+    )
     first_goal: Literal["nearest", "nearest_free"] = Field(
         "nearest_free",
         description="Slot 1: nearest target (request if none free in range) or nearest free one.",
