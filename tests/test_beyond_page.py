@@ -211,6 +211,26 @@ def test_measures_and_scale_sections_from_a_fixture(tmp_path: Path) -> None:
     # Parts are shown inside measures, never on their own; experiments without runs are named.
     assert "## `measures-jain`" not in text
     assert "`noise`" in text.split("## Not run yet")[1]
+    assert "Each graph holds at most" not in scale  # these results record no cap
+
+
+@pytest.mark.parametrize("cut", [0, 7])
+def test_the_scale_section_says_whether_the_node_cap_changed_a_result(tmp_path: Path,
+                                                                      cut: int) -> None:
+    out = tmp_path / "sweep"
+    for variant in ("OA", "FA+FR"):
+        results = [_result(m, 0.9, 1.1, 10.0, timing=True) for m in (20, 50, 100)]
+        for r in results:
+            r["protocol"].update(max_nodes=48, graphs_cut=cut if variant == "OA" else 0)
+        _write_runs(out, "nav", variant, {"scale": results}, seeds=1)
+    scale = write_beyond_page(out, tmp_path / "beyond.md", tmp_path / "media").read_text() \
+        .split("## `scale`")[1].split("## `")[0]
+    assert "Each graph holds at most 48 nodes (`observation.max_nodes`" in scale
+    if cut:
+        # 3 counts x 1 seed of OA, 7 each.
+        assert "21 graphs had more entities in range and lost their farthest." in scale
+    else:
+        assert "no graph of any of these evaluations had more entities in range" in scale
 
 
 def test_evaluate_run_applies_the_evaluation_overrides(tmp_path: Path) -> None:

@@ -430,8 +430,20 @@ def _scale_section(exp: Experiment, models: dict[str, list[dict[str, Any]]], med
                     row += ["–", "–"]
                 lines.append("| " + " | ".join(row) + " |")
     last = exp.evals[-1]
+    protocols = [r["protocol"] for entries in models.values() for e in entries
+                 for ev in exp.evals for r in e["evals"].get(ev.name, {}).get("by_m", {}).values()
+                 if "max_nodes" in r.get("protocol", {})]
+    capped = ""
+    if protocols:
+        cut = sum(p["graphs_cut"] for p in protocols)
+        capped = (f" Each graph holds at most {protocols[0]['max_nodes']} nodes "
+                  "(`observation.max_nodes`, so that the padded arrays do not grow with every "
+                  "entity); " + ("no graph of any of these evaluations had more entities in "
+                                 "range, so the cap changed no result." if cut == 0 else
+                                 f"{cut:,} graphs had more entities in range and lost their "
+                                 "farthest."))
     parts = [f"Evaluation: {exp.evals[0].caption}; {last.episodes} episodes per seed at "
-             f"m = {last.agents[0]}. Time per env step: wall time of the whole evaluation "
+             f"m = {last.agents[0]}.{capped} Time per env step: wall time of the whole evaluation "
              f"({exp.evals[0].batch_envs} episodes batched at once, {last.batch_envs} at "
              f"m = {last.agents[0]}; the policy's inference included; one torch thread) over "
              "its env steps, summed over seeds. It was measured while other jobs shared the "

@@ -221,6 +221,11 @@ MEASURES = ("jain", "gini", "maxmin")
 #: Agent counts of the ``scale`` experiment (arena grown to keep the density of 10).
 SCALE_COUNTS = (20, 50, 100)
 SCALE_LARGEST = 200
+#: ``observation.max_nodes`` of the scale evaluations: at the density of 10 no graph comes
+#: near it (the largest seen held 28 nodes), so it changes no result (each evaluation
+#: records ``graphs_cut``, the graphs it did cut), and the padded graph arrays stay small
+#: instead of growing with every entity.
+SCALE_MAX_NODES = 48
 #: The ``frontier`` grid of the fairness reward's scale lambda and shift tau0. lambda = 0 is
 #: FA (the fairness term vanishes, whatever tau0) and (1, 5) is the paper's FA+FR: both are
 #: the nav runs, reused.
@@ -465,11 +470,11 @@ EXPERIMENTS: dict[str, Experiment] = {
             variants=(),
             reuses=(("nav", ("OA", "FA+FR")),),
             evals=(
-                EvalSpec("scale", SCALE_COUNTS, density_from=10, timed=True, **PAPER),
-                # 200 agents: each env's graphs take about 0.7 GB, and an episode about
-                # 30 s of one core, so 10 episodes per seed, 5 at once.
+                EvalSpec("scale", SCALE_COUNTS, density_from=10, timed=True, **PAPER,
+                         overrides=(("observation.max_nodes", SCALE_MAX_NODES),)),
                 EvalSpec(f"scale-{SCALE_LARGEST}", (SCALE_LARGEST,), density_from=10,
-                         episodes=10, batch_envs=5, timed=True, **PAPER),
+                         batch_envs=25, timed=True, **PAPER,
+                         overrides=(("observation.max_nodes", SCALE_MAX_NODES),)),
             ),
             ships_models=False,
             page="beyond",
