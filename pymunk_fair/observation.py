@@ -86,8 +86,13 @@ def agent_features(
 #: Rules for the first ego goal slot (``observation.first_goal``): "nearest" is the nearest
 #: target, unless no unoccupied target is within the sensing radius (then the nearest
 #: unoccupied one: the paper's request); "nearest_free" is always the nearest unoccupied target
-#: (the authors' code, which skips a nearest goal that a finished agent holds).
-FIRST_GOAL_RULES = ("nearest", "nearest_free")
+#: (the authors' code, which skips a nearest goal that a finished agent holds); "uncontested"
+#: is the nearest of the agent's :data:`UNCONTESTED_CANDIDATES` nearest unoccupied targets
+#: that no other active agent within its sensing radius is nearer to (the nearest unoccupied
+#: one when all are contested), so that agents which see each other stop chasing one goal.
+FIRST_GOAL_RULES = ("nearest", "nearest_free", "uncontested")
+#: ``first_goal: uncontested``: how many of its nearest unoccupied targets an agent considers.
+UNCONTESTED_CANDIDATES = 4
 
 
 def EGO_FIELDS(ego_goals: int, agent_features: bool = False) -> tuple[str, ...]:  # noqa: N802
@@ -236,7 +241,8 @@ class ObservationBuilder:
             raise ValueError(f"first_goal {first_goal!r}: expected one of {FIRST_GOAL_RULES}")
         self.sizes = sizes
         self.radius = float(sensing_radius)
-        self.nearest_free = first_goal == "nearest_free"
+        self.nearest_free = first_goal in ("nearest_free", "uncontested")
+        self.uncontested = first_goal == "uncontested"
         self.k = int(ego_goals)
         self.num_envs = b = int(num_envs)
         n, m, e = sizes.n_agents, sizes.max_nodes, sizes.n_entities
@@ -504,6 +510,39 @@ class ObservationBuilder:
         seen[:, idx, idx] = 0.0
         return seen, view
 
+    def _uncontested_targets(self, dist: np.ndarray, dist_at: np.ndarray, held: np.ndarray,
+                             occupied: np.ndarray | None) -> np.ndarray:
+        """``first_goal: uncontested``: each agent's first-slot target (B, N).
+
+        Among an agent's :data:`UNCONTESTED_CANDIDATES` nearest unoccupied targets, the
+        nearest that no other active agent within its sensing radius is nearer to (an equal
+        distance goes to the lower agent index); the nearest unoccupied one when every
+        candidate is contested, the nearest target when none is unoccupied, and for a finished
+        agent the target it holds. Only what the agent senses decides: the positions of the
+        agents in its sensing radius and the targets' positions."""
+        b, n, g = dist_at.shape
+        free_dist = dist_at if occupied is None else np.where(occupied[:, None, :], np.inf,
+                                                                 dist_at)
+        c = min(UNCONTESTED_CANDIDATES, g)
+        cand = free_dist.argsort(axis=2, kind="stable")[:, :, :c]  # (B, N, C), ties by index
+        cand_d = np.take_along_axis(free_dist, cand, axis=2)
+        # rival[b, i, c, j]: agent j's distance to agent i's candidate c.
+        rival = dist_at.transpose(0, 2, 1)[np.arange(b)[:, None, None], cand]
+        active = held < 0
+        sensed = (dist[:, :, :n] < self.radius) & active[:, None, :]
+        sensed[:, self._agent_index, self._agent_index] = False
+        lower = self._agent_index[None, :] < self._agent_index[:, None]  # [i, j]: j < i
+        nearer = (rival < cand_d[..., None]) | (
+            (rival == cand_d[..., None]) & lower[None, :, None, :])
+        contested = (nearer & sensed[:, :, None, :]).any(axis=3)  # (B, N, C)
+        ok = ~contested & np.isfinite(cand_d)
+        pick = np.where(ok.any(axis=2), ok.argmax(axis=2), 0)
+        first = np.take_along_axis(cand, pick[..., None], axis=2)[..., 0]
+        none_free = ~np.isfinite(cand_d[..., 0])
+        if none_free.any():
+            first = np.where(none_free, dist_at.argmin(axis=2), first)
+        return np.where(active, first, held)
+
     def build(
         self, pos: np.ndarray, vel: np.ndarray, held: np.ndarray, rows: Rows = _ALL,
         first_target: np.ndarray | None = None, *, link_up: np.ndarray | None = None,
@@ -542,6 +581,9 @@ class ObservationBuilder:
             hb, hi = np.nonzero(holding)
             occupied[hb, held[hb, hi]] = True
             eta[occupied] = 1.0
+        if g and first_target is None and self.uncontested:
+            first_target = self._uncontested_targets(
+                dist, dist_at, held, occupied if any_held else None)
         # Goal slots (_goal_slots over the batch): the nearest targets; when no unoccupied
         # target is within the sensing radius (with nearest_free: always), the nearest
         # unoccupied one goes first; a finished agent's first slot is the target it holds.

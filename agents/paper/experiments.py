@@ -462,14 +462,22 @@ EXPERIMENTS: dict[str, Experiment] = {
         ),
         Experiment(
             name="scale",
-            description="Scale: the nav OA and FA+FR models (trained with 3 agents) deployed "
+            description="Scale: the nav OA and FA+FR models (trained with 3 agents), and the "
+                        "same trained with observation.first_goal uncontested, deployed "
                         f"with {', '.join(map(str, SCALE_COUNTS))} and {SCALE_LARGEST} agents "
                         "in an arena grown to keep the density of 10 agents, with the time per "
                         "env step",
             scenario="nav3",
-            variants=(),
+            # Trained with slot 1 the nearest free goal that no sensed agent is nearer to:
+            # the paper's slot 1 (the nearest free goal) sends every agent of a group to one
+            # goal, and at 100 agents groups chase goal after goal until time runs out.
+            variants=("OA", "FA+FR"),
+            overrides=(("observation.first_goal", "uncontested"),),
+            runs_label="slot 1 uncontested",
             reuses=(("nav", ("OA", "FA+FR")),),
+            reuse_label="slot 1 nearest free (paper)",
             evals=(
+                BEYOND,
                 EvalSpec("scale", SCALE_COUNTS, density_from=10, timed=True, **PAPER,
                          overrides=(("observation.max_nodes", SCALE_MAX_NODES),)),
                 EvalSpec(f"scale-{SCALE_LARGEST}", (SCALE_LARGEST,), density_from=10,

@@ -555,9 +555,10 @@ class ObservationConfig(_Strict):
         description="Nodes per graph at most: the ego and the nearest others within the "
         "sensing radius (null: every entity; the padded arrays then grow with the entities).",
     )
-    first_goal: Literal["nearest", "nearest_free"] = Field(
+    first_goal: Literal["nearest", "nearest_free", "uncontested"] = Field(
         "nearest_free",
-        description="Slot 1: nearest target (request if none free in range) or nearest free one.",
+        description="Slot 1: nearest target (request if none free in range), nearest free one, "
+        "or nearest free one that no sensed active agent is nearer to (uncontested).",
     )
     formation_target: Literal["nearest_free", "assigned"] = Field(
         "nearest_free",
@@ -912,6 +913,15 @@ class Scenario(_Strict):
         problem = _moving_problem(self)
         if problem is not None:
             raise FieldError(*problem)
+        obs = self.observation
+        comm = obs.communication
+        if obs.first_goal == "uncontested" and (
+                comm.range is not None or comm.drop_probability > 0 or comm.delay_steps > 0):
+            # The contest reads the other agents' true current positions: with limited
+            # communication an agent would use what it cannot hear.
+            raise FieldError("observation.first_goal",
+                             "'uncontested' needs full communication (observation.communication "
+                             "off)")
         if self.formation is None and self.observation.formation_target != "nearest_free":
             raise FieldError("observation.formation_target",
                              f"{self.observation.formation_target!r} needs a formation block")
