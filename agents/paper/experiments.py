@@ -468,14 +468,14 @@ EXPERIMENTS: dict[str, Experiment] = {
                         "in an arena grown to keep the density of 10 agents, with the time per "
                         "env step",
             scenario="nav3",
-            # Trained with slot 1 the nearest free goal that no sensed agent is nearer to:
-            # the paper's slot 1 (the nearest free goal) sends every agent of a group to one
-            # goal, and at 100 agents groups chase goal after goal until time runs out.
+            # Trained with slot 1 the nearest free goal that no sensed agent is nearer to: the
+            # default slot 1 (the nearest free goal) sends every agent of a group to one goal,
+            # and at 100 agents groups chase goal after goal until time runs out.
             variants=("OA", "FA+FR"),
             overrides=(("observation.first_goal", "uncontested"),),
             runs_label="slot 1 uncontested",
             reuses=(("nav", ("OA", "FA+FR")),),
-            reuse_label="slot 1 nearest free (paper)",
+            reuse_label="slot 1 nearest free",
             evals=(
                 BEYOND,
                 EvalSpec("scale", SCALE_COUNTS, density_from=10, timed=True, **PAPER,
