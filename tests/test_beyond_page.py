@@ -186,6 +186,11 @@ def test_measures_and_scale_sections_from_a_fixture(tmp_path: Path) -> None:
         _write_runs(out, "nav", variant, {
             "scale": [_result(m, s, f, 10.0, timing=True) for m in (20, 50, 100)],
             "scale-200": [_result(200, s - 0.1, f, 20.0, timing=True)]}, seeds=2)
+        # The experiment's own runs (slot 1 uncontested): S 1 point lower, F alike.
+        _write_runs(out, "scale", variant, {
+            "beyond": [_result(m, s, f, 4.0) for m in (3, 10)],
+            "scale": [_result(m, s - 0.01, f, 10.0, timing=True) for m in (20, 50, 100)]},
+            seeds=1)
     text = write_beyond_page(out, tmp_path / "beyond.md", tmp_path / "media").read_text()
     measures = text.split("## `measures`")[1].split("## `")[0]
     assert "| 3 | cv | 2 | 99.0 [99.0, 99.0] | 2.00 [2.00, 2.00] | 0.950 [0.950, 0.950] |" \
@@ -199,14 +204,19 @@ def test_measures_and_scale_sections_from_a_fixture(tmp_path: Path) -> None:
     assert "m = 10, jain: D 1.100× the cv reward's (intervals apart), S 99.0 %." in measures
     scale = text.split("## `scale`")[1]
     # 2 seeds x 2 s over 2 x 200 m env steps: 10 / m ms per step, 10 000 / m^2 us per agent.
-    assert "| 100 | 100 | FA+FR | 2 | 96.0 [96.0, 96.0] |" in scale
-    assert "| 0.10 | 1.0 |" in scale.split("| 100 | 100 | FA+FR |")[1].splitlines()[0]
-    assert "| S(FA+FR) ≥ 95 % | 100 | 96.0 % | yes |" in scale
+    nearest, uncontested = "FA+FR, slot 1 nearest free", "FA+FR, slot 1 uncontested"
+    assert f"| 100 | 100 | {nearest} | 2 | 96.0 [96.0, 96.0] |" in scale
+    assert "| 0.10 | 1.0 |" in scale.split(f"| 100 | 100 | {nearest} |")[1].splitlines()[0]
+    assert f"| 100 | 100 | {uncontested} | 1 | 95.0 [95.0, 95.0] |" in scale
+    assert f"| 10 | {uncontested} | 1 | 96.0 [96.0, 96.0] |" in scale  # the m = 3, 10 table
+    assert "| S(FA+FR) ≥ 95 % | 100 | slot 1 nearest free | 96.0 % | yes |" in scale
+    assert "| S(FA+FR) ≥ 95 % | 100 | slot 1 uncontested | 95.0 % | yes |" in scale
     # 10 000 / m^2 us per agent-step: 25 at m = 20, 0.25 at m = 200.
     assert ("does not grow with the team: 25 µs at m = 20, 0 µs at m = 200 (0.0× for 10× the "
             "agents).") in scale
-    assert "| S(FA+FR) ≥ 90 % | 200 | 86.0 % | no |" in scale
-    assert "| F(FA+FR) ≥ 1.15·F(OA) | 200 | 1.200× | yes |" in scale
+    assert "| S(FA+FR) ≥ 90 % | 200 | slot 1 nearest free | 86.0 % | no |" in scale
+    assert "| F(FA+FR) ≥ 1.15·F(OA) | 200 | slot 1 nearest free | 1.200× | yes |" in scale
+    assert "| 200 | slot 1 uncontested |" not in scale  # not evaluated there in this fixture
     assert (tmp_path / "media" / "scale-curves.png").is_file()
     # Parts are shown inside measures, never on their own; experiments without runs are named.
     assert "## `measures-jain`" not in text

@@ -402,17 +402,28 @@ SCALE_GOALS = ((100, 95.0, 1.15), (200, 90.0, 1.15))
 def _scale_section(exp: Experiment, models: dict[str, list[dict[str, Any]]], media: Path,
                    rel_media: Path) -> list[str]:
     stats = [(k, c, sc, d) for k, c, sc, d in GRID_STATS]
+    # The experiment's own small-team check (m = 3, 10), then the scale evaluations.
+    small = [ev for ev in exp.evals if not ev.timed]
+    scaled = [ev for ev in exp.evals if ev.timed]
+    parts: list[str] = []
+    for ev in small:
+        table, _ = _stat_table(
+            ["m", "model", "seeds"],
+            [([str(m), label, str(len(entries))], label, entries, ev.name, m)
+             for m in ev.agents for label, entries in models.items()], stats)
+        parts += [f"With {' and '.join(map(str, ev.agents))} agents ({ev.caption}):", "",
+                  table, ""]
     header = ["m", "episodes", "model", "seeds"] + [c for _, c, _, _ in stats] + [
         "ms per env step", "µs per agent-step"]
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     cells: dict[tuple[str, int, str], tuple[float, float, float]] = {}
     counts: list[int] = []
     per_agent: dict[int, list[float]] = {}  # µs per agent-step of each model
-    for ev in exp.evals:
+    for ev in scaled:
         for m in ev.agents:
             counts.append(m)
             for label, entries in models.items():
-                row = [str(m), str(ev.episodes), label.split(", ")[0], str(len(entries))]
+                row = [str(m), str(ev.episodes), label, str(len(entries))]
                 for key, column, scale, digits in stats:
                     text, got = _cell(entries, ev.name, m, key, scale, digits)
                     row.append(text)
@@ -429,9 +440,11 @@ def _scale_section(exp: Experiment, models: dict[str, list[dict[str, Any]]], med
                 else:
                     row += ["–", "–"]
                 lines.append("| " + " | ".join(row) + " |")
-    last = exp.evals[-1]
+    if not scaled:
+        return parts
+    first, last = scaled[0], scaled[-1]
     protocols = [r["protocol"] for entries in models.values() for e in entries
-                 for ev in exp.evals for r in e["evals"].get(ev.name, {}).get("by_m", {}).values()
+                 for ev in scaled for r in e["evals"].get(ev.name, {}).get("by_m", {}).values()
                  if "max_nodes" in r.get("protocol", {})]
     capped = ""
     if protocols:
@@ -442,13 +455,14 @@ def _scale_section(exp: Experiment, models: dict[str, list[dict[str, Any]]], med
                                  "range, so the cap changed no result." if cut == 0 else
                                  f"{cut:,} graphs had more entities in range and lost their "
                                  "farthest."))
-    parts = [f"Evaluation: {exp.evals[0].caption}; {last.episodes} episodes per seed at "
-             f"m = {last.agents[0]}.{capped} Time per env step: wall time of the whole evaluation "
-             f"({exp.evals[0].batch_envs} episodes batched at once, {last.batch_envs} at "
-             f"m = {last.agents[0]}; the policy's inference included; one torch thread) over "
-             "its env steps, summed over seeds. It was measured while other jobs shared the "
-             "machine, so read it as a scale, not a benchmark (`pymunk-fair bench` measures "
-             "the env alone).", "", "\n".join(lines), ""]
+    parts += [f"Evaluation: {first.caption}; {last.episodes} episodes per seed at "
+              f"m = {last.agents[0]}.{capped} Time per env step: wall time of the whole "
+              f"evaluation ({first.batch_envs} episodes batched at once, {last.batch_envs} at "
+              f"m = {last.agents[0]}; the policy's inference included; one torch thread) over "
+              "its env steps, summed over seeds. It was measured while other jobs shared the "
+              "machine, so read it as a scale, not a benchmark (`pymunk-fair bench` measures "
+              "the env alone; `python benchmarks/scale_step.py` times a step with and without "
+              "the cap in one run).", "", "\n".join(lines), ""]
     if len(per_agent) >= 2:
         lo, hi = min(per_agent), max(per_agent)
         a, b = (sum(per_agent[k]) / len(per_agent[k]) for k in (lo, hi))
@@ -459,25 +473,32 @@ def _scale_section(exp: Experiment, models: dict[str, list[dict[str, Any]]], med
                       ", so a step costs more than in proportion to m: each agent's graph is "
                       "chosen from its distances to every other entity." if grows else "."),
                   ""]
-    oa = next((label for label in models if label.startswith("OA")), None)
-    fafr = next((label for label in models if label.startswith("FA+FR")), None)
-    if oa and fafr:
-        goal_lines = ["| goal | m | ours | met |", "|---|---|---|---|"]
+    # Goals, for each pair of OA and FA+FR models trained alike.
+    pairs = []
+    for label in models:
+        if label.startswith("FA+FR"):
+            oa = "OA" + label[len("FA+FR"):]
+            if oa in models:
+                pairs.append((oa, label))
+    goal_lines = ["| goal | m | models | ours | met |", "|---|---|---|---|---|"]
+    for oa, fafr in pairs:
+        kind = fafr.split(", ", 1)[1] if ", " in fafr else ""
         for m, s_goal, f_goal in SCALE_GOALS:
             s_got = cells.get((fafr, m, "S %"))
             f_a, f_b = cells.get((fafr, m, "F")), cells.get((oa, m, "F"))
             if s_got:
-                goal_lines.append(f"| S(FA+FR) ≥ {s_goal:g} % | {m} | {s_got[0]:.1f} % | "
-                                  f"{'yes' if s_got[0] >= s_goal else 'no'} |")
+                goal_lines.append(f"| S(FA+FR) ≥ {s_goal:g} % | {m} | {kind} | "
+                                  f"{s_got[0]:.1f} % | {'yes' if s_got[0] >= s_goal else 'no'} |")
             if f_a and f_b:
                 ratio = f_a[0] / f_b[0]
-                goal_lines.append(f"| F(FA+FR) ≥ {f_goal:g}·F(OA) | {m} | {ratio:.3f}× | "
-                                  f"{'yes' if ratio >= f_goal else 'no'} |")
-        if len(goal_lines) > 2:
-            parts += ["Goals:", "", "\n".join(goal_lines), ""]
-        name = f"{exp.name}-curves.png"
-        if _scale_figure(cells, [oa, fafr], sorted(set(counts)), media / name):
-            parts += [f"![{exp.name}: S and F against m]({(rel_media / name).as_posix()})", ""]
+                goal_lines.append(f"| F(FA+FR) ≥ {f_goal:g}·F(OA) | {m} | {kind} | "
+                                  f"{ratio:.3f}× | {'yes' if ratio >= f_goal else 'no'} |")
+    if len(goal_lines) > 2:
+        parts += ["Goals:", "", "\n".join(goal_lines), ""]
+    shown = [label for label in models if label.startswith(("OA", "FA+FR"))]
+    name = f"{exp.name}-curves.png"
+    if shown and _scale_figure(cells, shown, sorted(set(counts)), media / name):
+        parts += [f"![{exp.name}: S and F against m]({(rel_media / name).as_posix()})", ""]
     video = media / "scale-fafr-100.mp4"
     if video.is_file():
         parts += [f"A video of the seed-0 FA+FR model with 100 agents: "
