@@ -483,6 +483,10 @@ EXPERIMENTS: dict[str, Experiment] = {
                 EvalSpec(f"scale-{SCALE_LARGEST}", (SCALE_LARGEST,), density_from=10,
                          batch_envs=25, timed=True, **PAPER,
                          overrides=(("observation.max_nodes", SCALE_MAX_NODES),)),
+                # Twice the paper's 50 steps: how much of what large teams miss is time.
+                EvalSpec("scale-long", (100, SCALE_LARGEST), density_from=10, world_size=3.0,
+                         episode_length=100, batch_envs=25,
+                         overrides=(("observation.max_nodes", SCALE_MAX_NODES),)),
             ),
             ships_models=False,
             page="beyond",
