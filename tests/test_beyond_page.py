@@ -185,7 +185,9 @@ def test_measures_and_scale_sections_from_a_fixture(tmp_path: Path) -> None:
     for variant, (s, f) in {"OA": (0.9, 1.0), "FA+FR": (0.96, 1.2)}.items():
         _write_runs(out, "nav", variant, {
             "scale": [_result(m, s, f, 10.0, timing=True) for m in (20, 50, 100)],
-            "scale-200": [_result(200, s - 0.1, f, 20.0, timing=True)]}, seeds=2)
+            "scale-200": [_result(200, s - 0.1, f, 20.0, timing=True)],
+            "scale-long": [_result(100, s + 0.02, f, 12.0), _result(200, s - 0.08, f, 22.0)]},
+            seeds=2)
         # The experiment's own runs (slot 1 uncontested): S 1 point lower, F alike.
         _write_runs(out, "scale", variant, {
             "beyond": [_result(m, s, f, 4.0) for m in (3, 10)],
@@ -217,6 +219,10 @@ def test_measures_and_scale_sections_from_a_fixture(tmp_path: Path) -> None:
     assert "| S(FA+FR) ≥ 90 % | 200 | slot 1 nearest free | 86.0 % | no |" in scale
     assert "| F(FA+FR) ≥ 1.15·F(OA) | 200 | slot 1 nearest free | 1.200× | yes |" in scale
     assert "| 200 | slot 1 uncontested |" not in scale  # not evaluated there in this fixture
+    # The longer episodes: their own table after the timed one, and what they change.
+    assert scale.index("100-step episodes") > scale.index("| ms per env step |")
+    assert ("S with 50-step episodes → with 100: m = 100: FA+FR, slot 1 nearest free 96.0 → "
+            "98.0 %; m = 200: FA+FR, slot 1 nearest free 86.0 → 88.0 %.") in scale
     assert (tmp_path / "media" / "scale-curves.png").is_file()
     # Parts are shown inside measures, never on their own; experiments without runs are named.
     assert "## `measures-jain`" not in text

@@ -402,17 +402,27 @@ SCALE_GOALS = ((100, 95.0, 1.15), (200, 90.0, 1.15))
 def _scale_section(exp: Experiment, models: dict[str, list[dict[str, Any]]], media: Path,
                    rel_media: Path) -> list[str]:
     stats = [(k, c, sc, d) for k, c, sc, d in GRID_STATS]
-    # The experiment's own small-team check (m = 3, 10), then the scale evaluations.
-    small = [ev for ev in exp.evals if not ev.timed]
+    # Untimed evaluations before the first timed one (the small-team check, m = 3 and 10)
+    # come first, then the timed scale table, then the untimed ones after it (longer
+    # episodes).
     scaled = [ev for ev in exp.evals if ev.timed]
-    parts: list[str] = []
-    for ev in small:
-        table, _ = _stat_table(
+    first_timed = next((i for i, ev in enumerate(exp.evals) if ev.timed), len(exp.evals))
+    before = [ev for ev in exp.evals[:first_timed] if not ev.timed]
+    after = [ev for ev in exp.evals[first_timed:] if not ev.timed]
+    other_cells: dict[str, dict] = {}
+
+    def untimed(ev: EvalSpec) -> list[str]:
+        table, got = _stat_table(
             ["m", "model", "seeds"],
             [([str(m), label, str(len(entries))], label, entries, ev.name, m)
              for m in ev.agents for label, entries in models.items()], stats)
-        parts += [f"With {' and '.join(map(str, ev.agents))} agents ({ev.caption}):", "",
-                  table, ""]
+        other_cells[ev.name] = got
+        return [f"With {' and '.join(map(str, ev.agents))} agents ({ev.caption}):", "",
+                table, ""]
+
+    parts: list[str] = []
+    for ev in before:
+        parts += untimed(ev)
     header = ["m", "episodes", "model", "seeds"] + [c for _, c, _, _ in stats] + [
         "ms per env step", "µs per agent-step"]
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
@@ -443,6 +453,21 @@ def _scale_section(exp: Experiment, models: dict[str, list[dict[str, Any]]], med
     if not scaled:
         return parts
     first, last = scaled[0], scaled[-1]
+    tail: list[str] = []
+    for ev in after:
+        tail += untimed(ev)
+        # What more time gives: S at this episode length against the timed table's.
+        by_m = []
+        for m in ev.agents:
+            pairs = [f"{label} {cells[(label, m, 'S %')][0]:.1f} → {got[0]:.1f} %"
+                     for label in models if label.startswith("FA+FR")
+                     and (got := other_cells[ev.name].get((label, m, "S %")))
+                     and (label, m, "S %") in cells]
+            if pairs:
+                by_m.append(f"m = {m}: " + ", ".join(pairs))
+        if by_m and ev.episode_length and first.episode_length:
+            tail += [f"S with {first.episode_length}-step episodes → with "
+                     f"{ev.episode_length}: " + "; ".join(by_m) + ".", ""]
     protocols = [r["protocol"] for entries in models.values() for e in entries
                  for ev in scaled for r in e["evals"].get(ev.name, {}).get("by_m", {}).values()
                  if "max_nodes" in r.get("protocol", {})]
@@ -473,6 +498,7 @@ def _scale_section(exp: Experiment, models: dict[str, list[dict[str, Any]]], med
                       ", so a step costs more than in proportion to m: each agent's graph is "
                       "chosen from its distances to every other entity." if grows else "."),
                   ""]
+    parts += tail
     # Goals, for each pair of OA and FA+FR models trained alike.
     pairs = []
     for label in models:
