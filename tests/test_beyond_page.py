@@ -299,6 +299,12 @@ def test_frontier_section_from_a_fixture(tmp_path: Path) -> None:
                                  ("frontier-l4-t5", "FA+FR", 20.0, 9.0)):
         s = 0.01 if group == "frontier-l4-t5" else 0.99  # lambda 4 stops covering the goals
         _write_runs(out, group, variant, {"beyond": [_result(m, s, f, d) for m in (3, 10)]})
+    # lambda 4, tau0 7: one seed of two collapses; its mean S (60 %) alone would pass, and its
+    # F (the mean of 30 and 2) would put it on the frontier.
+    _write_runs(out, "frontier-l4-t7", "FA+FR", {"beyond": [_result(m, 0.99, 2.0, 4.3)
+                                                            for m in (3, 10)]})
+    _write_runs(out, "frontier-l4-t7", "FA+FR", {"beyond": [_result(m, 0.21, 30.0, 8.0)
+                                                            for m in (3, 10)]}, seeds=1)
     text = write_beyond_page(out, tmp_path / "beyond.md", tmp_path / "media").read_text()
     section = text.split("## `frontier`")[1]
     assert "| 3 | λ 1, τ0 5 (paper) | 2 | 99.0 [99.0, 99.0] | 1.80 [1.80, 1.80] |" in section
@@ -306,8 +312,9 @@ def test_frontier_section_from_a_fixture(tmp_path: Path) -> None:
     assert ("m = 3: on the frontier (no other reward is both fairer and shorter): λ 1, τ0 5 "
             "(paper) (F 1.80, D 4.20); λ 2, τ0 5 (F 2.20, D 4.50).") in section
     assert "Not trained yet: λ 0.25, τ0 3; λ 0.25, τ0 5;" in section
-    assert ("m = 3: λ 4, τ0 5 collapses (S 1.0 %, F 20.00, D 9.00): below S 50 % the fairness "
-            "term wins over covering the goals") in section
+    assert ("m = 3: λ 4, τ0 5 collapses (S 1.0 %, per seed 1.0, 1.0 %; F 20.00, D 9.00); "
+            "λ 4, τ0 7 collapses on 1 of 2 seeds (S 60.0 %, per seed 21.0, 99.0 %; F 16.00, "
+            "D 6.15): below S 50 % the fairness term wins over covering the goals") in section
     assert (tmp_path / "media" / "frontier-f-d.png").is_file()
 
 

@@ -15,7 +15,14 @@ from pathlib import Path
 from typing import Any
 
 from .experiments import EXPERIMENTS, EvalSpec, Experiment
-from .results_page import _compute_line, _runs_of, _settings_line, cell_interval, load_sweep
+from .results_page import (
+    _compute_line,
+    _episode_values,
+    _runs_of,
+    _settings_line,
+    cell_interval,
+    load_sweep,
+)
 
 __all__ = ["GRID_STATS", "model_runs", "write_beyond_page"]
 
@@ -569,6 +576,14 @@ def _scale_figure(cells: dict[tuple[str, int, str], tuple[float, float, float]],
 FRONTIER_MIN_S = 50.0
 
 
+def _collapse(name: str, seed_s: list[float], s: float, f: float, d: float) -> str:
+    """A frontier point that collapses: on which seeds, S per seed, its F and D."""
+    low = sum(v < FRONTIER_MIN_S for v in seed_s)
+    which = "" if low == len(seed_s) else f" on {low} of {len(seed_s)} seeds"
+    return (f"{name} collapses{which} (S {s:.1f} %, per seed "
+            f"{', '.join(f'{v:.1f}' for v in seed_s)} %; F {f:.2f}, D {d:.2f})")
+
+
 def _frontier_section(exp: Experiment, models: dict[str, list[dict[str, Any]]], media: Path,
                       rel_media: Path) -> list[str]:
     from .experiments import frontier_points
@@ -600,12 +615,16 @@ def _frontier_section(exp: Experiment, models: dict[str, list[dict[str, Any]]], 
                and names[label] not in ("OA", "RA")]
         # A reward under which the team no longer covers the goals is no trade-off: its F
         # comes from every agent wandering as far as the others, not from sharing the work.
-        failed = [p for p in pts if cells.get((p[2], m, "S %"), (0.0,))[0] < FRONTIER_MIN_S]
+        # One training seed that collapses is enough: the reward is not safe to choose.
+        seed_s = {p[2]: [100.0 * sum(v) / len(v)
+                         for v in _episode_values(models[p[2]], ev.name, m, "success_rate")]
+                  for p in pts}
+        failed = [p for p in pts if any(v < FRONTIER_MIN_S for v in seed_s[p[2]])]
         if failed:
             findings.append(
                 f"m = {m}: " + "; ".join(
-                    f"{names[p[2]]} collapses (S {cells[(p[2], m, 'S %')][0]:.1f} %, F "
-                    f"{p[0]:.2f}, D {p[1]:.2f})" for p in failed)
+                    _collapse(names[p[2]], seed_s[p[2]], cells[(p[2], m, "S %")][0], p[0], p[1])
+                    for p in failed)
                 + f": below S {FRONTIER_MIN_S:g} % the fairness term wins over covering the "
                 "goals, and the agents wander so that their distances come out equal. These "
                 "points are left out of the frontier.")
