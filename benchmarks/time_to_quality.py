@@ -53,7 +53,12 @@ def run_summary(run: Path, every: int, seed: int) -> dict[str, Any]:
     wall_at = {h["updates"]: h["wall_time_s"] for h in history}
     s95 = next((h for h in history if h["success_mean"] >= 0.95), None)
     checkpoints = []
-    for update in range(every, result["updates"] + 1, every):
+    # Every ``every`` updates, and the run's last update (its final weights) when a run's
+    # length is no multiple of ``every``.
+    updates = list(range(every, result["updates"] + 1, every))
+    if result["updates"] % every:
+        updates.append(result["updates"])
+    for update in updates:
         ckpt = run / f"ckpt-{update:07d}.pt"
         if ckpt.is_file():
             by_m = evaluate(ckpt, run / f"eval-paper-{update}.json", seed)
