@@ -40,12 +40,12 @@ def obs_to_torch(obs: dict[str, Any], device: torch.device | str = "cpu") -> dic
 def trim_padding(obs: dict[str, Any]) -> dict[str, Any]:
     """The padded observation batch ``(S, ...)`` cut to the nodes and edges some row uses.
 
-    The env pads every graph to all entities (M = E nodes, N x (E - 1) edges), so with N
-    agents a step's edge arrays grow as N^2 per agent while the graphs within the sensing
-    radius stay small: at 200 agents each graph has 80,400 edge slots and a few dozen edges.
-    Node and edge slots past the last one any row's mask marks are cut (views, no copy); the
-    network computes only over masked nodes and edges, so its outputs are the same
-    (``tests/test_modeling.py`` holds that to equality). A batch without ``node_mask`` /
+    Without ``observation.max_nodes`` the env pads every graph to all entities (M = E nodes,
+    N x (E - 1) edges), so with N agents a step's edge arrays grow as N^2 per agent while the
+    graphs within the sensing radius stay small: at 200 agents each graph has 80,400 edge
+    slots and a few dozen edges. Node and edge slots past the last one any row's mask marks
+    are cut (views, no copy); the network computes only over masked nodes and edges, so its
+    outputs are the same (``tests/test_max_nodes.py`` holds the logits to equality). A batch without ``node_mask`` /
     ``edge_mask`` is returned as it is.
     """
     if "node_mask" not in obs or "edge_mask" not in obs:

@@ -761,13 +761,15 @@ class ObservationBuilder:
         edge_attr = np.zeros((b, n, emax, 1), dtype=np.float32)
         # Where each edge goes: graph r's j-th edge to slot j of row r. The same slots as a
         # boolean assignment with ``slot``, which would walk all N x Emax slots of every graph
-        # (80,400 per graph at 200 agents) to write the few dozen edges.
-        graph = np.arange(b * n, dtype=np.int64)
-        first_edge = np.cumsum(n_edges.reshape(-1)) - n_edges.reshape(-1)
-        place = np.arange(hit.size, dtype=np.int64) + np.repeat(
-            graph * emax - first_edge, n_edges.reshape(-1))
+        # (80,400 per graph at 200 agents) to write the few dozen edges. ``hit`` is sorted, so
+        # each graph's edges are a run of it, starting at first_edge[r].
+        graph = hit // (mu * mu)
+        per_graph = n_edges.reshape(-1)
+        first_edge = np.cumsum(per_graph) - per_graph
+        j = np.arange(hit.size, dtype=np.int64) - first_edge[graph]
+        place = graph * emax + j
         # edge_index rows: graph r's senders start at 2 r Emax, its receivers Emax later.
-        at_sender = place + np.repeat(graph * emax, n_edges.reshape(-1))
+        at_sender = place + graph * emax
         flat_index = edge_index.reshape(-1)
         flat_index[at_sender] = pair % mu  # the sender's local index a
         flat_index[at_sender + emax] = receiver_local
