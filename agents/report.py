@@ -6,13 +6,22 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-__all__ = ["eval_tables", "labelled_rows", "results_table", "violin_plot"]
+__all__ = ["eval_tables", "labelled_rows", "node_cap_summary", "results_table", "violin_plot"]
 
 
 def _cell(summary: dict[str, float], key: str, scale: float = 1.0, stat: str = "median") -> str:
     mid = summary[f"{key}_{stat}"] * scale
     lo, hi = summary[f"{key}_p10"] * scale, summary[f"{key}_p90"] * scale
     return f"{mid:.2f} [{lo:.2f}, {hi:.2f}]"
+
+
+def node_cap_summary(protocols: list[dict[str, Any]]) -> tuple[list[int], int] | None:
+    """The ``observation.max_nodes`` caps of evaluations with these protocols (sorted) and
+    the graphs they cut in all; None when none had a cap."""
+    capped = [p for p in protocols if "max_nodes" in p]
+    if not capped:
+        return None
+    return sorted({p["max_nodes"] for p in capped}), sum(p["graphs_cut"] for p in capped)
 
 
 def results_table(runs: list[dict[str, Any]], in_order: bool = False) -> str:
@@ -34,10 +43,9 @@ def results_table(runs: list[dict[str, Any]], in_order: bool = False) -> str:
             "per row, no assignment (an agent finishes on any free goal), greedy actions. "
             "Median [10th, 90th percentile]; S is the mean."
         )
-    capped = [r["protocol"] for r in runs if "max_nodes" in r["protocol"]]
+    capped = node_cap_summary([r["protocol"] for r in runs])
     if capped:
-        cut = sum(p["graphs_cut"] for p in capped)
-        caps = sorted({p["max_nodes"] for p in capped})
+        caps, cut = capped
         lines.append(
             f"Graphs hold at most {'/'.join(map(str, caps))} nodes (observation.max_nodes): "
             + ("no graph had more entities in range, so the results are those without the cap."

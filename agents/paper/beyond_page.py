@@ -14,6 +14,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from ..report import node_cap_summary
 from .experiments import EXPERIMENTS, EvalSpec, Experiment
 from .results_page import (
     _compute_line,
@@ -475,13 +476,13 @@ def _scale_section(exp: Experiment, models: dict[str, list[dict[str, Any]]], med
         if by_m and ev.episode_length and first.episode_length:
             tail += [f"S with {first.episode_length}-step episodes → with "
                      f"{ev.episode_length}: " + "; ".join(by_m) + ".", ""]
-    protocols = [r["protocol"] for entries in models.values() for e in entries
-                 for ev in scaled for r in e["evals"].get(ev.name, {}).get("by_m", {}).values()
-                 if "max_nodes" in r.get("protocol", {})]
+    summary = node_cap_summary(
+        [r.get("protocol", {}) for entries in models.values() for e in entries
+         for ev in scaled for r in e["evals"].get(ev.name, {}).get("by_m", {}).values()])
     capped = ""
-    if protocols:
-        cut = sum(p["graphs_cut"] for p in protocols)
-        capped = (f" Each graph holds at most {protocols[0]['max_nodes']} nodes "
+    if summary:
+        caps, cut = summary
+        capped = (f" Each graph holds at most {'/'.join(map(str, caps))} nodes "
                   "(`observation.max_nodes`, so that the padded arrays do not grow with every "
                   "entity); " + ("no graph of any of these evaluations had more entities in "
                                  "range, so the cap changed no result." if cut == 0 else

@@ -226,6 +226,7 @@ SCALE_LARGEST = 200
 #: records ``graphs_cut``, the graphs it did cut), and the padded graph arrays stay small
 #: instead of growing with every entity.
 SCALE_MAX_NODES = 48
+SCALE_CAP = (("observation.max_nodes", SCALE_MAX_NODES),)
 #: The ``frontier`` grid of the fairness reward's scale lambda and shift tau0. lambda = 0 is
 #: FA (the fairness term vanishes, whatever tau0) and (1, 5) is the paper's FA+FR: both are
 #: the nav runs, reused.
@@ -479,14 +480,14 @@ EXPERIMENTS: dict[str, Experiment] = {
             evals=(
                 BEYOND,
                 EvalSpec("scale", SCALE_COUNTS, density_from=10, timed=True, **PAPER,
-                         overrides=(("observation.max_nodes", SCALE_MAX_NODES),)),
+                         overrides=SCALE_CAP),
                 EvalSpec(f"scale-{SCALE_LARGEST}", (SCALE_LARGEST,), density_from=10,
                          batch_envs=25, timed=True, **PAPER,
-                         overrides=(("observation.max_nodes", SCALE_MAX_NODES),)),
+                         overrides=SCALE_CAP),
                 # Twice the paper's 50 steps: how much of what large teams miss is time.
                 EvalSpec("scale-long", (100, SCALE_LARGEST), density_from=10, world_size=3.0,
                          episode_length=100, batch_envs=25,
-                         overrides=(("observation.max_nodes", SCALE_MAX_NODES),)),
+                         overrides=SCALE_CAP),
             ),
             ships_models=False,
             page="beyond",
