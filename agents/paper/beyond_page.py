@@ -415,7 +415,7 @@ def _scale_section(exp: Experiment, models: dict[str, list[dict[str, Any]]], med
     # episodes).
     scaled = [ev for ev in exp.evals if ev.timed]
     first_timed = next((i for i, ev in enumerate(exp.evals) if ev.timed), len(exp.evals))
-    before = [ev for ev in exp.evals[:first_timed] if not ev.timed]
+    before = list(exp.evals[:first_timed])
     after = [ev for ev in exp.evals[first_timed:] if not ev.timed]
     other_cells: dict[str, dict] = {}
 
