@@ -44,7 +44,8 @@ def test_a_bad_cap_is_refused_in_one_line_naming_the_field(bad):
 def test_sizes_without_a_cap_are_every_entity_and_a_cap_bounds_nodes_and_edges():
     full = GraphSizes(10, 10, 3, 0)
     assert (full.max_nodes, full.max_edges) == (23, 10 * 22)
-    assert GraphSizes(10, 10, 3, 0, 23) == GraphSizes(10, 10, 3, 0, 23)
+    exact = GraphSizes(10, 10, 3, 0, 23)  # a cap of exactly E
+    assert (exact.max_nodes, exact.max_edges) == (full.max_nodes, full.max_edges)
     assert (GraphSizes(10, 10, 3, 0, 30).max_nodes, GraphSizes(10, 10, 3, 0, 30).max_edges) \
         == (23, 220)
     capped = GraphSizes(10, 10, 3, 0, 6)
