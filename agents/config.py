@@ -18,7 +18,7 @@ from .errors import TrainingError
 from .ray_cluster import RAY_INSTALL
 
 __all__ = ["RAY_MISSING", "NetworkFields", "PpoLossFields", "PpoOptimiserFields",
-           "RolloutFields", "RunFields", "TrainConfig", "check_training_config",
+           "RolloutFields", "RunFields", "ScheduleFields", "TrainConfig", "check_training_config",
            "config_conflict", "split_envs", "train_config"]
 
 RAY_MISSING = f"train.workers > 0 needs Ray, which is not installed: {RAY_INSTALL}"
@@ -137,7 +137,23 @@ class RolloutFields(RunFields):
     )
 
 
-class TrainConfig(PpoLossFields, PpoOptimiserFields, RolloutFields):
+class ScheduleFields(BaseModel):
+    """Linear schedules over a MAPPO run's updates (off by default: constant, as the
+    reference). Read by :func:`agents.train.scheduled`."""
+
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+
+    learning_rate_final: float | None = Field(
+        None, ge=0, description="Learning rate at the last update, reached linearly from "
+        "learning_rate at the first; null: constant (the reference)."
+    )
+    entropy_coef_final: float | None = Field(
+        None, ge=0, description="Entropy bonus at the last update, reached linearly from "
+        "entropy_coef at the first; null: constant (the reference)."
+    )
+
+
+class TrainConfig(ScheduleFields, PpoLossFields, PpoOptimiserFields, RolloutFields):
     """MAPPO settings. Every field is overridable with ``--set train.FIELD=VALUE``.
 
     The fields sit flat (``train.clip``, ``train.epochs``), in the order run, rollout, optimiser,

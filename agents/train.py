@@ -51,7 +51,7 @@ from .rollout import RolloutBuffer, collect_rollout
 from .running_stats import RunningMeanStd
 
 __all__ = ["TensorBoardLog", "TrainResult", "TrainingError", "check_training_config",
-           "finish_run", "resumed_line", "train"]
+           "finish_run", "resumed_line", "scheduled", "train"]
 
 
 def resume_checkpoint(out_dir: Path, scenario: Scenario, cfg: Any,
@@ -519,15 +519,22 @@ def _train(
                 weight=buf.active.reshape(-1) if whole else None)
             model.train()
             gen = torch.Generator().manual_seed(cfg.seed * 1_000_003 + updates_done)
+            learning_rate, entropy_coef = scheduled(cfg, updates_done, total_updates)
+            if cfg.learning_rate_final is not None:
+                for group in optimizer.param_groups:
+                    group["lr"] = learning_rate
             try:
                 stats = run_epochs(
                     model, optimizer, cfg, cfg.epochs,
                     partial(minibatches, buf, samples, cfg, gen, device),
-                    partial(loss_inputs, model, samples, team=buf.shape[2]))
+                    partial(loss_inputs, model, samples, team=buf.shape[2]),
+                    entropy_coef if cfg.entropy_coef_final is not None else None)
             except NonFiniteLoss as exc:
                 raise TrainingError(
                     f"non-finite loss at update {updates_done + 1} ({exc}); last good "
                     f"checkpoint: {book.checkpoint_path}") from None
+            if cfg.learning_rate_final is not None or cfg.entropy_coef_final is not None:
+                stats["learning_rate"], stats["entropy_coef"] = learning_rate, entropy_coef
             stats["explained_variance"] = explained_variance(returns.reshape(-1)[valid],
                                                              buf.val.reshape(-1)[valid])
             updates_done += 1
@@ -552,6 +559,19 @@ def _train(
             envs.close()
     return finish_run(out_dir, env_steps, updates_done, wall, book.checkpoint_path, history,
                       (updates_at_start, steps_at_start) if resume else None)
+
+
+def scheduled(cfg: TrainConfig, update: int, total_updates: int) -> tuple[float, float]:
+    """(learning rate, entropy bonus) of update ``update`` (0-based) of ``total_updates``:
+    each linear from its start value at the first update to its ``*_final`` value at the last,
+    or constant where ``*_final`` is null. A resumed run continues the same schedule."""
+    frac = update / max(total_updates - 1, 1)
+
+    def linear(start: float, final: float | None) -> float:
+        return start if final is None else start + (final - start) * min(frac, 1.0)
+
+    return (linear(cfg.learning_rate, cfg.learning_rate_final),
+            linear(cfg.entropy_coef, cfg.entropy_coef_final))
 
 
 def finish_run(

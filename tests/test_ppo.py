@@ -12,7 +12,7 @@ import torch
 
 import pymunk_fair
 from agents.checkpoint import load_checkpoint
-from agents.config import TrainConfig, train_config
+from agents.config import TrainConfig, config_conflict, train_config
 from agents.fen import FenConfig, train_fen
 from agents.ppo import (
     LossInputs,
@@ -172,9 +172,20 @@ RECORDED_TRAIN = json.loads(
     '"recurrent": false}}')
 
 
+#: Fields added to TrainConfig since RECORDED_TRAIN, each at its default (off), in the place
+#: the dump puts them. A record without them resumes (``config_conflict`` ignores keys one side
+#: lacks).
+ADDED_SINCE = {"value_norm": {"learning_rate_final": None, "entropy_coef_final": None}}
+
+
 def test_train_config_dump_is_the_recorded_one_in_order():
+    want: dict = {}
+    for key, value in RECORDED_TRAIN.items():
+        want[key] = value
+        want.update(ADDED_SINCE.get(key, {}))
     dump = TrainConfig().model_dump(mode="json")
-    assert json.dumps(dump) == json.dumps(RECORDED_TRAIN)
+    assert json.dumps(dump) == json.dumps(want)
+    assert config_conflict(RECORDED_TRAIN, dump) is None
 
 
 def test_fen_config_dump_is_the_shipped_models():
