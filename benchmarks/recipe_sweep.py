@@ -1,0 +1,133 @@
+"""The recipe sweep for time to quality: nav3 FA+FR trained with today's recipe and with
+variants of it, 3 seeds each, every checkpoint kept, then scored by
+``benchmarks/time_to_quality.py`` (steps and minutes to S 95 % in training, and to the paper's
+quality under the paper protocol on episodes seeded 100000 + 1000 k).
+
+    python benchmarks/recipe_sweep.py --out runs/sweep --jobs 2 --json sweep.json
+    python benchmarks/recipe_sweep.py --out runs/sweep --variants lr-anneal,baseline
+
+Runs are trained two at a time (one torch thread each) in ``OUT/VARIANT-sSEED``; rerunning
+skips finished runs and resumes unfinished ones (``pymunk-fair train --resume``). Every run of
+one invocation shares the machine the same way, so their wall times compare with each other,
+not with a run alone on a quiet machine. The reward constants (lambda, tau0, R_goal, C) are the
+paper's in every variant.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+from typing import Any
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from time_to_quality import meets_paper, run_summary  # noqa: E402
+
+#: Variant name -> the ``--set`` overrides it adds to today's recipe.
+VARIANTS: dict[str, tuple[str, ...]] = {
+    "baseline": (),
+    "lr-anneal": ("train.learning_rate_final=0",),
+    "entropy-anneal": ("train.entropy_coef_final=0",),
+    "both-anneal": ("train.learning_rate_final=0", "train.entropy_coef_final=0"),
+    "envs-64": ("train.num_envs=64",),
+}
+SEEDS = (0, 1, 2)
+
+
+def train_run(folder: Path, seed: int, sets: tuple[str, ...], steps: int | None = None) -> None:
+    """Train (or resume) one run; a finished run (``result.json``) is left as it is."""
+    if (folder / "result.json").is_file():
+        return
+    resume = any(folder.glob("ckpt-*.pt"))
+    cmd = [sys.executable, "-m", "agents.cli", "train", "nav3", "--seed", str(seed),
+           "--out", str(folder), "--set", "train.keep_checkpoints=100",
+           "--set", "train.torch_threads=1"]
+    for item in sets:
+        cmd += ["--set", item]
+    if steps is not None:
+        cmd += ["--steps", str(steps)]
+    if resume:
+        cmd.append("--resume")
+    folder.mkdir(parents=True, exist_ok=True)
+    with open(folder / "train.log", "a") as log:
+        subprocess.run(cmd, check=True, stdout=log, stderr=subprocess.STDOUT,
+                       env={**os.environ, "OMP_NUM_THREADS": "1"})
+
+
+def summarise(out: Path, names: list[str], every: int, seed: int) -> list[dict[str, Any]]:
+    rows = []
+    for name in names:
+        for s in SEEDS:
+            folder = out / f"{name}-s{s}"
+            if (folder / "result.json").is_file():
+                row = run_summary(folder, every, seed)
+                row["variant"], row["seed"], row["sets"] = name, s, list(VARIANTS[name])
+                steps_per_update = row["env_steps"] / json.loads(
+                    (folder / "result.json").read_text())["updates"]
+                quality = next((c for c in row["checkpoints"] if meets_paper(
+                    {int(m): v for m, v in c["paper"].items()})), None)
+                row["steps_to_paper_quality"] = (quality["updates"] * steps_per_update
+                                                 if quality else None)
+                rows.append(row)
+    return rows
+
+
+def _cell(s: dict[str, float]) -> str:
+    return f"{100 * s['success_mean']:.1f} / {s['fairness_median']:.2f}"
+
+
+def table(rows: list[dict[str, Any]]) -> str:
+    lines = ["| variant | seed | run (min) | min to S 95 % (training) | min to the paper's "
+             "quality | final m = 3 S % / F | final m = 10 S % / F |",
+             "|---|---|---|---|---|---|---|"]
+    for r in rows:
+        last = r["checkpoints"][-1]["paper"] if r["checkpoints"] else None
+        s95 = (f"not reached (best {100 * r['best_training_s']:.1f} %)"
+               if r["minutes_to_s95"] is None else f"{r['minutes_to_s95']:.1f}")
+        quality = ("not reached" if r["minutes_to_paper_quality"] is None
+                   else f"{r['minutes_to_paper_quality']:.1f}")
+        finals = (f"{_cell(last['3'])} | {_cell(last['10'])}" if last else "– | –")
+        lines.append(f"| {r['variant']} | {r['seed']} | {r['minutes']:.1f} | {s95} | "
+                     f"{quality} | {finals} |")
+    return "\n".join(lines)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--out", type=Path, default=Path("runs/sweep"))
+    ap.add_argument("--variants", default=",".join(VARIANTS),
+                    help="comma-separated names of VARIANTS (default: all)")
+    ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--every", type=int, default=75, help="updates between checkpoints scored")
+    ap.add_argument("--seed", type=int, default=100000, help="seed of the evaluation episodes")
+    ap.add_argument("--json", type=Path)
+    ap.add_argument("--no-train", action="store_true", help="only score finished runs")
+    ap.add_argument("--steps", type=int, help="env steps per run (default: the recipe's)")
+    args = ap.parse_args()
+    names = [n.strip() for n in args.variants.split(",") if n.strip()]
+    unknown = [n for n in names if n not in VARIANTS]
+    if unknown:
+        ap.error(f"--variants: unknown {', '.join(unknown)}; known: {', '.join(VARIANTS)}")
+    if not args.no_train:
+        # Seed-major, so a sweep stopped early holds every variant on its first seeds.
+        jobs = [(args.out / f"{n}-s{s}", s, VARIANTS[n]) for s in SEEDS for n in names]
+
+        def train_and_score(job: tuple[Path, int, tuple[str, ...]]) -> None:
+            # Scoring right after training keeps both cores busy (the evaluations are cached).
+            train_run(*job, steps=args.steps)
+            run_summary(job[0], args.every, args.seed)
+
+        with ThreadPoolExecutor(args.jobs) as pool:
+            list(pool.map(train_and_score, jobs))
+    rows = summarise(args.out, names, args.every, args.seed)
+    print(table(rows))
+    if args.json:
+        args.json.write_text(json.dumps(rows, indent=2))
+
+
+if __name__ == "__main__":
+    main()
