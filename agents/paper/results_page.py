@@ -832,6 +832,8 @@ def _write_page(out: Path, page: Path, media: Path, models: Path) -> None:
                 goals = _formation_goals(nav_means, shape_means, shape_keys, counts)
             if goals:
                 parts += ["### Goals (paper protocol, mean over seeds)", "", *goals, ""]
+            if is_formation and exp.name == "formation":
+                parts += _distance_bound_section(out)
         curve = media / f"curves-{name}.png"
         if _learning_curves(exp, by_variant, curve):
             parts += [f"![learning curves of {name}]({rel_media / curve.name})", "",
@@ -992,6 +994,26 @@ def _formation_notes(exp: Experiment, out: Path) -> list[str]:
             f"one), {data['episodes']} episodes seeded `{data['seed']} + 1000 k`:", "",
             format_options(data), ""]
     return lines
+
+
+def _distance_bound_section(out: Path) -> list[str]:
+    """The straight-line bound on D beside the paper's D (``formation-distance-bound.json``,
+    written by ``python -m agents.paper.distance_bound``)."""
+    path = Path(out) / "formation-distance-bound.json"
+    if not path.is_file():
+        return []
+    from .distance_bound import format_bounds
+
+    data = json.loads(path.read_text())
+    return [
+        "**How far D can go down.** `python -m agents.paper.distance_bound` computes, on "
+        f"these {data['episodes']} episodes (seeded `{data['seed']} + 1000 k`, "
+        f"{data['world_size']:g} × {data['world_size']:g} arena), the least total "
+        "straight-line distance that brings every agent within the goal threshold (0.05) "
+        "of its own expected position (a min-sum matching). No episode in which every agent "
+        "finishes travels less, so a paper D below the bound's median (marked) cannot be "
+        "met within 10 % on these starts, and a paper D just above it means nearly "
+        "straight paths.", "", format_bounds(data), ""]
 
 
 def _formation_goals(circle: dict[tuple, float], shapes: dict[tuple, float],
