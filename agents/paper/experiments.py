@@ -187,6 +187,12 @@ NAV_COUNTS = (3, 5, 7, 10)
 NAV_VARIANTS = ("RA", "OA", "FA", "FA+FR")
 FORMATION_VARIANTS = ("OA", "FA", "FA+FR")
 FORMATION_SHAPES = ("circle", "line", "arrow", "infinity")
+#: Agents the formation experiments train with. The paper trains every model with 3; on a
+#: ring of radius 0.5 the slots of 3 agents are 0.87 apart and those of 10 only 0.31, and
+#: 3-agent models do not learn to finish 0.31 from a finished neighbour (docs/formations.md,
+#: "Training with 5 agents"), so the formation models train on 5 slots.
+FORMATION_TRAINING_AGENTS = 5
+FORMATION_TRAINING = (("agents.count", FORMATION_TRAINING_AGENTS),)
 #: The second episode set: the paper protocol's counts on episodes seeded CHECK_SEED +
 #: 1000 k, to measure how often a cell of it falls inside the first set's interval.
 CHECK_SEED = 500_000
@@ -289,12 +295,13 @@ EXPERIMENTS: dict[str, Experiment] = {
         ),
         Experiment(
             name="formation",
-            description="Formation: OA, FA and FA+FR trained on a circle with 3 agents, each "
+            description="Formation: OA, FA and FA+FR trained on a circle with 5 agents, each "
                         "observing its position in a central min-sum assignment (the "
                         "reference's target), evaluated on the circle with 3 to 10 agents and "
                         "on line, arrow and infinity with 5",
             scenario="formation-circle",
             variants=FORMATION_VARIANTS,
+            overrides=FORMATION_TRAINING,
             evals=FORMATION_EVALS,
             paper_table="formation",
         ),
@@ -304,7 +311,7 @@ EXPERIMENTS: dict[str, Experiment] = {
                         "free expected position (no central assignment)",
             scenario="formation-circle",
             variants=FORMATION_VARIANTS,
-            overrides=(("observation.formation_target", "nearest_free"),),
+            overrides=FORMATION_TRAINING + (("observation.formation_target", "nearest_free"),),
             evals=FORMATION_EVALS,
             paper_table="formation",
             ships_models=False,
