@@ -81,18 +81,29 @@ def distance_bounds(episodes: int = 100, seed: int = 100_000) -> dict[str, Any]:
             "cells": cells}
 
 
-def format_bounds(result: dict[str, Any]) -> str:
-    lines = ["| shape | m | bound on D (median) | paper D: OA | FA | FA+FR |",
-             "|---|---|---|---|---|---|"]
-    def paper_d(cell: dict[str, Any], variant: str) -> str:
-        x = cell["paper_d"].get(variant)
+def format_bounds(result: dict[str, Any],
+                  ours: dict[tuple[str, int], float] | None = None) -> str:
+    """The bounds beside the paper's D as a Markdown table; ``ours``: (shape, m) -> our
+    FA+FR median D at finishing (the mean over seeds), shown as a last column when given."""
+    head = "| shape | m | bound on D (median) | paper D (÷ bound): OA | FA | FA+FR |"
+    rule = "|---|---|---|---|---|---|"
+    if ours is not None:
+        head, rule = head + " ours FA+FR D (÷ bound) |", rule + "---|"
+    lines = [head, rule]
+
+    def ratio(x: float | None, cell: dict[str, Any]) -> str:
         if x is None:
             return "–"
-        return f"{x:.2f}{' (below)' if x < cell['median'] else ''}"
+        below = ", below" if x < cell["median"] else ""
+        return f"{x:.2f} ({x / cell['median']:.2f}×{below})"
 
     for c in result["cells"]:
-        lines.append(f"| {c['shape']} | {c['agents']} | {c['median']:.2f} | "
-                     f"{paper_d(c, 'OA')} | {paper_d(c, 'FA')} | {paper_d(c, 'FA+FR')} |")
+        row = (f"| {c['shape']} | {c['agents']} | {c['median']:.2f} | "
+               + " | ".join(ratio(c["paper_d"].get(v), c) for v in ("OA", "FA", "FA+FR"))
+               + " |")
+        if ours is not None:
+            row += f" {ratio(ours.get((c['shape'], c['agents'])), c)} |"
+        lines.append(row)
     return "\n".join(lines)
 
 

@@ -833,7 +833,12 @@ def _write_page(out: Path, page: Path, media: Path, models: Path) -> None:
             if goals:
                 parts += ["### Goals (paper protocol, mean over seeds)", "", *goals, ""]
             if is_formation and exp.name == "formation":
-                parts += _distance_bound_section(out)
+                ours = {("circle", m): nav_means[(m, "FA+FR", "distance_median")]
+                        for m in counts if (m, "FA+FR", "distance_median") in nav_means}
+                ours.update({(shape, m): shape_means[(shape, "FA+FR", "distance_median")]
+                             for shape, m in shape_keys
+                             if (shape, "FA+FR", "distance_median") in shape_means})
+                parts += _distance_bound_section(out, ours)
         curve = media / f"curves-{name}.png"
         if _learning_curves(exp, by_variant, curve):
             parts += [f"![learning curves of {name}]({rel_media / curve.name})", "",
@@ -996,7 +1001,7 @@ def _formation_notes(exp: Experiment, out: Path) -> list[str]:
     return lines
 
 
-def _distance_bound_section(out: Path) -> list[str]:
+def _distance_bound_section(out: Path, ours: dict[tuple[str, int], float]) -> list[str]:
     """The straight-line bound on D beside the paper's D (``formation-distance-bound.json``,
     written by ``python -m agents.paper.distance_bound``)."""
     path = Path(out) / "formation-distance-bound.json"
@@ -1013,7 +1018,19 @@ def _distance_bound_section(out: Path) -> list[str]:
         "of its own expected position (a min-sum matching). No episode in which every agent "
         "finishes travels less, so a paper D below the bound's median (marked) cannot be "
         "met within 10 % on these starts, and a paper D just above it means nearly "
-        "straight paths.", "", format_bounds(data), ""]
+        "straight paths.", "", format_bounds(data, ours), "", *_bound_ranges(data, ours)]
+
+
+def _bound_ranges(data: dict[str, Any], ours: dict[tuple[str, int], float]) -> list[str]:
+    """One sentence: the range of our FA+FR D and of the paper's D as multiples of the bound."""
+    paper = [d / c["median"] for c in data["cells"] for d in c["paper_d"].values()]
+    mine = [ours[(c["shape"], c["agents"])] / c["median"] for c in data["cells"]
+            if (c["shape"], c["agents"]) in ours]
+    if not paper or not mine:
+        return []
+    return [f"Our FA+FR D is {min(mine):.2f}–{max(mine):.2f}× the bound in every cell; the "
+            f"paper's D ranges from {min(paper):.2f}× to {max(paper):.2f}× it, from below "
+            "the straight-line total to several times it.", ""]
 
 
 def _formation_goals(circle: dict[tuple, float], shapes: dict[tuple, float],
