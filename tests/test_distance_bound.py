@@ -55,3 +55,17 @@ def test_no_finished_episode_of_a_trained_model_travels_less():
 def test_a_navigation_scenario_is_refused():
     with pytest.raises(ValueError, match="nav3: not a formation scenario"):
         episode_bounds("nav3", 3, episodes=1)
+
+
+def test_the_table_gives_each_d_as_a_multiple_of_the_bound():
+    from agents.paper.distance_bound import format_bounds
+    from agents.paper.results_page import _bound_ranges
+
+    data = {"cells": [{"shape": "circle", "agents": 3, "median": 2.0, "mean": 2.1,
+                       "paper_d": {"OA": 1.0, "FA+FR": 3.0}}]}
+    table = format_bounds(data, {("circle", 3): 2.5}).splitlines()
+    assert table[2] == "| circle | 3 | 2.00 | 1.00 (0.50×, below) | – | 3.00 (1.50×) | " \
+                       "2.50 (1.25×) |"
+    assert "ours" not in format_bounds(data)
+    (sentence, _) = _bound_ranges(data, {("circle", 3): 2.5})
+    assert "1.25–1.25× the bound" in sentence and "from 0.50× to 1.50×" in sentence
