@@ -96,6 +96,36 @@ def table(rows: list[dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
+def variant_table(rows: list[dict[str, Any]]) -> str:
+    """One row per variant: seeds reaching each target, and the means over its seeds of the
+    final checkpoint's paper-protocol S and F and of the run's wall time."""
+    lines = ["| variant | seeds | reach S 95 % (training) | reach the paper's quality | "
+             "final m = 3 S % / F | final m = 10 S % / F | run (min) |",
+             "|---|---|---|---|---|---|---|"]
+    def mean(values: list[float]) -> float:
+        return sum(values) / len(values)
+
+    def final(runs: list[dict[str, Any]], m: str, key: str) -> float:
+        return mean([r["checkpoints"][-1]["paper"][m][key] for r in runs])
+
+    for name in dict.fromkeys(r["variant"] for r in rows):
+        mine = [r for r in rows if r["variant"] == name and r["checkpoints"]]
+        if not mine:
+            continue
+
+        s95 = [r["minutes_to_s95"] for r in mine if r["minutes_to_s95"] is not None]
+        quality = [r for r in mine if r["minutes_to_paper_quality"] is not None]
+        reach = f"{len(s95)} of {len(mine)}" + (f" (mean {mean(s95):.1f} min)" if s95 else "")
+        lines.append(
+            f"| {name} | {len(mine)} | {reach} | {len(quality)} of {len(mine)} | "
+            f"{100 * final(mine, '3', 'success_mean'):.1f} / "
+            f"{final(mine, '3', 'fairness_median'):.2f} | "
+            f"{100 * final(mine, '10', 'success_mean'):.1f} / "
+            f"{final(mine, '10', 'fairness_median'):.2f} | "
+            f"{mean([r['minutes'] for r in mine]):.1f} |")
+    return "\n".join(lines)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", type=Path, default=Path("runs/sweep"))
@@ -125,6 +155,8 @@ def main() -> None:
             list(pool.map(train_and_score, jobs))
     rows = summarise(args.out, names, args.every, args.seed)
     print(table(rows))
+    print()
+    print(variant_table(rows))
     if args.json:
         args.json.write_text(json.dumps(rows, indent=2))
 

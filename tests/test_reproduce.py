@@ -10,6 +10,7 @@ from pathlib import Path
 import pytest
 from cli_server import run_cli
 
+from agents.checkpoint import load_checkpoint
 from agents.paper.experiments import EXPERIMENTS, EvalSpec, variant_slug
 from agents.paper.reproduce import ReproduceError, plan_runs
 from agents.paper.results_page import load_sweep, seed_interval, write_results_page
@@ -55,6 +56,18 @@ def test_experiments_cover_the_paper() -> None:
                                                               .scenario_overrides))
                .observation.formation_target for name in ("formation", "formation-nearest")}
     assert targets == {"formation": "assigned", "formation-nearest": "nearest_free"}
+    # Both train on the circle with 5 agents, and the committed runs and the shipped models
+    # were trained so.
+    root = Path(__file__).resolve().parents[1]
+    for name in ("formation", "formation-nearest"):
+        for run in EXPERIMENTS[name].runs(3):
+            assert load_scenario("formation-circle", **dict(run.scenario_overrides)).n_agents == 5
+            recorded = json.loads((root / "results" / "reproduce" / run.folder / "run.json")
+                                  .read_text())
+            assert recorded["scenario"]["agents"]["count"] == 5, run.folder
+    for variant in ("oa", "fa", "fafr"):
+        shipped = load_checkpoint(root / "models" / f"formation-circle-{variant}.pt")
+        assert shipped["scenario"]["agents"]["count"] == 5
 
 
 def test_plan_refuses_an_unknown_experiment_and_a_foreign_folder(tmp_path: Path) -> None:
