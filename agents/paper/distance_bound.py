@@ -26,14 +26,18 @@ from typing import Any
 
 import numpy as np
 
+from ..protocols import PAPER_FORMATION
+from .experiments import EVAL_SEED
+
 __all__ = ["distance_bounds", "episode_bounds", "format_bounds"]
 
 #: (shape, agent counts): the formation experiment's evaluations.
 CELLS = (("circle", (3, 5, 7, 10)), ("line", (5,)), ("arrow", (5,)), ("infinity", (5,)))
 
 
-def episode_bounds(scenario: str, n_agents: int, episodes: int = 100, seed: int = 100_000,
-                   world_size: float = 2.0, episode_length: int = 50) -> np.ndarray:
+def episode_bounds(scenario: str, n_agents: int, episodes: int = 100, seed: int = EVAL_SEED,
+                   world_size: float = PAPER_FORMATION["world_size"],
+                   episode_length: int = PAPER_FORMATION["episode_length"]) -> np.ndarray:
     """``(episodes,)`` straight-line bounds on D at finishing, episode k seeded
     ``seed + 1000 k`` exactly as :func:`agents.evaluate.evaluate_policy` seeds it."""
     from scipy.optimize import linear_sum_assignment
@@ -59,7 +63,7 @@ def episode_bounds(scenario: str, n_agents: int, episodes: int = 100, seed: int 
     return bounds
 
 
-def distance_bounds(episodes: int = 100, seed: int = 100_000) -> dict[str, Any]:
+def distance_bounds(episodes: int = 100, seed: int = EVAL_SEED) -> dict[str, Any]:
     """Median and mean bound of every cell of :data:`CELLS`, beside the paper's D."""
     from .paper_results import PAPER_TABLES
 
@@ -77,8 +81,7 @@ def distance_bounds(episodes: int = 100, seed: int = 100_000) -> dict[str, Any]:
                 "paper_d": {v: table[(key, v)][3] for v in ("OA", "FA", "FA+FR")
                             if (key, v) in table},
             })
-    return {"episodes": episodes, "seed": seed, "world_size": 2.0, "episode_length": 50,
-            "cells": cells}
+    return {"episodes": episodes, "seed": seed, **PAPER_FORMATION, "cells": cells}
 
 
 def format_bounds(result: dict[str, Any],
