@@ -38,14 +38,14 @@ import time
 from collections.abc import Mapping
 from pathlib import Path
 
-__all__ = ["SERVER_CODE", "run_cli", "start_server"]
+__all__ = ["SERVER_CODE", "run_cli", "start_server", "stop_server"]
 
 #: Environment variables read when a process starts or a module is imported: a call that
 #: changes one of them runs a fresh process.
 START_UP_VARS = re.compile(r"^(PYMUNK_FAIR_|OMP_|MKL_|MALLOC_|PYTHON|LD_|CUDA|TORCH|NUMBA_)")
 
 SERVER_CODE = r"""
-import atexit, json, os, runpy, signal, socket, sys, traceback
+import atexit, json, os, runpy, select, signal, socket, sys, time, traceback
 import torch  # the slow imports, done once (torch._dynamo: torch imports it at the first
 import torch._dynamo  # optimiser a process makes, about 2 s)
 import agents.cli, agents.api, agents.evaluate, agents.train, agents.paper.reproduce
@@ -75,6 +75,8 @@ while True:
     if pid == 0:
         code = 1
         try:
+            # Its own process group: a timeout kills the command and whatever it started.
+            os.setpgid(0, 0)
             conn.close()
             for target, fd in enumerate(fds):
                 os.dup2(fd, target)
@@ -82,7 +84,6 @@ while True:
             os.chdir(req["cwd"])
             os.environ.clear()
             os.environ.update(req["env"])
-            signal.alarm(int(req["timeout"]))
             if req.get("kind", "cli") == "cli":
                 sys.argv = ["pymunk-fair", *req["argv"]]
                 agents.cli.main()
@@ -107,8 +108,34 @@ while True:
                 os._exit(code)
     for fd in fds:
         os.close(fd)
+    try:
+        os.setpgid(pid, pid)  # the child does it too; whichever runs first, the group exists
+    except OSError:
+        pass
     conn.sendall(pid.to_bytes(4, "big"))
-    _, status = os.waitpid(pid, 0)
+    # Wait for the command; kill its whole group when the time is up or the client has gone
+    # (it sends nothing after the request, so a readable socket means it closed: killed by
+    # its own caller's timeout, for instance), so that nothing it started outlives it.
+    deadline = time.monotonic() + float(req["timeout"])
+    watch = [conn]
+    try:
+        watch.append(os.pidfd_open(pid))  # readable when the command ends
+    except (AttributeError, OSError):
+        pass
+    while True:
+        done, status = os.waitpid(pid, os.WNOHANG)
+        if done:
+            break
+        left = deadline - time.monotonic()
+        ready = select.select(watch, [], [], max(0.0, min(left, 0.05 if len(watch) == 1
+                                                          else left)))[0]
+        if left <= 0 or conn in ready:
+            try:
+                os.killpg(pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+            _, status = os.waitpid(pid, 0)
+            break
     conn.sendall(os.waitstatus_to_exitcode(status).to_bytes(4, "big", signed=True))
     conn.close()
     os._exit(0)
@@ -143,6 +170,27 @@ def start_server(sock: str, env: Mapping[str, str], cwd: str | Path) -> subproce
     return proc
 
 
+def stop_server(proc: subprocess.Popen) -> None:
+    """Kill a server from :func:`start_server` and every process of its session: its waiters,
+    and the commands, which run in process groups of their own (read from ``/proc`` where
+    there is one)."""
+    victims = {proc.pid}
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            # Fields after the command's ")": state, ppid, pgrp, session, ...
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except (OSError, IndexError):
+            continue
+        if int(fields[3]) == proc.pid:
+            victims.add(int(fields[2]))
+    for group in victims:
+        try:
+            os.killpg(group, signal.SIGKILL)
+        except (ProcessLookupError, PermissionError):
+            pass
+    proc.wait()
+
+
 def _server_for(env: Mapping[str, str]) -> str:
     """The socket of the server started with ``env``'s start-up variables (started now if
     there is none yet, or if it died)."""
@@ -156,11 +204,7 @@ def _server_for(env: Mapping[str, str]) -> str:
     _servers[key] = (proc, sock)
 
     def stop() -> None:
-        try:
-            os.killpg(proc.pid, signal.SIGKILL)
-        except ProcessLookupError:
-            pass
-        proc.wait()
+        stop_server(proc)
         shutil.rmtree(folder, ignore_errors=True)
 
     atexit.register(stop)
@@ -204,7 +248,7 @@ def run_cli(*args: str, cwd: str | Path | None = None, env: Mapping[str, str] | 
             if left <= 0:
                 if len(reply) >= 4:
                     try:
-                        os.kill(int.from_bytes(reply[:4], "big"), signal.SIGKILL)
+                        os.killpg(int.from_bytes(reply[:4], "big"), signal.SIGKILL)
                     except ProcessLookupError:
                         pass
                 raise subprocess.TimeoutExpired(["pymunk-fair", *argv], timeout)

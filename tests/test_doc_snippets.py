@@ -39,6 +39,7 @@ import os
 import re
 import shlex
 import shutil
+import signal
 import socket
 import subprocess
 import sys
@@ -48,7 +49,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
-from cli_server import start_server
+from cli_server import start_server, stop_server
 
 ROOT = Path(__file__).resolve().parents[1]
 DOCS = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
@@ -282,8 +283,7 @@ def tools(tmp_path_factory):
             tool.chmod(0o755)
         yield bin_dir
     finally:
-        os.killpg(server.pid, 9)
-        server.wait()
+        stop_server(server)
 
 
 def _workdir(tmp_path: Path, text: str) -> Path:
@@ -321,10 +321,20 @@ def short_tmp():
 
 def _run(cmd: list[str], cwd: Path, env: dict[str, str],
          merged: bool = False) -> subprocess.CompletedProcess:
-    """Run with the snippet's environment; ``merged``: stderr into stdout, in order."""
-    return subprocess.run(cmd, cwd=cwd, env=env, text=True, timeout=TIMEOUT_S,
-                          stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
-                          stderr=subprocess.STDOUT if merged else subprocess.PIPE)
+    """Run with the snippet's environment; ``merged``: stderr into stdout, in order. On a
+    timeout the snippet's whole process group is killed (its own session), so no command it
+    started goes on running; a warm command notices its client has gone and is killed too."""
+    with subprocess.Popen(cmd, cwd=cwd, env=env, text=True, stdin=subprocess.DEVNULL,
+                          stdout=subprocess.PIPE,
+                          stderr=subprocess.STDOUT if merged else subprocess.PIPE,
+                          start_new_session=True) as proc:
+        try:
+            out, err = proc.communicate(timeout=TIMEOUT_S)
+        except subprocess.TimeoutExpired:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.communicate()
+            raise
+    return subprocess.CompletedProcess(cmd, proc.returncode, out, err)
 
 
 def _need_extras(text: str) -> None:
