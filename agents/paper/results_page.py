@@ -542,13 +542,19 @@ def _settings_line(exp: Experiment, by_variant: dict[str, list[dict]]) -> str:
     return text
 
 
-def _nav_goals(means: dict[tuple, float], counts: tuple[int, ...],
-               success_targets: bool = True) -> list[str]:
-    """The paper's ordering at every m (and, in navigation, FA+FR's success targets)."""
-    lines = ["| goal | m | ours | met |", "|---|---|---|---|"]
+def nav_goal_checks(means: dict[tuple, float], counts: tuple[int, ...],
+                    success_targets: bool = True) -> list[dict[str, Any]]:
+    """The paper's ordering at every m (and, in navigation, FA+FR's success targets), each as
+    ``{"goal", "m", "value", "met", "shown"}``: ``means`` maps (m, variant, key) to a number
+    (``fairness_median``, ``distance_median``, ``success_mean`` in percent); a goal whose
+    numbers are missing (or a ratio to zero) is left out."""
+    checks: list[dict[str, Any]] = []
 
     def get(m: int, v: str, k: str) -> float | None:
         return means.get((m, v, k))
+
+    def add(goal: str, m: int, value: Any, met: bool, shown: str) -> None:
+        checks.append({"goal": goal, "m": m, "value": value, "met": bool(met), "shown": shown})
 
     for m in counts:
         f_fr, f_oa = get(m, "FA+FR", "fairness_median"), get(m, "OA", "fairness_median")
@@ -556,22 +562,30 @@ def _nav_goals(means: dict[tuple, float], counts: tuple[int, ...],
         d_ra = get(m, "RA", "distance_median")
         if f_fr is not None and f_oa:  # no ratio to a zero median (a barely trained sweep)
             r = f_fr / f_oa
-            lines.append(f"| F(FA+FR) ≥ 1.15·F(OA) | {m} | {r:.3f}× | {'yes' if r >= 1.15 else 'no'} |")
+            add("F(FA+FR) ≥ 1.15·F(OA)", m, r, r >= 1.15, f"{r:.3f}×")
         if d_fr is not None and d_oa:
             r = d_fr / d_oa
-            lines.append(f"| D(FA+FR) ≤ 1.10·D(OA) | {m} | {r:.3f}× | {'yes' if r <= 1.10 else 'no'} |")
+            add("D(FA+FR) ≤ 1.10·D(OA)", m, r, r <= 1.10, f"{r:.3f}×")
         if d_fr is not None and d_ra:
             r = d_fr / d_ra
-            lines.append(f"| D(FA+FR) ≤ 0.90·D(RA) | {m} | {r:.3f}× | {'yes' if r <= 0.90 else 'no'} |")
+            add("D(FA+FR) ≤ 0.90·D(RA)", m, r, r <= 0.90, f"{r:.3f}×")
         s = {v: get(m, v, "success_mean") for v in ("RA", "OA", "FA", "FA+FR")}
         if all(x is not None for x in s.values()):
             lowest = min(s, key=lambda v: s[v])
-            lines.append(f"| S(RA) the lowest | {m} | lowest: {lowest} | "
-                         f"{'yes' if lowest == 'RA' else 'no'} |")
+            add("S(RA) the lowest", m, lowest, lowest == "RA", f"lowest: {lowest}")
         target = {3: 99.0, 10: 96.0}.get(m) if success_targets else None
         if target is not None and s.get("FA+FR") is not None:
-            lines.append(f"| S(FA+FR) ≥ {target:g} % | {m} | {s['FA+FR']:.1f} % | "
-                         f"{'yes' if s['FA+FR'] >= target else 'no'} |")
+            add(f"S(FA+FR) ≥ {target:g} %", m, s["FA+FR"], s["FA+FR"] >= target,
+                f"{s['FA+FR']:.1f} %")
+    return checks
+
+
+def _nav_goals(means: dict[tuple, float], counts: tuple[int, ...],
+               success_targets: bool = True) -> list[str]:
+    """:func:`nav_goal_checks` as the page's table."""
+    lines = ["| goal | m | ours | met |", "|---|---|---|---|"]
+    lines += [f"| {c['goal']} | {c['m']} | {c['shown']} | {'yes' if c['met'] else 'no'} |"
+              for c in nav_goal_checks(means, counts, success_targets)]
     return lines if len(lines) > 2 else []
 
 
@@ -832,6 +846,8 @@ def _write_page(out: Path, page: Path, media: Path, models: Path) -> None:
                 goals = _formation_goals(nav_means, shape_means, shape_keys, counts)
             if goals:
                 parts += ["### Goals (paper protocol, mean over seeds)", "", *goals, ""]
+            if exp.name == "nav":
+                parts += _ordering_seeds_section(out)
             if is_formation and exp.name == "formation":
                 ours = {("circle", m): nav_means[(m, "FA+FR", "distance_median")]
                         for m in counts if (m, "FA+FR", "distance_median") in nav_means}
@@ -999,6 +1015,28 @@ def _formation_notes(exp: Experiment, out: Path) -> list[str]:
             f"one), {data['episodes']} episodes seeded `{data['seed']} + 1000 k`:", "",
             format_options(data), ""]
     return lines
+
+
+def _ordering_seeds_section(out: Path) -> list[str]:
+    """The goals counted over many evaluation sets for one model per variant
+    (``nav-ordering-seeds.json``, written by ``python -m agents.paper.ordering_seeds``)."""
+    path = Path(out) / "nav-ordering-seeds.json"
+    if not path.is_file():
+        return []
+    from .ordering_seeds import format_ordering
+
+    data = json.loads(path.read_text())
+    models = ", ".join(f"`{m}`" for m in data["models"])
+    first, last = data["seeds"][0], data["seeds"][-1]
+    return [
+        "### The goals on other sets of evaluation episodes", "",
+        f"The goals above are means over training seeds on one set of episodes. "
+        f"`python -m agents.paper.ordering_seeds` evaluates one model per variant ({models}) "
+        f"on {len(data['seeds'])} further disjoint sets of {data['episodes']} episodes each "
+        f"(paper protocol; set j's episode k seeded 1,000,000 + {1000 * data['episodes']:,} j + "
+        f"1000 k, from {first:,} to {last + 1000 * (data['episodes'] - 1):,}; none of them "
+        "used for any choice) and counts the sets on which each goal holds, with the least, "
+        "median and largest value over the sets.", "", format_ordering(data), ""]
 
 
 def _distance_bound_section(out: Path, ours: dict[tuple[str, int], float]) -> list[str]:
