@@ -98,3 +98,19 @@ def test_the_shipped_models_on_two_small_sets(tmp_path, capsys) -> None:
     cached = json.loads((tmp_path / "cache" / "seed-1002000.json").read_text())
     assert sorted(r["label"] for r in cached) == ["nav3-fa", "nav3-fafr", "nav3-oa", "nav3-ra"]
     assert "| S(FA+FR) ≥ 99 % | 3 |" in capsys.readouterr().out
+
+
+def test_the_results_page_section(tmp_path) -> None:
+    from agents.paper.results_page import _ordering_seeds_section
+
+    assert _ordering_seeds_section(tmp_path) == []  # no measurement, no section
+    result = o.ordering_over_sets(
+        {1_000_000: _set(2.0), 1_100_000: _set(1.76), 1_200_000: _set(1.92)}, [3])
+    result.update(models=["models/nav3-ra.pt", "models/nav3-fafr.pt"], episodes=100)
+    (tmp_path / "nav-ordering-seeds.json").write_text(json.dumps(result))
+    text = "\n".join(_ordering_seeds_section(tmp_path))
+    assert "on 3 further disjoint sets of 100 episodes" in text
+    assert "from 1,000,000 to 1,299,000" in text
+    assert "| F(FA+FR) ≥ 1.15·F(OA) | 3 | 2 of 3 |" in text
+    # The median of 1.25, 1.10 and 1.20, beside the paper's 2.09 / 1.86 at m = 3.
+    assert "is 1.20× at m = 3" in text and "are 1.12× at the same m" in text
