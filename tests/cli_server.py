@@ -38,7 +38,7 @@ import time
 from collections.abc import Mapping
 from pathlib import Path
 
-__all__ = ["SERVER_CODE", "run_cli", "start_server", "stop_server"]
+__all__ = ["SERVER_CODE", "run_cli", "send_request", "start_server", "stop_server"]
 
 #: Environment variables read when a process starts or a module is imported: a call that
 #: changes one of them runs a fresh process.
@@ -211,6 +211,23 @@ def _server_for(env: Mapping[str, str]) -> str:
     return sock
 
 
+def send_request(sock: str, request: Mapping[str, object],
+                 fds: tuple[int, int, int]) -> socket.socket:
+    """Send one request (see :func:`start_server`) with ``fds`` as the command's stdin, stdout
+    and stderr; returns the connection, on which the pid and then the exit status come. The
+    caller still owns (and closes) ``fds``."""
+    msg = json.dumps(dict(request)).encode()
+    conn = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    try:
+        conn.connect(sock)
+        socket.send_fds(conn, [len(msg).to_bytes(8, "big")], list(fds))
+        conn.sendall(msg)
+    except BaseException:
+        conn.close()
+        raise
+    return conn
+
+
 def run_cli(*args: str, cwd: str | Path | None = None, env: Mapping[str, str] | None = None,
             timeout: float = 600) -> subprocess.CompletedProcess:
     """``pymunk-fair *args`` with its output captured as text: ``returncode`` (negative for
@@ -222,16 +239,13 @@ def run_cli(*args: str, cwd: str | Path | None = None, env: Mapping[str, str] | 
         return subprocess.run([*_fresh_command(), *argv], capture_output=True, text=True,
                               cwd=cwd, env=env, timeout=timeout, stdin=subprocess.DEVNULL)
     sock = _server_for(env)
-    msg = json.dumps({"argv": argv, "cwd": os.path.abspath(cwd or os.getcwd()), "env": env,
-                      "timeout": int(timeout) + 5}).encode()
     out_r, out_w = os.pipe()
     err_r, err_w = os.pipe()
     null = os.open(os.devnull, os.O_RDONLY)
-    conn = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
     try:
-        conn.connect(sock)
-        socket.send_fds(conn, [len(msg).to_bytes(8, "big")], [null, out_w, err_w])
-        conn.sendall(msg)
+        conn = send_request(sock, {"argv": argv, "cwd": os.path.abspath(cwd or os.getcwd()),
+                                   "env": env, "timeout": int(timeout) + 5},
+                            (null, out_w, err_w))
     finally:
         for fd in (null, out_w, err_w):
             os.close(fd)

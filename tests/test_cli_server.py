@@ -4,7 +4,6 @@ server stops the commands still running."""
 
 from __future__ import annotations
 
-import json
 import os
 import socket
 import textwrap
@@ -12,7 +11,7 @@ import time
 from pathlib import Path
 
 import pytest
-from cli_server import start_server, stop_server
+from cli_server import send_request, start_server, stop_server
 
 pytestmark = pytest.mark.skipif(
     not (hasattr(os, "fork") and hasattr(socket, "send_fds")),
@@ -68,18 +67,21 @@ def server(tmp_path):
 
 def _send(sock: str, script: Path, pid_file: Path, timeout: float) -> socket.socket:
     """Start ``script pid_file`` on the server; return the connection (the client's end)."""
-    msg = json.dumps({"kind": "python", "argv": [str(script), str(pid_file)],
-                      "cwd": str(script.parent), "env": dict(os.environ),
-                      "timeout": timeout}).encode()
     null = os.open(os.devnull, os.O_RDWR)
-    conn = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
     try:
-        conn.connect(sock)
-        socket.send_fds(conn, [len(msg).to_bytes(8, "big")], [null, null, null])
-        conn.sendall(msg)
+        return send_request(sock, {"kind": "python", "argv": [str(script), str(pid_file)],
+                                   "cwd": str(script.parent), "env": dict(os.environ),
+                                   "timeout": timeout}, (null, null, null))
     finally:
         os.close(null)
-    return conn
+
+
+@pytest.fixture
+def spawner(tmp_path) -> tuple[Path, Path]:
+    """The spawning script and the file it writes its child's pid to."""
+    script = tmp_path / "spawn.py"
+    script.write_text(SPAWNER)
+    return script, tmp_path / "child.pid"
 
 
 def _recv(conn: socket.socket, size: int) -> bytes:
@@ -92,11 +94,9 @@ def _recv(conn: socket.socket, size: int) -> bytes:
     return data
 
 
-def test_a_command_out_of_time_is_killed_with_its_children(server, tmp_path) -> None:
+def test_a_command_out_of_time_is_killed_with_its_children(server, spawner) -> None:
     sock, _ = server
-    script = tmp_path / "spawn.py"
-    script.write_text(SPAWNER)
-    pid_file = tmp_path / "child.pid"
+    script, pid_file = spawner
     conn = _send(sock, script, pid_file, timeout=3)
     with conn:
         command = int.from_bytes(_recv(conn, 4), "big")
@@ -107,11 +107,9 @@ def test_a_command_out_of_time_is_killed_with_its_children(server, tmp_path) -> 
     assert _wait_gone(child), f"the command's child {child} outlived its timeout"
 
 
-def test_a_command_whose_client_has_gone_is_killed_with_its_children(server, tmp_path) -> None:
+def test_a_command_whose_client_has_gone_is_killed_with_its_children(server, spawner) -> None:
     sock, _ = server
-    script = tmp_path / "spawn.py"
-    script.write_text(SPAWNER)
-    pid_file = tmp_path / "child.pid"
+    script, pid_file = spawner
     conn = _send(sock, script, pid_file, timeout=600)
     command = int.from_bytes(_recv(conn, 4), "big")
     child = _wait_file(pid_file)
@@ -120,12 +118,10 @@ def test_a_command_whose_client_has_gone_is_killed_with_its_children(server, tmp
     assert _wait_gone(child), "the command's child outlived the client"
 
 
-def test_stopping_the_server_stops_its_running_commands(tmp_path) -> None:
+def test_stopping_the_server_stops_its_running_commands(tmp_path, spawner) -> None:
     sock = str(tmp_path / "s")
     proc = start_server(sock, dict(os.environ), tmp_path)
-    script = tmp_path / "spawn.py"
-    script.write_text(SPAWNER)
-    pid_file = tmp_path / "child.pid"
+    script, pid_file = spawner
     conn = _send(sock, script, pid_file, timeout=600)
     try:
         command = int.from_bytes(_recv(conn, 4), "big")
