@@ -34,6 +34,13 @@ VARIANTS: dict[str, tuple[str, ...]] = {
     "entropy-anneal": ("train.entropy_coef_final=0",),
     "both-anneal": ("train.learning_rate_final=0", "train.entropy_coef_final=0"),
     "envs-64": ("train.num_envs=64",),
+    # The learner is most of an update: fewer passes or fewer, larger minibatches trade
+    # learning per env step for wall time; more passes the other way round.
+    "epochs-2": ("train.epochs=2",),
+    "epochs-8": ("train.epochs=8",),
+    "minibatches-2": ("train.minibatches=2",),
+    # The same 3,200-step batch from half the envs over twice the steps: longer GAE horizons.
+    "rollout-50": ("train.num_envs=64", "train.rollout_steps=50"),
 }
 SEEDS = (0, 1, 2)
 
