@@ -1028,6 +1028,8 @@ def _ordering_seeds_section(out: Path) -> list[str]:
     data = json.loads(path.read_text())
     models = ", ".join(f"`{m}`" for m in data["models"])
     first, last = data["seeds"][0], data["seeds"][-1]
+    command = (f"python -m agents.paper.ordering_seeds {' '.join(data['models'])} --sets "
+               f"{len(data['seeds'])} --episodes {data['episodes']} --out {path.as_posix()}")
     return [
         "### The goals on other sets of evaluation episodes", "",
         f"The goals above are means over training seeds on one set of episodes. "
@@ -1036,7 +1038,7 @@ def _ordering_seeds_section(out: Path) -> list[str]:
         f"(paper protocol; set j's episode k seeded 1,000,000 + {1000 * data['episodes']:,} j + "
         f"1000 k, from {first:,} to {last + 1000 * (data['episodes'] - 1):,}; none of them "
         "used for any choice) and counts the sets on which each goal holds, with the least, "
-        "median and largest value over the sets.", "", format_ordering(data), "",
+        f"median and largest value over the sets: `{command}`.", "", format_ordering(data), "",
         *_ordering_reading(data)]
 
 
