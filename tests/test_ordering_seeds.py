@@ -111,6 +111,13 @@ def test_the_results_page_section(tmp_path) -> None:
     text = "\n".join(_ordering_seeds_section(tmp_path))
     assert "on 3 further disjoint sets of 100 episodes" in text
     assert "from 1,000,000 to 1,299,000" in text
+    assert "--agents 3 --out" in text
     assert "| F(FA+FR) ≥ 1.15·F(OA) | 3 | 2 of 3 |" in text
     # The median of 1.25, 1.10 and 1.20, beside the paper's 2.09 / 1.86 at m = 3.
     assert "is 1.20× at m = 3" in text and "are 1.12× at the same m" in text
+    # The reading follows the medians: 1.20 is no shortfall; 1.10 is one.
+    assert "the gain is at least 1.15 at every m" in text
+    low = o.ordering_over_sets({1_000_000: _set(1.76), 1_100_000: _set(1.72)}, [3])
+    low.update(models=["models/nav3-ra.pt"], episodes=100)
+    (tmp_path / "nav-ordering-seeds.json").write_text(json.dumps(low))
+    assert "is below 1.15 on a typical set" in "\n".join(_ordering_seeds_section(tmp_path))

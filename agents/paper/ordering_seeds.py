@@ -25,12 +25,12 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import statistics
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
+from ..files import write_json
 from .results_page import nav_goal_checks
 
 __all__ = ["FIRST_SET_SEED", "evaluate_set", "format_ordering", "means_of", "ordering_over_sets",
@@ -72,7 +72,9 @@ def evaluate_set(checkpoints: Sequence[Path], seed: int, episodes: int, counts: 
                  ) -> list[dict[str, Any]]:
     """The paper-protocol evaluation of ``checkpoints`` on the set seeded ``seed`` (one row per
     checkpoint and agent count), read from ``cache/seed-SEED.json`` when it is there."""
-    labels = [Path(c).stem if Path(c).is_file() else Path(c).name for c in checkpoints]
+    from ..api import row_labels
+
+    labels = row_labels(checkpoints, None)  # eval's own labels, as its --json records them
     path = None if cache is None else Path(cache) / f"seed-{seed}.json"
     if path is not None and path.is_file():
         rows = json.loads(path.read_text())
@@ -90,9 +92,7 @@ def evaluate_set(checkpoints: Sequence[Path], seed: int, episodes: int, counts: 
                     protocol="paper", labels=labels)
     if path is not None:
         path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(f".tmp-{path.name}")
-        tmp.write_text(json.dumps(rows))
-        os.replace(tmp, path)
+        write_json(path, rows)
     return rows
 
 
