@@ -542,6 +542,10 @@ def _settings_line(exp: Experiment, by_variant: dict[str, list[dict]]) -> str:
     return text
 
 
+#: The paper's navigation ordering: F(FA+FR) at least this multiple of F(OA).
+FAIRNESS_GAIN = 1.15
+
+
 def nav_goal_checks(means: dict[tuple, float], counts: tuple[int, ...],
                     success_targets: bool = True) -> list[dict[str, Any]]:
     """The paper's ordering at every m (and, in navigation, FA+FR's success targets), each as
@@ -562,7 +566,7 @@ def nav_goal_checks(means: dict[tuple, float], counts: tuple[int, ...],
         d_ra = get(m, "RA", "distance_median")
         if f_fr is not None and f_oa:  # no ratio to a zero median (a barely trained sweep)
             r = f_fr / f_oa
-            add("F(FA+FR) ≥ 1.15·F(OA)", m, r, r >= 1.15, f"{r:.3f}×")
+            add(f"F(FA+FR) ≥ {FAIRNESS_GAIN:g}·F(OA)", m, r, r >= FAIRNESS_GAIN, f"{r:.3f}×")
         if d_fr is not None and d_oa:
             r = d_fr / d_oa
             add("D(FA+FR) ≤ 1.10·D(OA)", m, r, r <= 1.10, f"{r:.3f}×")
@@ -1023,19 +1027,21 @@ def _ordering_seeds_section(out: Path) -> list[str]:
     path = Path(out) / "nav-ordering-seeds.json"
     if not path.is_file():
         return []
-    from .ordering_seeds import format_ordering
+    from .ordering_seeds import FIRST_SET_SEED, format_ordering
 
     data = json.loads(path.read_text())
     models = ", ".join(f"`{m}`" for m in data["models"])
     first, last = data["seeds"][0], data["seeds"][-1]
     command = (f"python -m agents.paper.ordering_seeds {' '.join(data['models'])} --sets "
-               f"{len(data['seeds'])} --episodes {data['episodes']} --out {path.as_posix()}")
+               f"{len(data['seeds'])} --episodes {data['episodes']} --agents "
+               f"{','.join(map(str, data['agents']))} --out {path.as_posix()}")
     return [
         "### The goals on other sets of evaluation episodes", "",
         f"The goals above are means over training seeds on one set of episodes. "
         f"`python -m agents.paper.ordering_seeds` evaluates one model per variant ({models}) "
         f"on {len(data['seeds'])} further disjoint sets of {data['episodes']} episodes each "
-        f"(paper protocol; set j's episode k seeded 1,000,000 + {1000 * data['episodes']:,} j + "
+        f"(paper protocol; set j's episode k seeded {FIRST_SET_SEED:,} + "
+        f"{1000 * data['episodes']:,} j + "
         f"1000 k, from {first:,} to {last + 1000 * (data['episodes'] - 1):,}; none of them "
         "used for any choice) and counts the sets on which each goal holds, with the least, "
         f"median and largest value over the sets: `{command}`.", "", format_ordering(data), "",
@@ -1053,10 +1059,18 @@ def _ordering_reading(data: dict[str, Any]) -> list[str]:
         return []
     ours = ", ".join(f"{medians[m]:.2f}× at m = {m}" for m in sorted(medians))
     theirs = ", ".join(f"{ratios[m]:.2f}×" for m in sorted(ratios))
-    return [f"The median over the sets of F(FA+FR) / F(OA) is {ours}: the fairness gain of "
-            "these models over OA is below 1.15 on a typical set of episodes, not only on an "
-            f"unlucky one. The paper's own ratios, from its table, are {theirs} at the same m.",
-            ""]
+    below = sorted(m for m, r in medians.items() if r < FAIRNESS_GAIN)
+    if len(below) == len(medians):
+        reading = (f"the fairness gain of these models over OA is below {FAIRNESS_GAIN:g} on a "
+                   "typical set of episodes, not only on an unlucky one")
+    elif below:
+        reading = (f"on a typical set of episodes the gain is below {FAIRNESS_GAIN:g} at m = "
+                   f"{', '.join(map(str, below))}")
+    else:
+        reading = (f"on a typical set of episodes the gain is at least {FAIRNESS_GAIN:g} at "
+                   "every m")
+    return [f"The median over the sets of F(FA+FR) / F(OA) is {ours}: {reading}. The paper's "
+            f"own ratios, from its table, are {theirs} at the same m.", ""]
 
 
 def _distance_bound_section(out: Path, ours: dict[tuple[str, int], float]) -> list[str]:
