@@ -109,6 +109,7 @@ def variant_table(rows: list[dict[str, Any]]) -> str:
     lines = ["| variant | seeds | reach S 95 % (training) | reach the paper's quality | "
              "final m = 3 S % / F | final m = 10 S % / F | run (min) |",
              "|---|---|---|---|---|---|---|"]
+
     def mean(values: list[float]) -> float:
         return sum(values) / len(values)
 
@@ -119,12 +120,11 @@ def variant_table(rows: list[dict[str, Any]]) -> str:
         mine = [r for r in rows if r["variant"] == name and r["checkpoints"]]
         if not mine:
             continue
-
         s95 = [r["minutes_to_s95"] for r in mine if r["minutes_to_s95"] is not None]
-        quality = [r for r in mine if r["minutes_to_paper_quality"] is not None]
+        quality = sum(r["minutes_to_paper_quality"] is not None for r in mine)
         reach = f"{len(s95)} of {len(mine)}" + (f" (mean {mean(s95):.1f} min)" if s95 else "")
         lines.append(
-            f"| {name} | {len(mine)} | {reach} | {len(quality)} of {len(mine)} | "
+            f"| {name} | {len(mine)} | {reach} | {quality} of {len(mine)} | "
             f"{100 * final(mine, '3', 'success_mean'):.1f} / "
             f"{final(mine, '3', 'fairness_median'):.2f} | "
             f"{100 * final(mine, '10', 'success_mean'):.1f} / "

@@ -126,9 +126,10 @@ while True:
         done, status = os.waitpid(pid, os.WNOHANG)
         if done:
             break
-        left = deadline - time.monotonic()
-        ready = select.select(watch, [], [], max(0.0, min(left, 0.05 if len(watch) == 1
-                                                          else left)))[0]
+        left = max(0.0, deadline - time.monotonic())
+        # Without a pidfd nothing wakes us when the command ends: poll every 50 ms.
+        wait = left if len(watch) > 1 else min(left, 0.05)
+        ready = select.select(watch, [], [], wait)[0]
         if left <= 0 or conn in ready:
             try:
                 os.killpg(pid, signal.SIGKILL)
