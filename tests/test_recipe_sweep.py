@@ -33,17 +33,21 @@ def test_every_variant_is_a_valid_train_config_that_keeps_the_reward(sweep) -> N
     nav3 = pymunk_fair.load_scenario("nav3")
     base = train_config(nav3)
     assert sweep.VARIANTS["baseline"] == ()
-    for name, sets in sweep.VARIANTS.items():
+
+    def config(name: str):
+        sets = sweep.VARIANTS[name]
         assert all(s.startswith("train.") for s in sets), name  # never the reward block
-        overrides = dict(s.removeprefix("train.").split("=", 1) for s in sets)
-        cfg = train_config(nav3, **overrides)  # a typo would fail here, not hours into a sweep
+        # A typo fails here, not hours into a sweep.
+        return train_config(nav3, **dict(s.removeprefix("train.").split("=", 1) for s in sets))
+
+    for name, sets in sweep.VARIANTS.items():
+        cfg = config(name)
         if sets:
             assert cfg != base, name
+
     # The rollout variant keeps the batch; envs-64 halves it.
     def batch(name: str) -> int:
-        cfg = train_config(nav3, **dict(s.removeprefix("train.").split("=", 1)
-                                        for s in sweep.VARIANTS[name]))
-        return cfg.num_envs * cfg.rollout_steps
+        return config(name).num_envs * config(name).rollout_steps
 
     assert batch("rollout-50") == batch("baseline") == 2 * batch("envs-64")
 
