@@ -19,9 +19,9 @@ import torch
 
 from .shipped import resolve_checkpoint
 
-__all__ = ["CheckpointError", "FORMAT_VERSION", "checkpoint_scenario",
-           "latest_checkpoint", "load_checkpoint", "restoring",
-           "save_checkpoint"]
+__all__ = ["CheckpointError", "FORMAT_VERSION", "average_checkpoints", "checkpoint_scenario",
+           "final_model", "latest_checkpoint", "load_checkpoint", "restoring",
+           "save_checkpoint", "write_average"]
 
 #: Bumped whenever the layout of a checkpoint changes incompatibly.
 FORMAT_VERSION = 1
@@ -65,9 +65,82 @@ def latest_checkpoint(folder: Path) -> Path | None:
     return found[-1] if found else None
 
 
+def _average_name(checkpoint: Path) -> str:
+    """``ckpt-0000375.pt`` -> ``average-0000375.pt``: the averaged model ending at it."""
+    return "average-" + checkpoint.name.removeprefix("ckpt-")
+
+
+def final_model(folder: Path) -> Path | None:
+    """A run folder's final model: ``average-N.pt`` when the run averaged its last checkpoints
+    (``train.average_last``) and N is its newest checkpoint's update count, else the newest
+    ``ckpt-*.pt`` (an average older than the newest checkpoint is stale: a resumed run that
+    has not finished yet). None when the folder holds no checkpoint."""
+    newest = latest_checkpoint(folder)
+    if newest is None:
+        return None
+    average = newest.with_name(_average_name(newest))
+    return average if average.is_file() else newest
+
+
+def average_checkpoints(paths: list[str | Path]) -> dict[str, Any]:
+    """The mean of the weights of the checkpoints ``paths``, as a policy payload (for
+    :func:`save_checkpoint`): the weights averaged element-wise in float64 in the order given
+    and stored as float32, every other field from the last of ``paths`` except the optimiser
+    and RNG states (an average is a model to deploy, not a state to resume), and
+    ``averaged_from``: each checkpoint's file name and update count.
+
+    Raises CheckpointError (one line naming the file) when a file is no checkpoint, or when
+    its algorithm, network or scenario differs from the first's, or its weights' names or
+    shapes do (weights of different networks have no meaningful mean)."""
+    if not paths:
+        raise CheckpointError("average: no checkpoints given")
+    loaded = [load_checkpoint(p) for p in paths]
+    first = loaded[0]
+    for ckpt in loaded[1:]:
+        for field in ("algorithm", "network", "scenario"):
+            if ckpt.get(field) != first.get(field):
+                raise CheckpointError(f"{ckpt['path']}: its {field} differs from "
+                                      f"{first['path']}'s; only checkpoints of one network "
+                                      "and scenario can be averaged")
+        shapes = {name: tuple(t.shape) for name, t in ckpt["model"].items()}
+        if shapes != {name: tuple(t.shape) for name, t in first["model"].items()}:
+            raise CheckpointError(f"{ckpt['path']}: its weights differ in names or shapes "
+                                  f"from {first['path']}'s")
+    last = loaded[-1]
+    model = {}
+    for name in first["model"]:
+        total = torch.zeros_like(first["model"][name], dtype=torch.float64)
+        for ckpt in loaded:
+            total += ckpt["model"][name].double()
+        model[name] = (total / len(loaded)).float()
+    payload = {k: v for k, v in last.items()
+               if k not in ("format_version", "path", "model", "optimizer", "torch_rng")}
+    payload["model"] = model
+    payload["averaged_from"] = [{"checkpoint": Path(c["path"]).name,
+                                 "updates": c["counters"]["updates"]} for c in loaded]
+    return payload
+
+
+def write_average(folder: Path, last: int) -> Path:
+    """Average the ``last`` newest checkpoints of run folder ``folder`` (fewer when it holds
+    fewer) into ``average-N.pt``, N the newest's update count, and delete older averages of
+    the folder. Returns the file written; CheckpointError when the folder has no checkpoint."""
+    folder = Path(folder)
+    found = sorted(folder.glob("ckpt-*.pt"))
+    if not found:
+        raise CheckpointError(f"{folder}: no ckpt-*.pt checkpoint in this folder to average")
+    out = folder / _average_name(found[-1])
+    save_checkpoint(out, average_checkpoints(found[-last:]))
+    for stale in folder.glob("average-*.pt"):
+        if stale != out:
+            stale.unlink(missing_ok=True)
+    return out
+
+
 def load_checkpoint(path: str | Path) -> dict[str, Any]:
-    """Load and check a checkpoint; a directory means its newest checkpoint, and a name that is
-    no file or folder a shipped model's (``nav3-fafr``, see :mod:`agents.shipped`).
+    """Load and check a checkpoint; a directory means its final model (:func:`final_model`: the
+    average of its last checkpoints where the run wrote one, else its newest checkpoint), and a
+    name that is no file or folder a shipped model's (``nav3-fafr``, see :mod:`agents.shipped`).
 
     Raises
     ------
@@ -83,7 +156,7 @@ def load_checkpoint(path: str | Path) -> dict[str, Any]:
     except FileNotFoundError as exc:
         raise CheckpointError(str(exc)) from None
     if path.is_dir():
-        newest = latest_checkpoint(path)
+        newest = final_model(path)
         if newest is None:
             raise CheckpointError(f"{path}: no ckpt-*.pt checkpoint in this folder")
         path = newest

@@ -587,6 +587,53 @@ def eval_(
         typer.echo(f"wrote {plot}")
 
 
+#: average's --last at most: far above any keep_checkpoints a run uses.
+MAX_AVERAGED = 1000
+
+
+@app.command(cls=_Command)
+def average(
+    checkpoints: Annotated[list[Path], typer.Argument(
+        help="One run folder, or checkpoint files of one network and scenario.")],
+    last: Annotated[int, typer.Option(
+        help="With a run folder: how many of its newest ckpt-*.pt to average.")] = 3,
+    out: Annotated[Optional[Path], typer.Option(  # noqa: UP045
+        help="File to write (default with a run folder: its average-N.pt, which becomes the "
+             "folder's final model; needed with files).")] = None,
+) -> None:
+    """Average the weights of a run's last checkpoints into one model (train.average_last
+    does it at the end of training; docs/training.md)."""
+    _need_learning("average")
+    from .checkpoint import CheckpointError, average_checkpoints, save_checkpoint, write_average
+
+    if not 1 <= last <= MAX_AVERAGED:
+        _fail(f"--last {last}: expected 1 to {MAX_AVERAGED:,} checkpoints")
+    folder = checkpoints[0] if len(checkpoints) == 1 and checkpoints[0].is_dir() else None
+    if folder is None:
+        for path in checkpoints:
+            if path.is_dir():
+                _fail(f"{path}: is a folder; give one run folder alone, or checkpoint files")
+        if out is None:
+            _fail("--out: needed when averaging checkpoint files (where to write the model)")
+    _check_output(out, "--out")
+    try:
+        if folder is not None and out is None:
+            written = write_average(folder, last)
+        else:
+            files = (sorted(folder.glob("ckpt-*.pt"))[-last:] if folder is not None
+                     else checkpoints)
+            if not files:
+                _fail(f"{folder}: no ckpt-*.pt checkpoint in this folder to average")
+            written = save_checkpoint(out, average_checkpoints(files))
+    except CheckpointError as exc:
+        _fail(str(exc))
+    from .checkpoint import load_checkpoint
+
+    sources = load_checkpoint(written)["averaged_from"]
+    names = ", ".join(f"{s['checkpoint']} (update {s['updates']:,})" for s in sources)
+    typer.echo(f"wrote {written}: the mean of the weights of {names}")
+
+
 @app.command(cls=_Command)
 def reproduce(
     experiments: Annotated[

@@ -132,6 +132,10 @@ class RolloutFields(RunFields):
         None, description="Ray cluster to join with workers > 0 (auto or HOST:PORT; null: local)."
     )
     rollout_steps: int = Field(25, ge=1, description="Steps per env per update (reference 25).")
+    average_last: int = Field(
+        1, ge=1, description="The final model: the mean of the weights of the last K "
+        "checkpoints (at most keep_checkpoints); 1: the last checkpoint (docs/training.md)."
+    )
     chunk_length: int = Field(
         10, ge=1, description="Steps per BPTT sequence of a recurrent policy (reference 10)."
     )
@@ -229,6 +233,11 @@ def check_training_config(cfg: TrainConfig) -> None:
             split_envs(cfg.num_envs, cfg.workers)
         except ValueError as exc:
             raise TrainingError(str(exc)) from None
+    if cfg.average_last > cfg.keep_checkpoints:
+        raise TrainingError(
+            f"train.average_last {cfg.average_last} with train.keep_checkpoints "
+            f"{cfg.keep_checkpoints}: the average needs that many checkpoints kept; set "
+            f"train.keep_checkpoints={cfg.average_last} or more")
     if cfg.workers and cfg.env_workers:
         raise TrainingError(
             f"train.env_workers {cfg.env_workers} with train.workers {cfg.workers}: Ray workers "

@@ -29,7 +29,14 @@ import torch
 from pymunk_fair.scenario import Scenario
 from pymunk_fair.vector import make_vector_env
 
-from .checkpoint import CheckpointError, load_checkpoint, restoring, save_checkpoint
+from .checkpoint import (
+    CheckpointError,
+    latest_checkpoint,
+    load_checkpoint,
+    restoring,
+    save_checkpoint,
+    write_average,
+)
 from .config import TrainConfig, check_training_config, config_conflict
 from .errors import TrainingError
 from .evaluate import evaluate_policy
@@ -60,7 +67,8 @@ def resume_checkpoint(out_dir: Path, scenario: Scenario, cfg: Any,
     trainer (``mappo`` or ``fen``) for ``scenario`` with ``cfg`` (a TrainConfig or FenConfig;
     fields that only say where rollouts run may differ); TrainingError names the first field
     that differs, CheckpointError a missing, broken or other trainer's checkpoint."""
-    ckpt = load_checkpoint(out_dir)
+    # The newest training state, not the folder's final model (which may be an average).
+    ckpt = load_checkpoint(latest_checkpoint(out_dir) or out_dir)
     written_by = ckpt.get("algorithm", "mappo")
     if written_by != algorithm:
         raise CheckpointError(f"{ckpt['path']}: not a {algorithm.upper()} checkpoint (algorithm "
@@ -228,10 +236,14 @@ class TrainResult:
 #: Train fields that say where rollouts are collected, not what is learned: a run may resume
 #: with other values (and from checkpoints written before these fields existed).
 PLACEMENT_FIELDS = ("workers", "ray_address")
+#: Train fields that only say which model the run ends with (learning is the same whatever
+#: they are): a run may resume with other values, too.
+FINAL_MODEL_FIELDS = ("average_last",)
 
 
 def _learning(train_dump: dict[str, Any]) -> dict[str, Any]:
-    return {k: v for k, v in train_dump.items() if k not in PLACEMENT_FIELDS}
+    return {k: v for k, v in train_dump.items()
+            if k not in PLACEMENT_FIELDS + FINAL_MODEL_FIELDS}
 
 
 def sample_batches(buf: RolloutBuffer, samples: Samples, cfg: TrainConfig,
@@ -557,7 +569,12 @@ def _train(
             collector.close()
         else:
             envs.close()
-    return finish_run(out_dir, env_steps, updates_done, wall, book.checkpoint_path, history,
+    final = book.checkpoint_path
+    if cfg.average_last > 1 and final is not None:
+        # Tail averaging: the last checkpoints' mean scores higher S at 10 agents than the
+        # last alone (docs/training.md, "Averaging the last checkpoints").
+        final = write_average(out_dir, cfg.average_last)
+    return finish_run(out_dir, env_steps, updates_done, wall, final, history,
                       (updates_at_start, steps_at_start) if resume else None)
 
 

@@ -17,7 +17,7 @@ from agents.cli import _natural_key, _steps_line, app
 ROOT = Path(__file__).resolve().parents[1]
 MODEL = ROOT / "models" / "nav3-fafr.pt"
 CLI = shutil.which("pymunk-fair")
-COMMANDS = ["validate", "scenarios", "bench", "render", "train", "eval", "reproduce"]
+COMMANDS = ["validate", "scenarios", "bench", "render", "train", "eval", "average", "reproduce"]
 
 
 def help_text(*command: str, columns: int = 80) -> str:
