@@ -19,9 +19,9 @@ import torch
 
 from .shipped import resolve_checkpoint
 
-__all__ = ["CheckpointError", "FORMAT_VERSION", "average_checkpoints", "checkpoint_scenario",
-           "final_model", "latest_checkpoint", "load_checkpoint", "restoring",
-           "save_checkpoint", "write_average"]
+__all__ = ["CheckpointError", "FORMAT_VERSION", "average_checkpoints", "averaged_checkpoints",
+           "checkpoint_scenario", "final_model", "latest_checkpoint", "load_checkpoint",
+           "restoring", "save_checkpoint", "write_average"]
 
 #: Bumped whenever the layout of a checkpoint changes incompatibly.
 FORMAT_VERSION = 1
@@ -121,16 +121,33 @@ def average_checkpoints(paths: list[str | Path]) -> dict[str, Any]:
     return payload
 
 
-def write_average(folder: Path, last: int) -> Path:
-    """Average the ``last`` newest checkpoints of run folder ``folder`` (fewer when it holds
-    fewer) into ``average-N.pt``, N the newest's update count, and delete older averages of
-    the folder. Returns the file written; CheckpointError when the folder has no checkpoint."""
-    folder = Path(folder)
-    found = sorted(folder.glob("ckpt-*.pt"))
+def _update_of(checkpoint: Path) -> int:
+    """The update count in a checkpoint's name (``ckpt-0000375.pt`` -> 375)."""
+    digits = checkpoint.stem.removeprefix("ckpt-")
+    return int(digits) if digits.isdigit() else -1
+
+
+def averaged_checkpoints(folder: Path, last: int) -> list[Path]:
+    """The checkpoints :func:`write_average` averages: the ``last`` newest ``ckpt-*.pt`` of
+    ``folder``, less those written in the first half of the run's updates (those of an early
+    stage of learning, which a short run's last K would reach); the newest always."""
+    found = sorted(Path(folder).glob("ckpt-*.pt"))
     if not found:
+        return []
+    half = _update_of(found[-1]) / 2
+    return [c for c in found[-last:-1] if _update_of(c) > half] + [found[-1]]
+
+
+def write_average(folder: Path, last: int) -> Path:
+    """Average the checkpoints :func:`averaged_checkpoints` picks in run folder ``folder``
+    into ``average-N.pt``, N the newest's update count, and delete older averages of the
+    folder. Returns the file written; CheckpointError when the folder has no checkpoint."""
+    folder = Path(folder)
+    chosen = averaged_checkpoints(folder, last)
+    if not chosen:
         raise CheckpointError(f"{folder}: no ckpt-*.pt checkpoint in this folder to average")
-    out = folder / _average_name(found[-1])
-    save_checkpoint(out, average_checkpoints(found[-last:]))
+    out = folder / _average_name(chosen[-1])
+    save_checkpoint(out, average_checkpoints(chosen))
     for stale in folder.glob("average-*.pt"):
         if stale != out:
             stale.unlink(missing_ok=True)

@@ -596,7 +596,8 @@ def average(
     checkpoints: Annotated[list[Path], typer.Argument(
         help="One run folder, or checkpoint files of one network and scenario.")],
     last: Annotated[int, typer.Option(
-        help="With a run folder: how many of its newest ckpt-*.pt to average.")] = 3,
+        help="With a run folder: how many of its newest ckpt-*.pt to average (those of the "
+             "second half of its updates).")] = 3,
     out: Annotated[Optional[Path], typer.Option(  # noqa: UP045
         help="File to write (default with a run folder: its average-N.pt, which becomes the "
              "folder's final model; needed with files).")] = None,
@@ -604,7 +605,13 @@ def average(
     """Average the weights of a run's last checkpoints into one model (train.average_last
     does it at the end of training; docs/training.md)."""
     _need_learning("average")
-    from .checkpoint import CheckpointError, average_checkpoints, save_checkpoint, write_average
+    from .checkpoint import (
+        CheckpointError,
+        average_checkpoints,
+        averaged_checkpoints,
+        save_checkpoint,
+        write_average,
+    )
 
     if not 1 <= last <= MAX_AVERAGED:
         _fail(f"--last {last}: expected 1 to {MAX_AVERAGED:,} checkpoints")
@@ -620,7 +627,7 @@ def average(
         if folder is not None and out is None:
             written = write_average(folder, last)
         else:
-            files = (sorted(folder.glob("ckpt-*.pt"))[-last:] if folder is not None
+            files = (averaged_checkpoints(folder, last) if folder is not None
                      else checkpoints)
             if not files:
                 _fail(f"{folder}: no ckpt-*.pt checkpoint in this folder to average")

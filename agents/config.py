@@ -133,8 +133,9 @@ class RolloutFields(RunFields):
     )
     rollout_steps: int = Field(25, ge=1, description="Steps per env per update (reference 25).")
     average_last: int = Field(
-        1, ge=1, description="The final model: the mean of the weights of the last K "
-        "checkpoints (at most keep_checkpoints); 1: the last checkpoint (docs/training.md)."
+        3, ge=1, description="The final model: the mean of the weights of the last K "
+        "checkpoints of the run's second half (K at most keep_checkpoints); 1: the last "
+        "checkpoint alone, as runs before this field (docs/training.md)."
     )
     chunk_length: int = Field(
         10, ge=1, description="Steps per BPTT sequence of a recurrent policy (reference 10)."
@@ -172,6 +173,11 @@ class TrainConfig(ScheduleFields, PpoLossFields, PpoOptimiserFields, RolloutFiel
     @property
     def steps_per_update(self) -> int:
         return self.num_envs * self.rollout_steps
+
+
+#: What MAPPO runs recorded before a train field existed did, where today's default does
+#: otherwise: their records lack the field, and the results page reads them with this value.
+RECORDED_BEFORE: dict[str, Any] = {"average_last": 1}
 
 
 def train_config(scenario: Scenario, **overrides: Any) -> TrainConfig:

@@ -27,12 +27,12 @@ ENV = {**os.environ, "MALLOC_MMAP_THRESHOLD_": "1000000000", "MALLOC_TRIM_THRESH
 
 @pytest.fixture(scope="module")
 def run_folder(tmp_path_factory):
-    """A short nav2-open run with a checkpoint after each of its 4 updates, all kept, ending
+    """A short nav2-open run with a checkpoint after each of its 6 updates, all kept, ending
     with the mean of the last 3."""
     folder = tmp_path_factory.mktemp("run")
     sc = pymunk_fair.load_scenario("nav2-open")
-    cfg = train_config(sc, total_steps=800, num_envs=8, eval_every=0, checkpoint_every=1,
-                       keep_checkpoints=4, average_last=3)
+    cfg = train_config(sc, total_steps=1200, num_envs=8, eval_every=0, checkpoint_every=1,
+                       keep_checkpoints=6, average_last=3)
     result = train(sc, cfg, folder)
     return folder, result
 
@@ -43,9 +43,9 @@ def _weights(path):
 
 def test_the_trainer_ends_with_the_mean_of_the_last_checkpoints(run_folder):
     folder, result = run_folder
-    assert result.checkpoint == folder / "average-0000004.pt"
+    assert result.checkpoint == folder / "average-0000006.pt"
     averaged = _weights(result.checkpoint)
-    parts = [_weights(folder / f"ckpt-{n:07d}.pt") for n in (2, 3, 4)]
+    parts = [_weights(folder / f"ckpt-{n:07d}.pt") for n in (4, 5, 6)]
     for name, tensor in averaged.items():
         assert tensor.dtype == torch.float32
         expected = (sum(p[name].double() for p in parts) / 3).float()
@@ -53,9 +53,9 @@ def test_the_trainer_ends_with_the_mean_of_the_last_checkpoints(run_folder):
     # The mean is not the last checkpoint: the weights moved between updates.
     assert any(not torch.equal(averaged[k], parts[-1][k]) for k in averaged)
     payload = load_checkpoint(result.checkpoint)
-    assert [s["updates"] for s in payload["averaged_from"]] == [2, 3, 4]
+    assert [s["updates"] for s in payload["averaged_from"]] == [4, 5, 6]
     assert "optimizer" not in payload and "torch_rng" not in payload
-    assert payload["counters"]["updates"] == 4
+    assert payload["counters"]["updates"] == 6
     # A run folder means its final model; resuming reads its newest training state.
     assert load_checkpoint(folder)["path"] == str(result.checkpoint)
 
@@ -66,11 +66,11 @@ def test_resume_reads_the_newest_checkpoint_not_the_average(run_folder, tmp_path
     shutil.copytree(folder, copy)
     sc = pymunk_fair.load_scenario("nav2-open")
     # The same run resumed with another average_last: allowed (learning is the same).
-    cfg = train_config(sc, total_steps=800, num_envs=8, eval_every=0, checkpoint_every=1,
-                       keep_checkpoints=4, average_last=2)
+    cfg = train_config(sc, total_steps=1200, num_envs=8, eval_every=0, checkpoint_every=1,
+                       keep_checkpoints=6, average_last=2)
     from agents.train import resume_checkpoint
 
-    assert resume_checkpoint(copy, sc, cfg)["path"].endswith("ckpt-0000004.pt")
+    assert resume_checkpoint(copy, sc, cfg)["path"].endswith("ckpt-0000006.pt")
 
 
 def test_a_stale_average_is_not_the_final_model(tmp_path, run_folder):
@@ -86,6 +86,22 @@ def test_a_stale_average_is_not_the_final_model(tmp_path, run_folder):
     assert written == tmp_path / "average-0000004.pt" and final_model(tmp_path) == written
     assert not (tmp_path / "average-0000003.pt").exists()  # the older average is gone
     assert final_model(tmp_path / "empty") is None
+
+
+def test_checkpoints_of_the_first_half_of_the_run_are_left_out(run_folder, tmp_path):
+    """A short run's last K reach into an early stage of learning: only checkpoints after
+    half of the updates are averaged (update 2 of 4 is not), and the newest always."""
+    from agents.checkpoint import averaged_checkpoints
+
+    folder, _ = run_folder
+    for n in (1, 2, 3, 4):
+        shutil.copy(folder / f"ckpt-{n:07d}.pt", tmp_path / f"ckpt-{n:07d}.pt")
+    names = [p.name for p in averaged_checkpoints(tmp_path, 3)]
+    assert names == ["ckpt-0000003.pt", "ckpt-0000004.pt"]
+    assert [p.name for p in averaged_checkpoints(tmp_path, 1)] == ["ckpt-0000004.pt"]
+    (tmp_path / "ckpt-0000003.pt").unlink()
+    assert [p.name for p in averaged_checkpoints(tmp_path, 3)] == ["ckpt-0000004.pt"]
+    assert averaged_checkpoints(tmp_path / "none", 3) == []
 
 
 def test_averaging_one_checkpoint_gives_its_weights(run_folder):
@@ -120,9 +136,9 @@ def test_the_average_command(run_folder, tmp_path):
         stale.unlink()
     res = run_cli("average", str(copy), "--last", "2", env=ENV)
     assert res.returncode == 0, res.stderr
-    assert "average-0000004.pt: the mean of the weights of ckpt-0000003.pt (update 3), " \
-           "ckpt-0000004.pt (update 4)" in res.stdout
-    assert final_model(copy) == copy / "average-0000004.pt"
+    assert "average-0000006.pt: the mean of the weights of ckpt-0000005.pt (update 5), " \
+           "ckpt-0000006.pt (update 6)" in res.stdout
+    assert final_model(copy) == copy / "average-0000006.pt"
     out = tmp_path / "two.pt"
     res = run_cli("average", str(copy / "ckpt-0000001.pt"), str(copy / "ckpt-0000002.pt"),
                   "--out", str(out), env=ENV)
@@ -158,9 +174,9 @@ def test_the_measurement_script(run_folder, tmp_path):
     assert res.returncode == 0, res.stderr
     runs = json.loads(out.read_text())["runs"]
     entry = runs[str(folder)]
-    assert entry["final"]["checkpoints"] == ["ckpt-0000004.pt"]
-    assert entry["k3"]["checkpoints"] == ["ckpt-0000002.pt", "ckpt-0000003.pt",
-                                          "ckpt-0000004.pt"]
+    assert entry["final"]["checkpoints"] == ["ckpt-0000006.pt"]
+    assert entry["k3"]["checkpoints"] == ["ckpt-0000004.pt", "ckpt-0000005.pt",
+                                          "ckpt-0000006.pt"]
     diff = entry["k3"]["scores"]["3"]["S"] - entry["final"]["scores"]["3"]["S"]
     assert f"| 3 | 1 | {diff:+.2f} ± nan" in res.stdout
     # Rerun: the scores come from the cache (a cached score edited here shows in the
@@ -173,3 +189,30 @@ def test_the_measurement_script(run_folder, tmp_path):
     other = subprocess.run(args[:-4] + ["--seed", "8", "--json", str(out)],
                            capture_output=True, text=True, env=ENV, timeout=300)
     assert other.returncode != 0 and "holds results of another protocol" in other.stderr
+
+
+def test_the_results_page_says_which_runs_predate_the_average():
+    """A run recorded before train.average_last existed ended with its last checkpoint: the
+    page's settings line says so; a record with today's default says nothing of it."""
+    import copy
+    import json
+    from pathlib import Path
+
+    from agents.paper.experiments import EXPERIMENTS
+    from agents.paper.results_page import _settings_line
+
+    root = Path(__file__).resolve().parents[1]
+    recorded = json.loads((root / "results/reproduce/nav/fafr-s0/run.json").read_text())
+    assert "average_last" not in recorded["train"]
+
+    def line(config):
+        return _settings_line(EXPERIMENTS["nav"], {"FA+FR": [{"config": config}]})
+
+    assert "`train.average_last` = 1 (the runs predate the field)" in line(recorded)
+    today = copy.deepcopy(recorded)
+    today["train"]["average_last"] = 3
+    assert "average_last" not in line(today)
+    explicit = copy.deepcopy(recorded)
+    explicit["train"]["average_last"] = 1
+    text = line(explicit)
+    assert "`train.average_last` = 1" in text and "predate" not in text

@@ -468,6 +468,16 @@ def _default_train(algorithm: str) -> dict[str, Any] | None:
         return None
 
 
+def _recorded_before(algorithm: str) -> dict[str, Any]:
+    """The train fields a record without them is read with (:data:`agents.config.
+    RECORDED_BEFORE`; MAPPO runs only)."""
+    if algorithm == "fen":
+        return {}
+    from ..config import RECORDED_BEFORE
+
+    return dict(RECORDED_BEFORE)
+
+
 def _default_scenario(spec: dict[str, Any]) -> dict[str, Any] | None:
     try:
         from pymunk_fair.scenario import load_scenario
@@ -496,8 +506,14 @@ def _settings_line(exp: Experiment, by_variant: dict[str, list[dict]]) -> str:
     missing: dict[str, Any] = {}
     unchecked = False
     defaults = _default_train(exp.algorithm)
+    before = _recorded_before(exp.algorithm)
+    older: set[str] = set()  # fields read with the value of runs before they existed
     for e in entries:
         record = _flatten(e["config"].get("train") or {})
+        for key, value in before.items():
+            if key not in record:
+                record[key] = value
+                older.add(f"train.{key}")
         if defaults is None:
             unchecked = True
         else:
@@ -525,6 +541,7 @@ def _settings_line(exp: Experiment, by_variant: dict[str, list[dict]]) -> str:
     seed_text = ", ".join(map(str, seeds))
     if differ:
         parts = [f"`{k}` = {v}" + ("" if c == n else f" ({c} of {n} runs)")
+                 + (" (the runs predate the field)" if k in older else "")
                  for (k, v), c in sorted(differ.items())]
         text = ("Settings, from each run's `run.json`: the scenario of each model and the "
                 "trainer's defaults ([training.md](training.md)) except " + ", ".join(parts)
