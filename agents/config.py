@@ -132,13 +132,13 @@ class RolloutFields(RunFields):
         None, description="Ray cluster to join with workers > 0 (auto or HOST:PORT; null: local)."
     )
     rollout_steps: int = Field(25, ge=1, description="Steps per env per update (reference 25).")
+    chunk_length: int = Field(
+        10, ge=1, description="Steps per BPTT sequence of a recurrent policy (reference 10)."
+    )
     average_last: int = Field(
         3, ge=1, description="The final model: the mean of the weights of the last K "
         "checkpoints of the run's second half (K at most keep_checkpoints); 1: the last "
         "checkpoint alone, as runs before this field (docs/training.md)."
-    )
-    chunk_length: int = Field(
-        10, ge=1, description="Steps per BPTT sequence of a recurrent policy (reference 10)."
     )
 
 

@@ -31,6 +31,7 @@ from pymunk_fair.vector import make_vector_env
 
 from .checkpoint import (
     CheckpointError,
+    final_model,
     latest_checkpoint,
     load_checkpoint,
     restoring,
@@ -466,6 +467,7 @@ def _train(
     total_updates = math.ceil(cfg.total_steps / cfg.steps_per_update)
     start = time.perf_counter()
     steps_at_start, updates_at_start = env_steps, updates_done
+    stopped_at_target = False
     recent: list[dict[str, float]] = []
     rollout_state: np.ndarray | None = None  # a recurrent policy's state between rollouts
     # Minibatches, chosen once. The team critic needs every agent of an env step in the same
@@ -561,6 +563,7 @@ def _train(
 
             # ---------------------------------------------------------------- eval, log, save
             if book.after_update(updates_done, env_steps, elapsed, stats):
+                stopped_at_target = True
                 break
 
         wall = time.perf_counter() - start
@@ -569,11 +572,15 @@ def _train(
             collector.close()
         else:
             envs.close()
-    final = book.checkpoint_path
-    if cfg.average_last > 1 and final is not None:
+    if book.checkpoint_path is None:  # a resumed run with no update left: it was finished
+        final = final_model(out_dir)
+    elif cfg.average_last > 1 and not stopped_at_target:
         # Tail averaging: the last checkpoints' mean scores higher S at 10 agents than the
-        # last alone (docs/training.md, "Averaging the last checkpoints").
+        # last alone (docs/training.md, "Averaging the last checkpoints"). A run stopped at
+        # its target ends with the checkpoint whose evaluation reached it.
         final = write_average(out_dir, cfg.average_last)
+    else:
+        final = book.checkpoint_path
     return finish_run(out_dir, env_steps, updates_done, wall, final, history,
                       (updates_at_start, steps_at_start) if resume else None)
 

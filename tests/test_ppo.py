@@ -172,10 +172,11 @@ RECORDED_TRAIN = json.loads(
     '"recurrent": false}}')
 
 
-#: Fields added to TrainConfig since RECORDED_TRAIN, each at its default (off), in the place
-#: the dump puts them. A record without them resumes (``config_conflict`` ignores keys one side
-#: lacks).
-ADDED_SINCE = {"value_norm": {"learning_rate_final": None, "entropy_coef_final": None}}
+#: Fields added to TrainConfig since RECORDED_TRAIN, each at its default, in the place the
+#: dump puts them. A record without them resumes (``config_conflict`` ignores keys one side
+#: lacks; ``average_last`` only picks the final model and may differ anyway).
+ADDED_SINCE = {"chunk_length": {"average_last": 3},
+               "value_norm": {"learning_rate_final": None, "entropy_coef_final": None}}
 
 
 def test_train_config_dump_is_the_recorded_one_in_order():

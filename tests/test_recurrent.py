@@ -168,7 +168,11 @@ def test_a_recurrent_run_trains_resumes_and_loads(tmp_path):
     cfg = train_config(sc, total_steps=120, keep_checkpoints=5, **over)
     first = train(sc, cfg, tmp_path)
     assert first.updates == 3 and first.checkpoint is not None
-    first.checkpoint.unlink()  # as if the run had stopped after update 2
+    # As if the run had stopped after update 2 (its final model is the average of its
+    # second half's checkpoints).
+    assert first.checkpoint.name == "average-0000003.pt"
+    first.checkpoint.unlink()
+    (tmp_path / "ckpt-0000003.pt").unlink()
     again = train(sc, cfg, tmp_path, resume=True)  # from a zero state on fresh episodes
     assert again.updates == 3 and again.checkpoint is not None
     policy, payload = load_policy(again.checkpoint)

@@ -11,7 +11,7 @@ import pytest
 import torch
 
 import pymunk_fair
-from agents.checkpoint import load_checkpoint
+from agents.checkpoint import latest_checkpoint, load_checkpoint
 from agents.config import train_config
 from agents.train import scheduled, train
 from pymunk_fair.scenario import ScenarioError
@@ -73,7 +73,9 @@ def test_a_moving_schedule_changes_the_run_and_ends_at_its_final_rate(tmp_path):
     assert not _same(plain, _weights(tmp_path / "lr"))
     assert not _same(plain, _weights(tmp_path / "ent"))
     # The optimiser's recorded rate is the last update's: 0 at update 4 of 4.
-    groups = load_checkpoint(tmp_path / "lr")["optimizer"]["param_groups"]
+    # (The newest training checkpoint: the run folder's final model is an average, which
+    # holds no optimiser.)
+    groups = load_checkpoint(latest_checkpoint(tmp_path / "lr"))["optimizer"]["param_groups"]
     assert {g["lr"] for g in groups} == {0.0}
 
 

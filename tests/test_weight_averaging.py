@@ -216,3 +216,23 @@ def test_the_results_page_says_which_runs_predate_the_average():
     explicit["train"]["average_last"] = 1
     text = line(explicit)
     assert "`train.average_last` = 1" in text and "predate" not in text
+
+
+def test_a_run_stopped_at_its_target_ends_with_the_checkpoint_that_reached_it(tmp_path):
+    sc = pymunk_fair.load_scenario("nav2-open")
+    cfg = train_config(sc, total_steps=1200, num_envs=8, eval_every=2, eval_episodes=2,
+                       checkpoint_every=1, target_success=0.0)
+    result = train(sc, cfg, tmp_path)
+    assert result.updates == 2 and result.checkpoint == tmp_path / "ckpt-0000002.pt"
+    assert not list(tmp_path.glob("average-*.pt"))
+
+
+def test_a_finished_run_resumed_returns_its_final_model(run_folder, tmp_path):
+    folder, result = run_folder
+    copy = tmp_path / "run"
+    shutil.copytree(folder, copy)
+    sc = pymunk_fair.load_scenario("nav2-open")
+    cfg = train_config(sc, total_steps=1200, num_envs=8, eval_every=0, checkpoint_every=1,
+                       keep_checkpoints=6, average_last=3)
+    again = train(sc, cfg, copy, resume=True)
+    assert again.updates == 6 and again.checkpoint == copy / result.checkpoint.name
