@@ -30,11 +30,22 @@ def run_folder(tmp_path_factory):
     """A short nav2-open run with a checkpoint after each of its 6 updates, all kept, ending
     with the mean of the last 3."""
     folder = tmp_path_factory.mktemp("run")
-    sc = pymunk_fair.load_scenario("nav2-open")
-    cfg = train_config(sc, total_steps=1200, num_envs=8, eval_every=0, checkpoint_every=1,
-                       keep_checkpoints=6, average_last=3)
-    result = train(sc, cfg, folder)
+    result = train(pymunk_fair.load_scenario("nav2-open"), _run_config(3), folder)
     return folder, result
+
+
+def _run_config(average_last: int):
+    """The fixture run's config (6 updates of 200 steps, every checkpoint kept)."""
+    sc = pymunk_fair.load_scenario("nav2-open")
+    return train_config(sc, total_steps=1200, num_envs=8, eval_every=0, checkpoint_every=1,
+                        keep_checkpoints=6, average_last=average_last)
+
+
+def _copy(folder, tmp_path):
+    """A copy of the fixture's run folder (tests that change it work on their own)."""
+    copy = tmp_path / "run"
+    shutil.copytree(folder, copy)
+    return copy
 
 
 def _weights(path):
@@ -61,16 +72,12 @@ def test_the_trainer_ends_with_the_mean_of_the_last_checkpoints(run_folder):
 
 
 def test_resume_reads_the_newest_checkpoint_not_the_average(run_folder, tmp_path):
-    folder, _ = run_folder
-    copy = tmp_path / "run"
-    shutil.copytree(folder, copy)
-    sc = pymunk_fair.load_scenario("nav2-open")
-    # The same run resumed with another average_last: allowed (learning is the same).
-    cfg = train_config(sc, total_steps=1200, num_envs=8, eval_every=0, checkpoint_every=1,
-                       keep_checkpoints=6, average_last=2)
     from agents.train import resume_checkpoint
 
-    assert resume_checkpoint(copy, sc, cfg)["path"].endswith("ckpt-0000006.pt")
+    copy = _copy(run_folder[0], tmp_path)
+    # The same run resumed with another average_last: allowed (learning is the same).
+    sc = pymunk_fair.load_scenario("nav2-open")
+    assert resume_checkpoint(copy, sc, _run_config(2))["path"].endswith("ckpt-0000006.pt")
 
 
 def test_a_stale_average_is_not_the_final_model(tmp_path, run_folder):
@@ -129,9 +136,7 @@ def test_average_last_above_the_kept_checkpoints_is_refused(tmp_path):
 
 
 def test_the_average_command(run_folder, tmp_path):
-    folder, _ = run_folder
-    copy = tmp_path / "run"
-    shutil.copytree(folder, copy)
+    copy = _copy(run_folder[0], tmp_path)
     for stale in copy.glob("average-*.pt"):
         stale.unlink()
     res = run_cli("average", str(copy), "--last", "2", env=ENV)
@@ -229,10 +234,6 @@ def test_a_run_stopped_at_its_target_ends_with_the_checkpoint_that_reached_it(tm
 
 def test_a_finished_run_resumed_returns_its_final_model(run_folder, tmp_path):
     folder, result = run_folder
-    copy = tmp_path / "run"
-    shutil.copytree(folder, copy)
-    sc = pymunk_fair.load_scenario("nav2-open")
-    cfg = train_config(sc, total_steps=1200, num_envs=8, eval_every=0, checkpoint_every=1,
-                       keep_checkpoints=6, average_last=3)
-    again = train(sc, cfg, copy, resume=True)
+    copy = _copy(folder, tmp_path)
+    again = train(pymunk_fair.load_scenario("nav2-open"), _run_config(3), copy, resume=True)
     assert again.updates == 6 and again.checkpoint == copy / result.checkpoint.name
