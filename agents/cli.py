@@ -609,6 +609,7 @@ def average(
         CheckpointError,
         average_checkpoints,
         averaged_checkpoints,
+        load_checkpoint,
         save_checkpoint,
         write_average,
     )
@@ -634,8 +635,6 @@ def average(
             written = save_checkpoint(out, average_checkpoints(files))
     except CheckpointError as exc:
         _fail(str(exc))
-    from .checkpoint import load_checkpoint
-
     sources = load_checkpoint(written)["averaged_from"]
     names = ", ".join(f"{s['checkpoint']} (update {s['updates']:,})" for s in sources)
     typer.echo(f"wrote {written}: the mean of the weights of {names}")
