@@ -53,15 +53,19 @@ def save_checkpoint(path: Path, payload: dict[str, Any], keep: int | None = None
         Path(tmp).unlink(missing_ok=True)
         raise
     if keep is not None:
-        old = sorted(path.parent.glob("ckpt-*.pt"))
-        for stale in old[:-keep]:
+        for stale in _checkpoints(path.parent)[:-keep]:
             stale.unlink(missing_ok=True)
     return path
 
 
+def _checkpoints(folder: Path) -> list[Path]:
+    """The ``ckpt-*.pt`` of ``folder``, oldest first (names sort by update count)."""
+    return sorted(Path(folder).glob("ckpt-*.pt"))
+
+
 def latest_checkpoint(folder: Path) -> Path | None:
-    """The newest ``ckpt-*.pt`` in ``folder`` (names sort by update count), or None."""
-    found = sorted(Path(folder).glob("ckpt-*.pt"))
+    """The newest ``ckpt-*.pt`` in ``folder``, or None."""
+    found = _checkpoints(folder)
     return found[-1] if found else None
 
 
@@ -131,21 +135,24 @@ def averaged_checkpoints(folder: Path, last: int) -> list[Path]:
     """The checkpoints :func:`write_average` averages: the ``last`` newest ``ckpt-*.pt`` of
     ``folder``, less those written in the first half of the run's updates (those of an early
     stage of learning, which a short run's last K would reach); the newest always."""
-    found = sorted(Path(folder).glob("ckpt-*.pt"))
+    found = _checkpoints(folder)
     if not found:
         return []
     half = _update_of(found[-1]) / 2
     return [c for c in found[-last:-1] if _update_of(c) > half] + [found[-1]]
 
 
-def write_average(folder: Path, last: int) -> Path:
+def write_average(folder: Path, last: int, out: Path | None = None) -> Path:
     """Average the checkpoints :func:`averaged_checkpoints` picks in run folder ``folder``
-    into ``average-N.pt``, N the newest's update count, and delete older averages of the
-    folder. Returns the file written; CheckpointError when the folder has no checkpoint."""
+    into ``out``, by default the folder's ``average-N.pt`` (N the newest's update count; older
+    averages of the folder are then deleted). Returns the file written; CheckpointError when
+    the folder has no checkpoint."""
     folder = Path(folder)
     chosen = averaged_checkpoints(folder, last)
     if not chosen:
         raise CheckpointError(f"{folder}: no ckpt-*.pt checkpoint in this folder to average")
+    if out is not None:
+        return save_checkpoint(out, average_checkpoints(chosen))
     out = folder / _average_name(chosen[-1])
     save_checkpoint(out, average_checkpoints(chosen))
     for stale in folder.glob("average-*.pt"):

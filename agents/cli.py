@@ -608,7 +608,6 @@ def average(
     from .checkpoint import (
         CheckpointError,
         average_checkpoints,
-        averaged_checkpoints,
         load_checkpoint,
         save_checkpoint,
         write_average,
@@ -625,14 +624,8 @@ def average(
             _fail("--out: needed when averaging checkpoint files (where to write the model)")
     _check_output(out, "--out")
     try:
-        if folder is not None and out is None:
-            written = write_average(folder, last)
-        else:
-            files = (averaged_checkpoints(folder, last) if folder is not None
-                     else checkpoints)
-            if not files:
-                _fail(f"{folder}: no ckpt-*.pt checkpoint in this folder to average")
-            written = save_checkpoint(out, average_checkpoints(files))
+        written = (write_average(folder, last, out) if folder is not None
+                   else save_checkpoint(out, average_checkpoints(checkpoints)))
     except CheckpointError as exc:
         _fail(str(exc))
     sources = load_checkpoint(written)["averaged_from"]

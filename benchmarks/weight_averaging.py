@@ -21,6 +21,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import statistics
 import sys
 import tempfile
 from pathlib import Path
@@ -77,14 +78,12 @@ def summary_table(results: dict[str, Any], lasts: list[int], agents: list[int]) 
     lines = [head, "|" + "---|" * (2 + 2 * len(agents))]
     for k in lasts:
         cells = []
-        n = 0
+        n = sum(f"k{k}" in r for r in results.values())
         for m in map(str, agents):
             for key, places in (("S", 2), ("F", 3)):
                 d = differences(results, k, m, key)
-                n = len(d)
-                mean = sum(d) / n
-                se = (math.sqrt(sum((x - mean) ** 2 for x in d) / (n - 1) / n) if n > 1
-                      else float("nan"))
+                mean = statistics.mean(d)
+                se = statistics.stdev(d) / math.sqrt(n) if n > 1 else float("nan")
                 rose = f", up in {sum(x > 0 for x in d)}" if key == "S" else ""
                 cells.append(f"{mean:+.{places}f} ± {se:.{places}f}{rose}")
         lines.append(f"| {k} | {n} | " + " | ".join(cells) + " |")

@@ -144,6 +144,13 @@ def test_the_average_command(run_folder, tmp_path):
     assert "average-0000006.pt: the mean of the weights of ckpt-0000005.pt (update 5), " \
            "ckpt-0000006.pt (update 6)" in res.stdout
     assert final_model(copy) == copy / "average-0000006.pt"
+    # A run folder with --out: the same checkpoints, written elsewhere; the folder's own
+    # average stays.
+    elsewhere = tmp_path / "elsewhere.pt"
+    res = run_cli("average", str(copy), "--last", "2", "--out", str(elsewhere), env=ENV)
+    assert res.returncode == 0, res.stderr
+    assert [s["updates"] for s in load_checkpoint(elsewhere)["averaged_from"]] == [5, 6]
+    assert final_model(copy) == copy / "average-0000006.pt"
     out = tmp_path / "two.pt"
     res = run_cli("average", str(copy / "ckpt-0000001.pt"), str(copy / "ckpt-0000002.pt"),
                   "--out", str(out), env=ENV)
