@@ -46,6 +46,7 @@ def eval_scenario(
     ``n_agents``: that many agents at random places (as many goals when navigating); agent
     groups keep their proportions (:meth:`~pymunk_fair.scenario.Scenario.agent_count_override`)."""
     over: dict[str, Any] = {"episode.finish_on": "any_free_goal", "reward.assignment": "none",
+                            "reward.assignment_timing": "every_step",
                             "reward.fairness_reward": False, "episode.remove_finished": False}
     if n_agents is not None:
         over.update(scenario.agent_count_override(n_agents))

@@ -226,6 +226,8 @@ class Core:
         self.arrival_step = np.full((b, n), -1, dtype=np.int64)
         self.assigned = np.full((b, n), -1, dtype=np.int64)
         self.fixed_assignment = np.zeros((b, n), dtype=np.int64)
+        # reward.assignment_timing: reset: the optimal or fair map of the reset, kept.
+        self._assign_at_reset = sc.reward.assignment_timing == "reset"
         self.last_collisions = np.zeros((b, n), dtype=np.int64)
         self.step_count = np.zeros(b, dtype=np.int64)
         self.collisions_total = np.zeros(b, dtype=np.int64)
@@ -458,6 +460,8 @@ class Core:
         target_dist = dist[:, :, self.builder.target_cols]
         self.any_finished = bool(self.n_finished.any())
         self.assigned[k] = self._assign(target_dist, ~self.finished[rows], rows, False)[0]
+        if self._assign_at_reset:  # kept for the episode: _assign reads it as a fixed map
+            self.fixed_assignment[k] = self.assigned[k]
         if self.tracking:
             self.tracking_series[k] = []
             self.on_target[k] = False
@@ -530,7 +534,9 @@ class Core:
                 )
         collisions = self._collisions(dist)
         target_dist = dist[:, :, self.builder.target_cols]
-        assigned = self._assign(target_dist, active, slice(None), any_finished)
+        # reward.assignment_timing: reset: the map of the reset, read as a fixed map (as RA's).
+        assigned = self._assign(target_dist, active, slice(None), any_finished,
+                                "random" if self._assign_at_reset else None)
         # formation.finish_requires_shape: only agents that pass the shape test may finish.
         may_finish = active & self.shape_ok if self._finish_needs_shape else active
         if self.tracking:

@@ -220,7 +220,10 @@ class FairNavEnv(ParallelEnv):
 
     @property
     def fixed_assignment(self) -> np.ndarray | None:
-        if self.scenario.reward.assignment != "random":
+        """The episode's fixed map (N,): RA's random one, or with `reward.assignment_timing:
+        reset` the map of the reset; None when the assignment is recomputed every step."""
+        reward = self.scenario.reward
+        if reward.assignment != "random" and reward.assignment_timing != "reset":
             return None
         return self._core.fixed_assignment[0]
 

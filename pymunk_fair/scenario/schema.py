@@ -593,6 +593,11 @@ class RewardConfig(_Strict):
     assignment: Literal["random", "optimal", "fair", "none"] = Field(
         "fair", description="RA, OA, FA; 'none': distance to the nearest free goal (ablation)."
     )
+    assignment_timing: Literal["every_step", "reset"] = Field(
+        "every_step",
+        description="optimal, fair: recomputed from the current positions at every step (the "
+        "paper's), or computed once at reset and kept for the episode.",
+    )
     fairness_reward: bool = Field(True, description="Add R_fair = lambda*tanh(F - tau0) (FA+FR).")
     fairness_lambda: float = Field(
         1.0, ge=-MAX_REWARD, le=MAX_REWARD, description="lambda, scale of the fairness reward."
@@ -664,6 +669,10 @@ class RewardConfig(_Strict):
     def _check(self) -> RewardConfig:
         if self.clip is not None and not self.clip[0] < self.clip[1]:
             raise ValueError("clip must be [low, high] with low < high")
+        if self.assignment_timing == "reset" and self.assignment not in ("optimal", "fair"):
+            # random is drawn at reset already; none (the nearest free goal) has no assignment.
+            raise FieldError("assignment_timing", f"'reset' is for assignment optimal or fair, "
+                             f"not {self.assignment!r}")
         # Each measure has one threshold field: a second one would be ignored without a word.
         if self.fairness == "cv" and self.fairness_threshold is not None:
             raise FieldError("fairness_threshold", "is for jain, gini and maxmin; the threshold "
@@ -913,6 +922,13 @@ class Scenario(_Strict):
         problem = _moving_problem(self)
         if problem is not None:
             raise FieldError(*problem)
+        if self.reward.assignment_timing == "reset" and (
+                self.formation is not None or self.goals.appear.count or self.targets_move):
+            # An assignment kept from the reset needs the targets of the reset: every target
+            # there, where it stays, and no formation slots that turn or follow a landmark.
+            raise FieldError("reward.assignment_timing",
+                             "'reset' needs static navigation goals (no formation, goals.motion "
+                             "or goals.appear)")
         obs = self.observation
         comm = obs.communication
         if obs.first_goal == "uncontested" and (
