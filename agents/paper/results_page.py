@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import math
+import statistics
 from collections import defaultdict
 from dataclasses import dataclass
 from functools import lru_cache
@@ -869,6 +870,7 @@ def _write_page(out: Path, page: Path, media: Path, models: Path) -> None:
                 parts += ["### Goals (paper protocol, mean over seeds)", "", *goals, ""]
             if exp.name == "nav":
                 parts += _ordering_seeds_section(out)
+                parts += _assignment_gap_section(out)
             if is_formation and exp.name == "formation":
                 ours = {("circle", m): nav_means[(m, "FA+FR", "distance_median")]
                         for m in counts if (m, "FA+FR", "distance_median") in nav_means}
@@ -1063,6 +1065,62 @@ def _ordering_seeds_section(out: Path) -> list[str]:
         "used for any choice) and counts the sets on which each goal holds, with the least, "
         f"median and largest value over the sets: `{command}`.", "", format_ordering(data), "",
         *_ordering_reading(data)]
+
+
+def _assignment_gap_section(out: Path) -> list[str]:
+    """The fairness straight paths to the fair assignment would give, and the goals the models
+    end on (``nav-assignment-gap.json``, written by ``python -m agents.paper.assignment_gap``)."""
+    path = Path(out) / "nav-assignment-gap.json"
+    if not path.is_file():
+        return []
+    from .assignment_gap import format_gap
+
+    data = json.loads(path.read_text())
+    command = (f"python -m agents.paper.assignment_gap {' '.join(data['models'])} --sets "
+               f"{len(data['seeds'])} --play-sets {data['play_sets']} --episodes "
+               f"{data['episodes']} --agents "
+               f"{','.join(str(c['agents']) for c in data['cells'])} --out {path.as_posix()}")
+    medians = [statistics.median(c["ratios"]) for c in data["cells"]]
+    return [
+        "### How much of the fair assignment the models realise", "",
+        f"On the same {len(data['seeds'])} sets, `python -m agents.paper.assignment_gap` "
+        "takes each episode's reset and matches the agents to the goals twice: by the min-sum "
+        "(OA) and by the lexicographic min-max (FA) assignment. With every path the straight "
+        "line to the matched goal, less the goal threshold, the first table gives F (median "
+        "over a set's episodes) and the ratio F(FA) / F(OA) over the sets: the gain that "
+        "agents going straight to the fair assignment of their starts would show, "
+        f"{min(medians):.2f}–{max(medians):.2f}× at the median, against the 1.15× of the "
+        f"paper's ordering. The second table plays each model on the first {data['play_sets']} "
+        "sets and counts, of the agents that finish, those that finish on their goal of the "
+        "reset's fair and of its min-sum assignment, and, of the agents to which the two give "
+        f"different goals, which one they end on: `{command}`.", "", format_gap(data, FAIRNESS_GAIN),
+        "", *_assignment_gap_reading(data)]
+
+
+def _assignment_gap_reading(data: dict[str, Any]) -> list[str]:
+    """One sentence: where the fair and min-sum goals differ, how often FA+FR and OA take the
+    fair one."""
+    labels = data["labels"]
+    fafr = next((x for x in labels if x.endswith("fafr")), None)
+    oa = next((x for x in labels if x.endswith("-oa")), None)
+    if fafr is None or oa is None:
+        return []
+
+    def share(cell: dict[str, Any], label: str, key: str) -> float:
+        t = cell["models"][label]
+        return 100 * (t[key] - t["at_both"]) / max(t["differ"], 1)
+
+    cells = data["cells"]
+    fair = ", ".join(f"{share(c, fafr, 'at_fair'):.0f} %" for c in cells)
+    fair_oa = ", ".join(f"{share(c, oa, 'at_fair'):.0f} %" for c in cells)
+    opt = ", ".join(f"{share(c, fafr, 'at_optimal'):.0f} %" for c in cells)
+    ms = ", ".join(str(c["agents"]) for c in cells)
+    return [f"Where the two assignments give an agent different goals, the FA+FR model ends "
+            f"on the fair one for {fair} of its finishing agents at m = {ms} (the OA model: "
+            f"{fair_oa}) and on the min-sum one for {opt}. So the fairness the geometry allows "
+            "is there, and the decentralised FA+FR policy takes a small part of it: it mostly "
+            "picks the goals OA would. Its gain over OA comes from that part and from how it "
+            "travels, not from following the fair assignment.", ""]
 
 
 def _ordering_reading(data: dict[str, Any]) -> list[str]:

@@ -1,0 +1,204 @@
+"""How much of the fair assignment's fairness the navigation models realise.
+
+Two measurements on the ordering's evaluation sets (:mod:`agents.paper.ordering_seeds`: the
+paper protocol, set j's episode k seeded ``1,000,000 + 100,000 j + 1000 k``):
+
+* **Straight lines.** At every episode's reset, the min-sum (OA) and the lexicographic min-max
+  (FA) assignments of the agents to the goals, each agent's path taken as its straight-line
+  distance to its goal less the goal threshold. F of those distances, median over a set's
+  episodes, and the ratio F(FA) / F(OA) per set: the fairness gain over OA that agents which
+  went straight to the fair assignment of their starts would show.
+* **Which goal each agent ends on.** Each model played greedily on the same episodes (no
+  assignment at evaluation: an agent finishes on any free goal). Of the agents that finish,
+  the share that finish on their goal of the reset's fair assignment and of its min-sum one.
+
+Run as::
+
+    python -m agents.paper.assignment_gap models/nav3-oa.pt models/nav3-fa.pt \\
+        models/nav3-fafr.pt --out results/reproduce/nav-assignment-gap.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..files import write_json
+from ..protocols import PAPER as PAPER_NAVIGATION
+from .ordering_seeds import set_seeds
+
+__all__ = ["finishing_goals", "format_gap", "reset_assignments", "straight_line_fairness"]
+
+#: The scenario every nav model was trained on.
+SCENARIO = "nav3"
+
+
+def _episodes(n_agents: int, seed: int, episodes: int):
+    """A reset batch of ``episodes`` paper-protocol episodes (episode k seeded seed + 1000 k),
+    as :func:`agents.evaluate.evaluate_policy` seeds them."""
+    import pymunk_fair
+    from pymunk_fair.vector import make_vector_env
+
+    from ..evaluate import eval_scenario
+
+    sc = eval_scenario(pymunk_fair.load_scenario(SCENARIO), n_agents,
+                       PAPER_NAVIGATION["world_size"], PAPER_NAVIGATION["episode_length"])
+    envs = make_vector_env(sc, episodes, seed=seed)
+    obs = envs.reset()
+    return sc, envs, obs
+
+
+def reset_assignments(core: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per env of a freshly reset core: the straight-line cost (B, N, G) (distance to each
+    goal less the threshold, at least 0), and its min-sum and lexicographic min-max
+    assignments, each (B, N)."""
+    from pymunk_fair.assign import fair_assignment, optimal_assignment
+
+    threshold = core.scenario.goals.threshold
+    cost = np.stack([np.linalg.norm(core.pos[k][:, None, :] - core.layouts[k].targets[None],
+                                    axis=-1) for k in range(core.num_envs)])
+    cost = np.maximum(cost - threshold, 0.0)
+    optimal = np.stack([optimal_assignment(c) for c in cost])
+    fair = np.stack([fair_assignment(c) for c in cost])
+    return cost, optimal, fair
+
+
+def straight_line_fairness(n_agents: int, seed: int, episodes: int = 100) -> dict[str, float]:
+    """Median F over the set's episodes of the straight-line distances under the reset's
+    min-sum (``oa``) and fair (``fa``) assignments, and their ratio."""
+    from pymunk_fair.fairness import fairness_indices
+
+    _, envs, _ = _episodes(n_agents, seed, episodes)
+    cost, optimal, fair = reset_assignments(envs.core)
+    rows = np.arange(n_agents)
+    f_oa = fairness_indices(np.stack([c[rows, a] for c, a in zip(cost, optimal, strict=True)]))
+    f_fa = fairness_indices(np.stack([c[rows, a] for c, a in zip(cost, fair, strict=True)]))
+    oa, fa = float(np.median(f_oa)), float(np.median(f_fa))
+    return {"oa": oa, "fa": fa, "ratio": fa / oa}
+
+
+def finishing_goals(checkpoint: Path, n_agents: int, seed: int,
+                    episodes: int = 100) -> dict[str, int]:
+    """Counts over the set's agents: ``agents``, ``finished`` (on some goal when the episode
+    ended), ``at_fair`` and ``at_optimal`` (finished on its goal of the reset's fair, or
+    min-sum, assignment), ``at_both`` (on a goal both give it) and ``differ`` (finished, with
+    two different goals in the two assignments)."""
+    from ..policy import load_policy
+
+    policy, _ = load_policy(checkpoint)
+    sc, envs, obs = _episodes(n_agents, seed, episodes)
+    core = envs.core
+    _, optimal, fair = reset_assignments(core)
+    policy.begin_episodes(episodes, n_agents)
+    held = np.full((episodes, n_agents), -1, dtype=np.int64)
+    running = np.ones(episodes, dtype=bool)
+    # The core is stepped directly so that an env is not reset when its episode ends: its
+    # agents' goals are read at that step (a finished env stays frozen; the rest is unread).
+    while running.any():
+        flat = {k: v.reshape(-1, *v.shape[2:]) for k, v in obs.items()}
+        actions = policy.act(flat).reshape(episodes, n_agents)
+        out = core.step(core.action_forces(actions))
+        ended = running & (out.all_done | out.time_up)
+        held[ended] = core.held[ended]
+        running &= ~ended
+        obs = core.obs_dict(core.observe())
+    done = held >= 0
+    return {"agents": int(held.size), "finished": int(done.sum()),
+            "at_fair": int((done & (held == fair)).sum()),
+            "at_optimal": int((done & (held == optimal)).sum()),
+            "at_both": int((done & (held == fair) & (held == optimal)).sum()),
+            "differ": int((done & (fair != optimal)).sum())}
+
+
+def assignment_gap(checkpoints: Sequence[Path], counts: Sequence[int], sets: int = 20,
+                   play_sets: int = 5, episodes: int = 100) -> dict[str, Any]:
+    """Straight-line F on ``sets`` ordering sets and the finishing goals of every model on
+    the first ``play_sets`` of them, at every agent count."""
+    from ..api import row_labels
+
+    if not 1 <= play_sets <= sets:
+        raise ValueError(f"play_sets {play_sets}: expected 1 to sets ({sets})")
+    seeds = set_seeds(sets, episodes)
+    labels = row_labels(checkpoints, None)
+    cells = []
+    for m in counts:
+        lines = [straight_line_fairness(m, s, episodes) for s in seeds]
+        ratios = [line["ratio"] for line in lines]
+        models = {}
+        for label, path in zip(labels, checkpoints, strict=True):
+            totals: dict[str, int] = {}
+            for s in seeds[:play_sets]:
+                for key, value in finishing_goals(Path(path), m, s, episodes).items():
+                    totals[key] = totals.get(key, 0) + value
+            models[label] = totals
+        cells.append({
+            "agents": m,
+            "straight_oa_median": statistics.median(line["oa"] for line in lines),
+            "straight_fa_median": statistics.median(line["fa"] for line in lines),
+            "ratios": ratios, "models": models,
+        })
+    return {"models": [Path(p).as_posix() for p in checkpoints], "labels": labels,
+            "seeds": seeds, "play_sets": play_sets, "episodes": episodes,
+            "protocol": dict(PAPER_NAVIGATION), "cells": cells}
+
+
+def format_gap(result: dict[str, Any], gain: float = 1.15) -> str:
+    """Two Markdown tables: the straight-line F per m, and the models' finishing goals."""
+    lines = ["| m | straight-line F, OA assignment | FA assignment | F(FA) / F(OA): least | "
+             f"median | largest | sets ≥ {gain:g}× |", "|---|---|---|---|---|---|---|"]
+    for c in result["cells"]:
+        r = c["ratios"]
+        lines.append(f"| {c['agents']} | {c['straight_oa_median']:.2f} | "
+                     f"{c['straight_fa_median']:.2f} | {min(r):.3f}× | "
+                     f"{statistics.median(r):.3f}× | {max(r):.3f}× | "
+                     f"{sum(x >= gain for x in r)} of {len(r)} |")
+    lines += ["", "| m | model | agents finished | of them on their fair goal | on their "
+              "min-sum goal | agents whose two goals differ: on the fair one | on the min-sum one |",
+              "|---|---|---|---|---|---|---|"]
+    for c in result["cells"]:
+        for label in result["labels"]:
+            t = c["models"][label]
+            fin = max(t["finished"], 1)
+            only_fair, only_opt = t["at_fair"] - t["at_both"], t["at_optimal"] - t["at_both"]
+            differ = max(t["differ"], 1)
+            lines.append(f"| {c['agents']} | {label} | {100 * t['finished'] / t['agents']:.1f} % "
+                         f"| {100 * t['at_fair'] / fin:.1f} % | {100 * t['at_optimal'] / fin:.1f} "
+                         f"% | {100 * only_fair / differ:.1f} % | {100 * only_opt / differ:.1f} % |")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> dict[str, Any]:
+    parser = argparse.ArgumentParser(description=" ".join(__doc__.split("\n\n")[0].split()))
+    parser.add_argument("checkpoints", nargs="+", type=Path, help="model files to play")
+    parser.add_argument("--agents", default="3,5,7,10", help="agent counts, comma-separated")
+    parser.add_argument("--sets", type=int, default=20, help="sets for the straight lines")
+    parser.add_argument("--play-sets", type=int, default=5,
+                        help="of those, the first sets the models play")
+    parser.add_argument("--episodes", type=int, default=100, help="episodes per set")
+    parser.add_argument("--out", type=Path, required=True, help="JSON file to write")
+    args = parser.parse_args(argv)
+    try:
+        counts = [int(x) for x in args.agents.split(",")]
+    except ValueError:
+        parser.error(f"--agents {args.agents!r}: expected integers separated by commas")
+    for path in args.checkpoints:
+        if not path.is_file():
+            parser.error(f"{path}: no such model file")
+    try:
+        result = assignment_gap(args.checkpoints, counts, args.sets, args.play_sets,
+                                args.episodes)
+    except ValueError as exc:
+        parser.error(str(exc))
+    write_json(args.out, result)
+    print(format_gap(result))
+    return result
+
+
+if __name__ == "__main__":
+    main()
