@@ -70,16 +70,27 @@ def reset_assignments(core: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 def straight_line_fairness(n_agents: int, seed: int, episodes: int = 100) -> dict[str, float]:
     """Median F over the set's episodes of the straight-line distances under the reset's
-    min-sum (``oa``) and fair (``fa``) assignments, and their ratio."""
+    min-sum (``oa``) and fair (``fa``) assignments, their ratio, and the agents to which the
+    two give different goals (``differ``), of them those that see their fair goal at the
+    reset (``in_view``: in an ego goal slot or within the sensing radius)."""
     from pymunk_fair.fairness import fairness_indices
 
-    _, envs, _ = _episodes(n_agents, seed, episodes)
+    sc, envs, _ = _episodes(n_agents, seed, episodes)
     cost, optimal, fair = reset_assignments(envs.core)
     rows = np.arange(n_agents)
     f_oa = fairness_indices(np.stack([c[rows, a] for c, a in zip(cost, optimal, strict=True)]))
     f_fa = fairness_indices(np.stack([c[rows, a] for c, a in zip(cost, fair, strict=True)]))
     oa, fa = float(np.median(f_oa)), float(np.median(f_fa))
-    return {"oa": oa, "fa": fa, "ratio": fa / oa}
+    # In view at the reset: among the ego vector's goal slots (the nearest goals: none is
+    # held yet) or a goal node of the agent's graph (within the sensing radius).
+    distance = cost + sc.goals.threshold  # where the cost was not clipped at 0
+    fair_distance = np.take_along_axis(distance, fair[:, :, None], axis=2)[:, :, 0]
+    nearer = (distance < fair_distance[:, :, None]).sum(axis=2)
+    in_view = (nearer < sc.observation.ego_goals) | (
+        fair_distance <= sc.observation.sensing_radius)
+    differ = fair != optimal
+    return {"oa": oa, "fa": fa, "ratio": fa / oa, "differ": int(differ.sum()),
+            "in_view": int((in_view & differ).sum())}
 
 
 def finishing_goals(checkpoint: Path, n_agents: int, seed: int,
@@ -141,6 +152,8 @@ def assignment_gap(checkpoints: Sequence[Path], counts: Sequence[int], sets: int
             "straight_oa_median": statistics.median(line["oa"] for line in lines),
             "straight_fa_median": statistics.median(line["fa"] for line in lines),
             "ratios": ratios, "models": models,
+            "differ": sum(line["differ"] for line in lines),
+            "in_view": sum(line["in_view"] for line in lines),
         })
     return {"models": [Path(p).as_posix() for p in checkpoints], "labels": labels,
             "seeds": seeds, "play_sets": play_sets, "episodes": episodes,
@@ -150,13 +163,16 @@ def assignment_gap(checkpoints: Sequence[Path], counts: Sequence[int], sets: int
 def format_gap(result: dict[str, Any], gain: float = 1.15) -> str:
     """Two Markdown tables: the straight-line F per m, and the models' finishing goals."""
     lines = ["| m | straight-line F, OA assignment | FA assignment | F(FA) / F(OA): least | "
-             f"median | largest | sets ≥ {gain:g}× |", "|---|---|---|---|---|---|---|"]
+             f"median | largest | sets ≥ {gain:g}× | agents whose two goals differ | of them "
+             "seeing the fair goal at the reset |", "|---|---|---|---|---|---|---|---|---|"]
     for c in result["cells"]:
         r = c["ratios"]
         lines.append(f"| {c['agents']} | {c['straight_oa_median']:.2f} | "
                      f"{c['straight_fa_median']:.2f} | {min(r):.3f}× | "
                      f"{statistics.median(r):.3f}× | {max(r):.3f}× | "
-                     f"{sum(x >= gain for x in r)} of {len(r)} |")
+                     f"{sum(x >= gain for x in r)} of {len(r)} | "
+                     f"{100 * c['differ'] / (c['agents'] * len(r) * result['episodes']):.1f} % "
+                     f"| {100 * c['in_view'] / max(c['differ'], 1):.1f} % |")
     lines += ["", "| m | model | agents finished | of them on their fair goal | on their "
               "min-sum goal | agents whose two goals differ: on the fair one | on the min-sum one |",
               "|---|---|---|---|---|---|---|"]

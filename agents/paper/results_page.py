@@ -1090,7 +1090,10 @@ def _assignment_gap_section(out: Path) -> list[str]:
         "over a set's episodes) and the ratio F(FA) / F(OA) over the sets: the gain that "
         "agents going straight to the fair assignment of their starts would show, "
         f"{min(medians):.2f}–{max(medians):.2f}× at the median, against the 1.15× of the "
-        f"paper's ordering. The second table plays each model on the first {data['play_sets']} "
+        f"paper's ordering; its last columns count the agents to which the two assignments "
+        "give different goals and, of them, those that see their fair goal at the reset (in "
+        "one of the ego vector's two goal slots, or within the sensing radius, as a node of "
+        f"their graph). The second table plays each model on the first {data['play_sets']} "
         "sets and counts, of the agents that finish, those that finish on their goal of the "
         "reset's fair and of its min-sum assignment, and, of the agents to which the two give "
         f"different goals, which one they end on: `{command}`.", "", format_gap(data, FAIRNESS_GAIN),
@@ -1111,16 +1114,22 @@ def _assignment_gap_reading(data: dict[str, Any]) -> list[str]:
         return 100 * (t[key] - t["at_both"]) / max(t["differ"], 1)
 
     cells = data["cells"]
-    fair = ", ".join(f"{share(c, fafr, 'at_fair'):.0f} %" for c in cells)
-    fair_oa = ", ".join(f"{share(c, oa, 'at_fair'):.0f} %" for c in cells)
-    opt = ", ".join(f"{share(c, fafr, 'at_optimal'):.0f} %" for c in cells)
-    ms = ", ".join(str(c["agents"]) for c in cells)
-    return [f"Where the two assignments give an agent different goals, the FA+FR model ends "
-            f"on the fair one for {fair} of its finishing agents at m = {ms} (the OA model: "
-            f"{fair_oa}) and on the min-sum one for {opt}. So the fairness the geometry allows "
-            "is there, and the decentralised FA+FR policy takes a small part of it: it mostly "
-            "picks the goals OA would. Its gain over OA comes from that part and from how it "
-            "travels, not from following the fair assignment.", ""]
+    fair = [share(c, fafr, "at_fair") for c in cells]
+    opt = [share(c, fafr, "at_optimal") for c in cells]
+    fair_oa = [share(c, oa, "at_fair") for c in cells]
+    text = (f"Where the two assignments give an agent different goals, the FA+FR model ends "
+            f"on the fair one for {', '.join(f'{x:.0f} %' for x in fair)} of its finishing "
+            f"agents at m = {', '.join(str(c['agents']) for c in cells)} (the OA model: "
+            f"{', '.join(f'{x:.0f} %' for x in fair_oa)}) and "
+            f"on the min-sum one for {', '.join(f'{x:.0f} %' for x in opt)}.")
+    if all(0 < f < o for f, o in zip(fair, opt, strict=True)):
+        lo, hi = min(o / f for f, o in zip(fair, opt, strict=True)), max(
+            o / f for f, o in zip(fair, opt, strict=True))
+        text += (f" It takes the min-sum goal {lo:.1f} to {hi:.1f} times as often as the fair "
+                 "one: the gain that straight paths to the fair assignment would give is there "
+                 "in the geometry, and the decentralised policy, which sees no assignment, "
+                 "realises a small part of it.")
+    return [text, ""]
 
 
 def _ordering_reading(data: dict[str, Any]) -> list[str]:
