@@ -10,6 +10,7 @@ tables, its figures and a list of findings, each finding a comparison read off t
 
 from __future__ import annotations
 
+import json
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -677,6 +678,51 @@ def _frontier_figure(cells: dict[tuple[str, int, str], tuple[float, float, float
     return True
 
 
+def _scale_unfinished(out: Path) -> list[str]:
+    """Where large teams lose S: the unfinished agents of the seed-0 models
+    (``scale-unfinished.json``, written by ``python -m agents.paper.scale_unfinished``)."""
+    path = Path(out) / "scale-unfinished.json"
+    if not path.is_file():
+        return []
+    from .scale_unfinished import format_unfinished
+
+    data = json.loads(path.read_text())
+    rows = data["rows"]
+    if not rows:
+        return []
+    models = list(dict.fromkeys(r["model"] for r in rows))
+    counts = list(dict.fromkeys(r["agents"] for r in rows))
+    command = (f"python -m agents.paper.scale_unfinished {' '.join(models)} --agents "
+               f"{','.join(map(str, counts))} --episodes {rows[0]['episodes']} --out "
+               f"{path.as_posix()}")
+    parts = ["**Where the success is lost.** The seed-0 models played episodes 0 to "
+             f"{rows[0]['episodes'] - 1} of the 50-step protocol above: the share of agents "
+             "not yet finished after every 10 steps, and, for the agents still unfinished at "
+             "the end, the distance to the nearest goal no agent holds (the goal slot 1 of "
+             "their ego vector shows), whether another unfinished agent is nearer to that goal "
+             "(contested: only one of them can take it), and whether it lies beyond the "
+             f"sensing radius ({rows[0]['sensing_radius']:.1f}): `{command}`.", "",
+             format_unfinished(data), ""]
+    big = [r for r in rows if r["unfinished_at_end"]]
+    if big:
+        contested = [100 * r["contested"] / r["unfinished_at_end"] for r in big]
+        first = [100 * r["unfinished_share"][0] for r in big]
+        last = [100 * r["unfinished_share"][-1] for r in big]
+        def span(values: list[float]) -> str:
+            lo, hi = f"{min(values):.0f}", f"{max(values):.0f}"
+            return lo if lo == hi else f"{lo}–{hi}"
+
+        parts += [f"From {span(first)} % unfinished after "
+                  f"{rows[0]['steps'][0]} steps the share falls to {span(last)} % at the end. "
+                  f"Of the agents unfinished at the end, "
+                  f"{span(contested)} % head for a free goal that "
+                  "another unfinished agent is nearer to: several agents chase the same last "
+                  "goals, and each that loses must then travel to one farther away. In "
+                  "training, with 3 agents and 3 goals, a goal has at most two other "
+                  "claimants.", ""]
+    return parts
+
+
 #: Sections by how an experiment is shown; experiments with grids use :func:`_grid_section`.
 SECTIONS: dict[str, Callable[[Experiment, dict[str, list[dict[str, Any]]], Path, Path],
                              list[str]]] = {"measures": _measures_section, "scale": _scale_section,
@@ -740,6 +786,8 @@ def write_beyond_page(out: Path, page: Path, media: Path | None = None) -> Path:
             parts += ["No finished runs of its own yet for: " + ", ".join(absent) + ".", ""]
         section = SECTIONS.get(name, _grid_section)
         parts += section(exp, models, media, rel_media)
+        if name == "scale":
+            parts += _scale_unfinished(out)
     if missing:
         parts += ["## Not run yet", "",
                   "No finished runs in this sweep for: " + ", ".join(f"`{n}`" for n in missing)

@@ -1,0 +1,150 @@
+"""Where large teams lose their success: the agents still unfinished during and at the end of
+the ``scale`` experiment's episodes.
+
+For a model deployed with m agents under the ``scale`` protocol (the paper protocol with the
+arena grown to keep the density of 10 agents, 50-step episodes, ``observation.max_nodes`` 48,
+episode k seeded 100000 + 1000 k, the results page's episodes), this plays the episodes and
+records:
+
+* the share of agents not yet finished after every 10 steps;
+* for every agent still unfinished at the episode's end: its distance to the nearest goal
+  that no agent holds (the goal its ego vector's first slot shows), whether another
+  unfinished agent is nearer to that goal (the goal is *contested*: both cannot take it), and
+  whether the goal lies beyond the sensing radius (not a node of its graph).
+
+Run as::
+
+    python -m agents.paper.scale_unfinished models/nav3-oa.pt models/nav3-fafr.pt \\
+        --agents 100,200 --episodes 50 --out results/reproduce/scale-unfinished.json
+"""
+
+from __future__ import annotations
+
+import argparse
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..files import write_json
+from ..protocols import PAPER, PAPER_DENSITY_FROM, density_world_size
+from .experiments import EVAL_SEED, SCALE_MAX_NODES
+
+__all__ = ["format_unfinished", "unfinished_agents"]
+
+#: Every how many steps the unfinished share is recorded.
+EVERY = 10
+
+
+def unfinished_agents(checkpoint: Path, n_agents: int, episodes: int = 50,
+                      seed: int = EVAL_SEED, batch_envs: int = 25) -> dict[str, Any]:
+    """The unfinished agents of ``episodes`` scale-protocol episodes of ``checkpoint`` with
+    ``n_agents`` agents, ``batch_envs`` episodes at a time (episode k seeded seed + 1000 k)."""
+    import pymunk_fair
+    from pymunk_fair.vector import make_vector_env
+
+    from ..evaluate import eval_scenario
+    from ..policy import load_policy
+
+    policy, _ = load_policy(checkpoint)
+    size = density_world_size(float(PAPER["world_size"]), n_agents, PAPER_DENSITY_FROM)
+    length = int(PAPER["episode_length"])
+    sc = eval_scenario(pymunk_fair.load_scenario("nav3"), n_agents, size, length).override(
+        **{"observation.max_nodes": SCALE_MAX_NODES})
+    steps = list(range(EVERY, length + 1, EVERY))
+    unfinished_at = np.zeros(len(steps))
+    gaps: list[float] = []
+    contested = beyond = 0
+    done = 0
+    while done < episodes:
+        count = min(batch_envs, episodes - done)
+        envs = make_vector_env(sc, count, seed=seed + 1000 * done)
+        obs = envs.reset()
+        core = envs.core
+        policy.begin_episodes(count, n_agents)
+        # The core is stepped directly: every episode lasts the full length (an env whose
+        # agents have all finished stays frozen), and the last state is read before a reset.
+        for t in range(1, length + 1):
+            flat = {k: v.reshape(-1, *v.shape[2:]) for k, v in obs.items()}
+            actions = policy.act(flat).reshape(count, n_agents)
+            core.step(core.action_forces(actions))
+            obs = core.obs_dict(core.observe())
+            if t in steps:
+                unfinished_at[steps.index(t)] += float((~core.finished).sum())
+        for k in range(count):
+            active = np.flatnonzero(~core.finished[k])
+            if active.size == 0:
+                continue
+            targets = core.layouts[k].targets
+            free = np.setdiff1d(np.arange(len(targets)), core.held[k][core.held[k] >= 0])
+            dist = np.linalg.norm(core.pos[k][active][:, None] - targets[free][None], axis=-1)
+            nearest = dist.argmin(axis=1)
+            for row, goal in enumerate(nearest):
+                gap = float(dist[row, goal])
+                gaps.append(gap)
+                contested += bool((dist[:, goal] < gap).any())
+                beyond += gap > sc.observation.sensing_radius
+        done += count
+    agents = episodes * n_agents
+    return {"agents": n_agents, "episodes": episodes, "world_size": size,
+            "episode_length": length, "steps": steps,
+            "unfinished_share": (unfinished_at / agents).tolist(),
+            "unfinished_at_end": len(gaps),
+            "gap_median": float(np.median(gaps)) if gaps else None,
+            "contested": contested, "beyond_sensing": beyond,
+            "sensing_radius": sc.observation.sensing_radius}
+
+
+def format_unfinished(result: dict[str, Any]) -> str:
+    """The measurements as a Markdown table, one row per model and agent count."""
+    steps = result["rows"][0]["steps"] if result["rows"] else []
+    head = ("| m | model | " + " | ".join(f"unfinished after {t} steps" for t in steps)
+            + " | unfinished at the end: median distance to the nearest free goal | that goal "
+            "contested | beyond the sensing radius |")
+    lines = [head, "|---|---|" + "---|" * (len(steps) + 3)]
+    for row in result["rows"]:
+        n = max(row["unfinished_at_end"], 1)
+        gap = "–" if row["gap_median"] is None else f"{row['gap_median']:.2f}"
+        lines.append(f"| {row['agents']} | {row['label']} | "
+                     + " | ".join(f"{100 * x:.1f} %" for x in row["unfinished_share"])
+                     + f" | {gap} | {100 * row['contested'] / n:.0f} % | "
+                     f"{100 * row['beyond_sensing'] / n:.0f} % |")
+    return "\n".join(lines)
+
+
+def measure(checkpoints: Sequence[Path], counts: Sequence[int], episodes: int) -> dict[str, Any]:
+    """:func:`unfinished_agents` of every checkpoint at every count."""
+    from ..api import row_labels
+
+    labels = row_labels(checkpoints, None)
+    rows = [{"label": label, "model": Path(path).as_posix(),
+             **unfinished_agents(Path(path), m, episodes)}
+            for m in counts for label, path in zip(labels, checkpoints, strict=True)]
+    return {"seed": EVAL_SEED, "max_nodes": SCALE_MAX_NODES, "rows": rows}
+
+
+def main(argv: list[str] | None = None) -> dict[str, Any]:
+    parser = argparse.ArgumentParser(description=" ".join(__doc__.split("\n\n")[0].split()))
+    parser.add_argument("checkpoints", nargs="+", type=Path, help="model files to play")
+    parser.add_argument("--agents", default="100,200", help="agent counts, comma-separated")
+    parser.add_argument("--episodes", type=int, default=50, help="episodes per count")
+    parser.add_argument("--out", type=Path, required=True, help="JSON file to write")
+    args = parser.parse_args(argv)
+    try:
+        counts = [int(x) for x in args.agents.split(",")]
+    except ValueError:
+        parser.error(f"--agents {args.agents!r}: expected integers separated by commas")
+    if args.episodes < 1:
+        parser.error(f"--episodes {args.episodes}: expected at least 1")
+    for path in args.checkpoints:
+        if not path.is_file():
+            parser.error(f"{path}: no such model file")
+    result = measure(args.checkpoints, counts, args.episodes)
+    write_json(args.out, result)
+    print(format_unfinished(result))
+    return result
+
+
+if __name__ == "__main__":
+    main()
