@@ -1,6 +1,9 @@
 """The command line shared by the measurement modules (``python -m agents.paper.protocol_search``,
 ``agents.paper.fen_readings``, ``agents.paper.formation_options``): inputs, ``--out FILE.json`` and
-``--episodes``; the result is written as JSON and printed as a Markdown table."""
+``--episodes``; the result is written as JSON and printed as a Markdown table. Those that play
+model files at several agent counts (``agents.paper.assignment_gap``,
+``agents.paper.scale_unfinished``) build theirs with :func:`models_parser` and
+:func:`parse_models`."""
 
 from __future__ import annotations
 
@@ -28,3 +31,31 @@ def measurement_main(doc: str, inputs_help: str, run: Callable[[list[Path], int]
     args.out.write_text(json.dumps(result, indent=1))
     print(table(result))
     return result
+
+
+def models_parser(doc: str, agents: str, episodes: int) -> argparse.ArgumentParser:
+    """A parser of model files, ``--agents`` (default ``agents``), ``--episodes`` (default
+    ``episodes``) and ``--out FILE.json``; add options of your own, then :func:`parse_models`."""
+    parser = argparse.ArgumentParser(description=" ".join(doc.strip().split("\n\n")[0].split()))
+    parser.add_argument("checkpoints", nargs="+", type=Path, help="model files to play")
+    parser.add_argument("--agents", default=agents, help="agent counts, comma-separated")
+    parser.add_argument("--episodes", type=int, default=episodes, help="episodes per evaluation")
+    parser.add_argument("--out", type=Path, required=True, help="JSON file to write")
+    return parser
+
+
+def parse_models(parser: argparse.ArgumentParser,
+                 argv: list[str] | None) -> tuple[argparse.Namespace, list[int]]:
+    """The parsed arguments and the agent counts; a bad count list, ``--episodes`` below 1 or a
+    missing model file ends the command with one line naming it."""
+    args = parser.parse_args(argv)
+    try:
+        counts = [int(x) for x in args.agents.split(",")]
+    except ValueError:
+        parser.error(f"--agents {args.agents!r}: expected integers separated by commas")
+    if args.episodes < 1:
+        parser.error(f"--episodes {args.episodes}: expected at least 1")
+    for path in args.checkpoints:
+        if not path.is_file():
+            parser.error(f"{path}: no such model file")
+    return args, counts

@@ -20,7 +20,6 @@ Run as::
 
 from __future__ import annotations
 
-import argparse
 import statistics
 from collections.abc import Sequence
 from pathlib import Path
@@ -30,6 +29,7 @@ import numpy as np
 
 from ..files import write_json
 from ..protocols import PAPER as PAPER_NAVIGATION
+from ._measure import models_parser, parse_models
 from .ordering_seeds import set_seeds
 
 __all__ = ["finishing_goals", "format_gap", "reset_assignments", "straight_line_fairness"]
@@ -189,22 +189,11 @@ def format_gap(result: dict[str, Any], gain: float = 1.15) -> str:
 
 
 def main(argv: list[str] | None = None) -> dict[str, Any]:
-    parser = argparse.ArgumentParser(description=" ".join(__doc__.split("\n\n")[0].split()))
-    parser.add_argument("checkpoints", nargs="+", type=Path, help="model files to play")
-    parser.add_argument("--agents", default="3,5,7,10", help="agent counts, comma-separated")
+    parser = models_parser(__doc__, "3,5,7,10", 100)
     parser.add_argument("--sets", type=int, default=20, help="sets for the straight lines")
     parser.add_argument("--play-sets", type=int, default=5,
                         help="of those, the first sets the models play")
-    parser.add_argument("--episodes", type=int, default=100, help="episodes per set")
-    parser.add_argument("--out", type=Path, required=True, help="JSON file to write")
-    args = parser.parse_args(argv)
-    try:
-        counts = [int(x) for x in args.agents.split(",")]
-    except ValueError:
-        parser.error(f"--agents {args.agents!r}: expected integers separated by commas")
-    for path in args.checkpoints:
-        if not path.is_file():
-            parser.error(f"{path}: no such model file")
+    args, counts = parse_models(parser, argv)
     try:
         result = assignment_gap(args.checkpoints, counts, args.sets, args.play_sets,
                                 args.episodes)

@@ -20,7 +20,6 @@ Run as::
 
 from __future__ import annotations
 
-import argparse
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -29,6 +28,7 @@ import numpy as np
 
 from ..files import write_json
 from ..protocols import PAPER, PAPER_DENSITY_FROM, density_world_size
+from ._measure import models_parser, parse_models
 from .experiments import EVAL_SEED, SCALE_MAX_NODES
 
 __all__ = ["format_unfinished", "unfinished_agents"]
@@ -125,21 +125,7 @@ def measure(checkpoints: Sequence[Path], counts: Sequence[int], episodes: int) -
 
 
 def main(argv: list[str] | None = None) -> dict[str, Any]:
-    parser = argparse.ArgumentParser(description=" ".join(__doc__.split("\n\n")[0].split()))
-    parser.add_argument("checkpoints", nargs="+", type=Path, help="model files to play")
-    parser.add_argument("--agents", default="100,200", help="agent counts, comma-separated")
-    parser.add_argument("--episodes", type=int, default=50, help="episodes per count")
-    parser.add_argument("--out", type=Path, required=True, help="JSON file to write")
-    args = parser.parse_args(argv)
-    try:
-        counts = [int(x) for x in args.agents.split(",")]
-    except ValueError:
-        parser.error(f"--agents {args.agents!r}: expected integers separated by commas")
-    if args.episodes < 1:
-        parser.error(f"--episodes {args.episodes}: expected at least 1")
-    for path in args.checkpoints:
-        if not path.is_file():
-            parser.error(f"{path}: no such model file")
+    args, counts = parse_models(models_parser(__doc__, "100,200", 50), argv)
     result = measure(args.checkpoints, counts, args.episodes)
     write_json(args.out, result)
     print(format_unfinished(result))
