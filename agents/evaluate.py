@@ -5,7 +5,7 @@ recorded with every result."""
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from typing import Any
 
 import numpy as np
@@ -15,7 +15,8 @@ from pymunk_fair.vector import make_vector_env
 
 from .policy import Policy
 
-__all__ = ["eval_scenario", "evaluate_policy", "mean_series", "summarise", "with_observation_of"]
+__all__ = ["eval_scenario", "evaluate_policy", "mean_series", "play_without_reset", "summarise",
+           "with_observation_of"]
 
 METRICS = ("fairness", "success_rate", "time_fraction", "total_distance")
 #: Episode metrics aggregated when every episode has them: the fairness measures
@@ -58,6 +59,26 @@ def eval_scenario(
     if episode_length is not None:
         over["episode.length"] = episode_length
     return scenario.override(**over)
+
+
+def play_without_reset(policy: Policy, envs: Any, obs: dict[str, np.ndarray]) -> Iterator[Any]:
+    """Step every env of ``envs`` (a :class:`~pymunk_fair.vector.VectorEnv` just reset, ``obs``
+    its observations) with ``policy``'s actions, and yield the core's outcome of each step
+    (``all_done``, ``time_up``, ...: a :class:`pymunk_fair.core.StepResult`).
+
+    The core is stepped directly, so an env whose episode ends is not reset: its state
+    (``envs.core.held``, ``finished``, ``pos``) can be read at that step or any later one, its
+    finished agents stay where they finished and its others go on moving. The caller stops
+    iterating when it has read what it needs; :func:`evaluate_policy` is the evaluation with
+    automatic resets."""
+    core = envs.core
+    policy.begin_episodes(core.num_envs, core.n_agents)
+    while True:
+        flat = {k: v.reshape(-1, *v.shape[2:]) for k, v in obs.items()}
+        actions = policy.act(flat).reshape(core.num_envs, core.n_agents)
+        out = core.step(core.action_forces(actions))
+        obs = core.obs_dict(core.observe())
+        yield out
 
 
 def with_observation_of(trained_on: Scenario, other: Scenario) -> Scenario:

@@ -3,7 +3,7 @@
 ``--episodes``; the result is written as JSON and printed as a Markdown table. Those that play
 model files at several agent counts (``agents.paper.assignment_gap``,
 ``agents.paper.scale_unfinished``) build theirs with :func:`models_parser` and
-:func:`parse_models`."""
+:func:`parse_models`, and play their episodes from :func:`nav_episodes`."""
 
 from __future__ import annotations
 
@@ -59,3 +59,24 @@ def parse_models(parser: argparse.ArgumentParser,
         if not path.is_file():
             parser.error(f"{path}: no such model file")
     return args, counts
+
+
+def nav_episodes(n_agents: int, count: int, seed: int,
+                 overrides: dict[str, Any] | None = None) -> tuple[Any, Any, dict[str, Any]]:
+    """``count`` nav3 episodes with ``n_agents`` agents under the paper protocol
+    (:func:`agents.protocols.paper_protocol`: above 10 agents the arena grown to keep the
+    density of 10) and ``overrides``, reset: the scenario, the vector env (episode k seeded
+    seed + 1000 k, as :func:`agents.evaluate.evaluate_policy` seeds them) and its
+    observations."""
+    import pymunk_fair
+    from pymunk_fair.vector import make_vector_env
+
+    from ..evaluate import eval_scenario
+    from ..protocols import paper_protocol
+
+    size, length = paper_protocol(False, n_agents)
+    sc = eval_scenario(pymunk_fair.load_scenario("nav3"), n_agents, size, length)
+    if overrides:
+        sc = sc.override(**overrides)
+    envs = make_vector_env(sc, count, seed=seed)
+    return sc, envs, envs.reset()

@@ -28,30 +28,11 @@ from typing import Any
 import numpy as np
 
 from ..files import write_json
-from ..protocols import PAPER as PAPER_NAVIGATION
-from ._measure import models_parser, parse_models
+from ..protocols import PAPER
+from ._measure import models_parser, nav_episodes, parse_models
 from .ordering_seeds import set_seeds
 
 __all__ = ["finishing_goals", "format_gap", "reset_assignments", "straight_line_fairness"]
-
-#: The scenario every nav model was trained on.
-SCENARIO = "nav3"
-
-
-def _episodes(n_agents: int, seed: int, episodes: int):
-    """A reset batch of ``episodes`` paper-protocol episodes (episode k seeded seed + 1000 k),
-    as :func:`agents.evaluate.evaluate_policy` seeds them."""
-    import pymunk_fair
-    from pymunk_fair.vector import make_vector_env
-
-    from ..evaluate import eval_scenario
-
-    sc = eval_scenario(pymunk_fair.load_scenario(SCENARIO), n_agents,
-                       PAPER_NAVIGATION["world_size"], PAPER_NAVIGATION["episode_length"])
-    envs = make_vector_env(sc, episodes, seed=seed)
-    obs = envs.reset()
-    return sc, envs, obs
-
 
 def reset_assignments(core: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Per env of a freshly reset core: the straight-line cost (B, N, G) (distance to each
@@ -75,7 +56,7 @@ def straight_line_fairness(n_agents: int, seed: int, episodes: int = 100) -> dic
     reset (``in_view``: in an ego goal slot or within the sensing radius)."""
     from pymunk_fair.fairness import fairness_indices
 
-    sc, envs, _ = _episodes(n_agents, seed, episodes)
+    sc, envs, _ = nav_episodes(n_agents, episodes, seed)
     cost, optimal, fair = reset_assignments(envs.core)
     rows = np.arange(n_agents)
     f_oa = fairness_indices(np.stack([c[rows, a] for c, a in zip(cost, optimal, strict=True)]))
@@ -99,25 +80,22 @@ def finishing_goals(checkpoint: Path, n_agents: int, seed: int,
     ended), ``at_fair`` and ``at_optimal`` (finished on its goal of the reset's fair, or
     min-sum, assignment), ``at_both`` (on a goal both give it) and ``differ`` (finished, with
     two different goals in the two assignments)."""
+    from ..evaluate import play_without_reset
     from ..policy import load_policy
 
     policy, _ = load_policy(checkpoint)
-    sc, envs, obs = _episodes(n_agents, seed, episodes)
+    _, envs, obs = nav_episodes(n_agents, episodes, seed)
     core = envs.core
     _, optimal, fair = reset_assignments(core)
-    policy.begin_episodes(episodes, n_agents)
     held = np.full((episodes, n_agents), -1, dtype=np.int64)
     running = np.ones(episodes, dtype=bool)
-    # The core is stepped directly so that an env is not reset when its episode ends: its
-    # agents' goals are read at that step (a finished env stays frozen; the rest is unread).
-    while running.any():
-        flat = {k: v.reshape(-1, *v.shape[2:]) for k, v in obs.items()}
-        actions = policy.act(flat).reshape(episodes, n_agents)
-        out = core.step(core.action_forces(actions))
+    # Each env's goals are read at the step its episode ends (no env is reset).
+    for out in play_without_reset(policy, envs, obs):
         ended = running & (out.all_done | out.time_up)
         held[ended] = core.held[ended]
         running &= ~ended
-        obs = core.obs_dict(core.observe())
+        if not running.any():
+            break
     done = held >= 0
     return {"agents": int(held.size), "finished": int(done.sum()),
             "at_fair": int((done & (held == fair)).sum()),
@@ -157,7 +135,7 @@ def assignment_gap(checkpoints: Sequence[Path], counts: Sequence[int], sets: int
         })
     return {"models": [Path(p).as_posix() for p in checkpoints], "labels": labels,
             "seeds": seeds, "play_sets": play_sets, "episodes": episodes,
-            "protocol": dict(PAPER_NAVIGATION), "cells": cells}
+            "protocol": dict(PAPER), "cells": cells}
 
 
 def format_gap(result: dict[str, Any], gain: float = 1.15) -> str:

@@ -27,8 +27,8 @@ from typing import Any
 import numpy as np
 
 from ..files import write_json
-from ..protocols import PAPER, PAPER_DENSITY_FROM, density_world_size
-from ._measure import models_parser, parse_models
+from ..protocols import paper_protocol
+from ._measure import models_parser, nav_episodes, parse_models
 from .experiments import EVAL_SEED, SCALE_MAX_NODES
 
 __all__ = ["format_unfinished", "unfinished_agents"]
@@ -41,17 +41,14 @@ def unfinished_agents(checkpoint: Path, n_agents: int, episodes: int = 50,
                       seed: int = EVAL_SEED, batch_envs: int = 25) -> dict[str, Any]:
     """The unfinished agents of ``episodes`` scale-protocol episodes of ``checkpoint`` with
     ``n_agents`` agents, ``batch_envs`` episodes at a time (episode k seeded seed + 1000 k)."""
-    import pymunk_fair
-    from pymunk_fair.vector import make_vector_env
-
-    from ..evaluate import eval_scenario
+    from ..evaluate import play_without_reset
     from ..policy import load_policy
 
+    if episodes < 1:
+        raise ValueError(f"episodes {episodes}: expected at least 1")
     policy, _ = load_policy(checkpoint)
-    size = density_world_size(float(PAPER["world_size"]), n_agents, PAPER_DENSITY_FROM)
-    length = int(PAPER["episode_length"])
-    sc = eval_scenario(pymunk_fair.load_scenario("nav3"), n_agents, size, length).override(
-        **{"observation.max_nodes": SCALE_MAX_NODES})
+    cap = {"observation.max_nodes": SCALE_MAX_NODES}
+    size, length = paper_protocol(False, n_agents)
     steps = list(range(EVERY, length + 1, EVERY))
     unfinished_at = np.zeros(len(steps))
     gaps: list[float] = []
@@ -59,19 +56,15 @@ def unfinished_agents(checkpoint: Path, n_agents: int, episodes: int = 50,
     done = 0
     while done < episodes:
         count = min(batch_envs, episodes - done)
-        envs = make_vector_env(sc, count, seed=seed + 1000 * done)
-        obs = envs.reset()
+        sc, envs, obs = nav_episodes(n_agents, count, seed + 1000 * done, cap)
         core = envs.core
-        policy.begin_episodes(count, n_agents)
-        # The core is stepped directly: every episode lasts the full length (an env whose
-        # agents have all finished stays frozen), and the last state is read before a reset.
-        for t in range(1, length + 1):
-            flat = {k: v.reshape(-1, *v.shape[2:]) for k, v in obs.items()}
-            actions = policy.act(flat).reshape(count, n_agents)
-            core.step(core.action_forces(actions))
-            obs = core.obs_dict(core.observe())
+        # Every episode lasts the full length (an env whose agents have all finished stays
+        # frozen), and the last state is read before any reset.
+        for t, _ in enumerate(play_without_reset(policy, envs, obs), start=1):
             if t in steps:
                 unfinished_at[steps.index(t)] += float((~core.finished).sum())
+            if t == length:
+                break
         for k in range(count):
             active = np.flatnonzero(~core.finished[k])
             if active.size == 0:
