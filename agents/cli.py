@@ -432,6 +432,9 @@ def train(
             if started.checkpoint is not None:
                 bar.console.print(resumed_line(started.checkpoint, cfg), highlight=False,
                                   markup=False, soft_wrap=True)  # one line, however long
+            elif cfg.init_from is not None:
+                bar.console.print(f"starting from the weights of {cfg.init_from}",
+                                  highlight=False, markup=False, soft_wrap=True)
             bar.console.print(_steps_line(cfg), highlight=False, markup=False)
 
         try:

@@ -135,6 +135,11 @@ class RolloutFields(RunFields):
     chunk_length: int = Field(
         10, ge=1, description="Steps per BPTT sequence of a recurrent policy (reference 10)."
     )
+    init_from: str | None = Field(
+        None, description="Start from this checkpoint's weights and value normaliser (a file, "
+        "a run folder's final model or a shipped name such as nav3-fafr): fine-tuning. The "
+        "optimiser, the counters and the schedules start afresh; null: random initialisation."
+    )
     average_last: int = Field(
         3, ge=1, description="The final model: the mean of the weights of the last K "
         "checkpoints of the run's second half (K at most keep_checkpoints); 1: the last "
@@ -244,6 +249,13 @@ def check_training_config(cfg: TrainConfig) -> None:
             f"train.average_last {cfg.average_last} with train.keep_checkpoints "
             f"{cfg.keep_checkpoints}: the average needs that many checkpoints kept; set "
             f"train.keep_checkpoints={cfg.average_last} or more")
+    if cfg.init_from is not None:
+        from .shipped import resolve_checkpoint  # no torch: a quick refusal
+
+        try:
+            resolve_checkpoint(cfg.init_from)
+        except FileNotFoundError as exc:
+            raise TrainingError(f"train.init_from: {exc}") from None
     if cfg.workers and cfg.env_workers:
         raise TrainingError(
             f"train.env_workers {cfg.env_workers} with train.workers {cfg.workers}: Ray workers "

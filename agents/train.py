@@ -86,6 +86,28 @@ def resume_checkpoint(out_dir: Path, scenario: Scenario, cfg: Any,
     return ckpt
 
 
+def initial_weights(source: str | Path, model: Any, value_norm: RunningMeanStd) -> dict[str, Any]:
+    """Load ``train.init_from``: a MAPPO checkpoint's weights and value normaliser into a new
+    run's ``model`` and ``value_norm`` (its optimiser, torch RNG and counters are not read).
+    Returns the checkpoint. CheckpointError for a missing, broken or FEN checkpoint;
+    TrainingError (one line, naming the field) when its network differs from this run's."""
+    ckpt = load_checkpoint(source)
+    written_by = ckpt.get("algorithm", "mappo")
+    if written_by != "mappo":
+        raise CheckpointError(f"{ckpt['path']}: train.init_from needs a MAPPO checkpoint "
+                              f"(algorithm {str(written_by)[:40]})")
+    where = config_conflict(ckpt["network"], dict(model.cfg.__dict__), "network")
+    if where is not None:
+        raise TrainingError(
+            f"train.init_from {ckpt['path']}: its {where} differs from this run's (the "
+            "scenario's observation and train.network must give the same network)")
+    with restoring(ckpt, "model"):
+        model.load_state_dict(ckpt["model"])
+    with restoring(ckpt, "value_norm"):
+        value_norm.load_state_dict(ckpt["value_norm"])
+    return ckpt
+
+
 class Stateful(Protocol):
     """What a checkpoint holds the state of: an optimiser, a value normaliser, a module."""
 
@@ -437,6 +459,8 @@ def _train(
         ckpt = resume_checkpoint(out_dir, scenario, cfg) if checkpoint is None else checkpoint
         updates_done, env_steps, history = restore_training_state(ckpt, model, optimizer,
                                                                   value_norm)
+    elif cfg.init_from is not None:
+        initial_weights(cfg.init_from, model, value_norm)
 
     seed = env_seed(cfg.seed, updates_done)
     b, t_len = cfg.num_envs, cfg.rollout_steps
