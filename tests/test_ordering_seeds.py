@@ -121,3 +121,62 @@ def test_the_results_page_section(tmp_path) -> None:
     low.update(models=["models/nav3-ra.pt"], episodes=100)
     (tmp_path / "nav-ordering-seeds.json").write_text(json.dumps(low))
     assert "is below 1.15 on a typical set" in "\n".join(_ordering_seeds_section(tmp_path))
+
+
+def _goal(goal: str, values: list[float], bound: float, at_least: bool, met: int) -> dict:
+    return {"goal": goal, "m": 3, "sets": len(values), "met": met, "values": values,
+            "bound": bound, "at_least": at_least}
+
+
+def test_margins_of_a_goal_over_the_sets() -> None:
+    import math
+    import statistics
+
+    result = {"goals": [
+        _goal("F(FA+FR) ≥ 1.15·F(OA)", [1.10, 1.20, 1.30], 1.15, True, 2),
+        _goal("D(FA+FR) ≤ 0.90·D(RA)", [0.80, 0.85, 0.90], 0.90, False, 3),
+        _goal("S(FA+FR) ≥ 99 %", [98.0, 99.0, 100.0], 99.0, True, 2),
+        _goal("D(FA+FR) ≤ 1.10·D(OA)", [1.0, 1.0], 1.10, False, 2),  # no spread: left out
+        _goal("F(FA+FR) ≥ 1.15·F(OA)", [1.3], 1.15, True, 1) | {"m": 5},  # one set: left out
+        {"goal": "S(RA) the lowest", "m": 3, "sets": 3, "met": 3, "counts": {"RA": 3}},
+    ]}
+    margins = o.goal_margins(result, paper={("F(FA+FR) ≥ 1.15·F(OA)", 3): 1.12})
+    assert [(g["goal"], g["m"]) for g in margins] == [
+        ("F(FA+FR) ≥ 1.15·F(OA)", 3), ("D(FA+FR) ≤ 0.90·D(RA)", 3), ("S(FA+FR) ≥ 99 %", 3)]
+    f, d, s = margins
+    z95 = statistics.NormalDist().inv_cdf(0.95)
+    assert (f["mean"], f["sd"]) == (pytest.approx(1.2), pytest.approx(0.1))
+    assert f["z"] == pytest.approx(0.5)
+    assert f["expected"] == pytest.approx(3 * statistics.NormalDist().cdf(0.5))
+    assert f["needed"] == pytest.approx(1.15 + z95 * 0.1)
+    assert f["paper"] == 1.12 and "paper" not in d
+    # An upper bound: the margin counts downwards and the needed mean lies below the bound.
+    assert d["z"] == pytest.approx((0.90 - 0.85) / 0.05)
+    assert d["needed"] == pytest.approx(0.90 - z95 * 0.05)
+    # S: the spread scales as sqrt(p (1 - p)), 1 point at S = 99 %, so the needed S is where
+    # the bound lies z95 of that narrower spread below it, and below 99 + z95 * 1.
+    p = s["needed"] / 100
+    spread = math.sqrt(p * (1 - p)) / math.sqrt(0.99 * 0.01)
+    assert s["needed"] - z95 * spread == pytest.approx(99.0, abs=1e-6)
+    assert 99.0 < s["needed"] < 99.0 + z95
+    table = o.format_margins(margins)
+    assert "| F(FA+FR) ≥ 1.15·F(OA) | 3 | 1.200× | 0.100× | +0.50 | 2.1 of 3 | 2 of 3 |" in table
+    assert table.splitlines()[2].endswith("| 1.120× |")
+    assert table.splitlines()[3].endswith("| |")  # no paper value for this goal
+
+
+def test_the_results_page_gives_the_margins_and_the_papers_values(tmp_path) -> None:
+    from agents.paper.results_page import _ordering_seeds_section
+
+    result = o.ordering_over_sets(
+        {1_000_000: _set(2.0), 1_100_000: _set(1.76), 1_200_000: _set(1.92)}, [3])
+    result.update(models=["models/nav3-ra.pt"], episodes=100)
+    f = next(g for g in result["goals"] if g["goal"].startswith("F("))
+    assert f["values"] == pytest.approx([1.25, 1.10, 1.20]) and f["bound"] == 1.15
+    (tmp_path / "nav-ordering-seeds.json").write_text(json.dumps(result))
+    text = "\n".join(_ordering_seeds_section(tmp_path))
+    assert "**How much margin each goal has.**" in text
+    # The paper's nav table at m = 3: F 2.09 / 1.86 = 1.124, a miss. The fixture's D ratios
+    # are the same on every set (no spread), so their goals have no margin row.
+    assert "| 1.124× |" in text and "D(FA+FR) ≤ 0.90·D(RA) | 3 | 0.840×" not in text
+    assert "misses" in text and "F(FA+FR) ≥ 1.15·F(OA) at m = 3: 1.124×" in text

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import statistics
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -33,8 +34,8 @@ from typing import Any
 from ..files import write_json
 from .results_page import nav_goal_checks
 
-__all__ = ["FIRST_SET_SEED", "evaluate_set", "format_ordering", "means_of", "ordering_over_sets",
-           "set_seeds"]
+__all__ = ["FIRST_SET_SEED", "HOLD_SHARE", "evaluate_set", "format_margins", "format_ordering",
+           "goal_margins", "means_of", "ordering_over_sets", "set_seeds"]
 
 #: The seed of set 0's first episode.
 FIRST_SET_SEED = 1_000_000
@@ -111,7 +112,9 @@ def ordering_over_sets(per_set: dict[int, Sequence[dict[str, Any]]],
         values = [c["value"] for c in checks]
         if all(isinstance(v, float) for v in values):
             entry.update(least=min(values), median=statistics.median(values),
-                         largest=max(values))
+                         largest=max(values), values=values)
+            if "bound" in checks[0]:
+                entry.update(bound=checks[0]["bound"], at_least=checks[0]["at_least"])
         else:
             entry["counts"] = {v: values.count(v) for v in sorted(set(values))}
         goals.append(entry)
@@ -132,6 +135,86 @@ def format_ordering(result: dict[str, Any]) -> str:
         digits = 1 if unit == " %" else 3
         cells = " | ".join(f"{g[k]:.{digits}f}{unit}" for k in ("least", "median", "largest"))
         lines.append(f"| {g['goal']} | {g['m']} | {held} | {cells} |")
+    return "\n".join(lines)
+
+
+#: The share of sets on which a goal should hold for :func:`goal_margins`' "needed" value.
+HOLD_SHARE = 0.95
+
+
+def goal_margins(result: dict[str, Any],
+                 paper: dict[tuple[str, int], float] | None = None) -> list[dict[str, Any]]:
+    """How far each numeric goal of :func:`ordering_over_sets` is from holding on (almost)
+    every set: one dict per goal and m with the mean and standard deviation of its value over
+    the sets, the margin ``z`` (mean less the bound, in standard deviations, positive on the
+    goal's side), the sets on which a normal spread of that mean and deviation would have it
+    hold (``expected``) beside the sets where it held, and ``needed``: the mean a model must
+    reach for the goal to hold on :data:`HOLD_SHARE` of the sets of this many episodes, the
+    spread being the same. ``paper`` maps (goal, m) to the paper's own value, where its table
+    gives one. Goals measured on fewer than 2 sets, or with no spread, are left out."""
+    dist = statistics.NormalDist()
+    z_hold = dist.inv_cdf(HOLD_SHARE)
+    out = []
+    for g in result["goals"]:
+        values = g.get("values")
+        if values is None or "bound" not in g or len(values) < 2:
+            continue
+        mean, sd = statistics.fmean(values), statistics.stdev(values)
+        if sd == 0:
+            continue
+        side = 1.0 if g["at_least"] else -1.0
+        z = side * (mean - g["bound"]) / sd
+        if g["goal"].startswith("S(") and 0 < mean < 100:
+            needed = _success_needed(mean, sd, g["bound"], z_hold)
+        else:
+            needed = g["bound"] + side * z_hold * sd
+        entry = {"goal": g["goal"], "m": g["m"], "bound": g["bound"],
+                 "at_least": g["at_least"], "sets": g["sets"], "met": g["met"],
+                 "mean": mean, "sd": sd, "z": z, "expected": g["sets"] * dist.cdf(z),
+                 "needed": needed}
+        if paper is not None and (g["goal"], g["m"]) in paper:
+            entry["paper"] = paper[(g["goal"], g["m"])]
+        out.append(entry)
+    return out
+
+
+def _success_needed(mean: float, sd: float, bound: float, z_hold: float) -> float:
+    """The S (percent) whose sets clear ``bound`` with margin ``z_hold``, where the spread of a
+    success rate scales as sqrt(p (1 - p)) (binomial): at S = ``mean`` it is ``sd``. Found by
+    bisection on [bound, 100]; near 100 % the spread narrows, so the same sd would overstate
+    the S needed."""
+    p = mean / 100
+    k = sd / 100 / math.sqrt(p * (1 - p))
+    lo, hi = bound / 100, 1.0
+    for _ in range(60):
+        mid = (lo + hi) / 2
+        if mid - z_hold * k * math.sqrt(mid * (1 - mid)) < bound / 100:
+            lo = mid
+        else:
+            hi = mid
+    return 100 * hi
+
+
+def format_margins(margins: Sequence[dict[str, Any]]) -> str:
+    """:func:`goal_margins` as a table (S in percent, ratios with a ×)."""
+    paper = any("paper" in g for g in margins)
+    head = ("| goal | m | mean over the sets | standard deviation over the sets | margin (sd) "
+            "| sets where it holds: expected | measured "
+            f"| mean needed to hold on {100 * HOLD_SHARE:.0f} % of sets |"
+            + (" the paper's value |" if paper else ""))
+    lines = [head, "|" + "---|" * (head.count("|") - 1)]
+    for g in margins:
+        unit, digits = (" %", 1) if g["goal"].startswith("S(") else ("×", 3)
+
+        def show(x: float, unit: str = unit, digits: int = digits) -> str:
+            return f"{x:.{digits}f}{unit}"
+
+        row = (f"| {g['goal']} | {g['m']} | {show(g['mean'])} | {show(g['sd'])} | "
+               f"{g['z']:+.2f} | {g['expected']:.1f} of {g['sets']} | {g['met']} of {g['sets']} "
+               f"| {show(g['needed'])} |")
+        if paper:
+            row += f" {show(g['paper'])} |" if "paper" in g else " |"
+        lines.append(row)
     return "\n".join(lines)
 
 
@@ -162,6 +245,8 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(result, indent=1))
     print(format_ordering(result))
+    print()
+    print(format_margins(goal_margins(result)))
     return result
 
 

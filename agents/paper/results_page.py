@@ -575,8 +575,12 @@ def nav_goal_checks(means: dict[tuple, float], counts: tuple[int, ...],
     def get(m: int, v: str, k: str) -> float | None:
         return means.get((m, v, k))
 
-    def add(goal: str, m: int, value: Any, met: bool, shown: str) -> None:
-        checks.append({"goal": goal, "m": m, "value": value, "met": bool(met), "shown": shown})
+    def add(goal: str, m: int, value: Any, met: bool, shown: str,
+            bound: float | None = None, at_least: bool = True) -> None:
+        check = {"goal": goal, "m": m, "value": value, "met": bool(met), "shown": shown}
+        if bound is not None:  # a numeric goal: value >= bound (at_least) or value <= bound
+            check.update(bound=bound, at_least=at_least)
+        checks.append(check)
 
     for m in counts:
         f_fr, f_oa = get(m, "FA+FR", "fairness_median"), get(m, "OA", "fairness_median")
@@ -584,13 +588,14 @@ def nav_goal_checks(means: dict[tuple, float], counts: tuple[int, ...],
         d_ra = get(m, "RA", "distance_median")
         if f_fr is not None and f_oa:  # no ratio to a zero median (a barely trained sweep)
             r = f_fr / f_oa
-            add(f"F(FA+FR) ≥ {FAIRNESS_GAIN:g}·F(OA)", m, r, r >= FAIRNESS_GAIN, f"{r:.3f}×")
+            add(f"F(FA+FR) ≥ {FAIRNESS_GAIN:g}·F(OA)", m, r, r >= FAIRNESS_GAIN, f"{r:.3f}×",
+                FAIRNESS_GAIN)
         if d_fr is not None and d_oa:
             r = d_fr / d_oa
-            add("D(FA+FR) ≤ 1.10·D(OA)", m, r, r <= 1.10, f"{r:.3f}×")
+            add("D(FA+FR) ≤ 1.10·D(OA)", m, r, r <= 1.10, f"{r:.3f}×", 1.10, False)
         if d_fr is not None and d_ra:
             r = d_fr / d_ra
-            add("D(FA+FR) ≤ 0.90·D(RA)", m, r, r <= 0.90, f"{r:.3f}×")
+            add("D(FA+FR) ≤ 0.90·D(RA)", m, r, r <= 0.90, f"{r:.3f}×", 0.90, False)
         s = {v: get(m, v, "success_mean") for v in ("RA", "OA", "FA", "FA+FR")}
         if all(x is not None for x in s.values()):
             lowest = min(s, key=lambda v: s[v])
@@ -598,7 +603,7 @@ def nav_goal_checks(means: dict[tuple, float], counts: tuple[int, ...],
         target = {3: 99.0, 10: 96.0}.get(m) if success_targets else None
         if target is not None and s.get("FA+FR") is not None:
             add(f"S(FA+FR) ≥ {target:g} %", m, s["FA+FR"], s["FA+FR"] >= target,
-                f"{s['FA+FR']:.1f} %")
+                f"{s['FA+FR']:.1f} %", target)
     return checks
 
 
@@ -1064,7 +1069,67 @@ def _ordering_seeds_section(out: Path) -> list[str]:
         f"1000 k, from {first:,} to {last + 1000 * (data['episodes'] - 1):,}; none of them "
         "used for any choice) and counts the sets on which each goal holds, with the least, "
         f"median and largest value over the sets: `{command}`.", "", format_ordering(data), "",
-        *_ordering_reading(data)]
+        *_ordering_reading(data), *_ordering_margins(data)]
+
+
+def _paper_goal_values(counts: list[int]) -> dict[tuple[str, int], float]:
+    """The paper's own value of each numeric navigation goal, from its table."""
+    means = {}
+    for (m, variant), (f, s, _t, d) in PAPER_TABLES["nav"].items():
+        means.update({(m, variant, "fairness_median"): f, (m, variant, "success_mean"): s,
+                      (m, variant, "distance_median"): d})
+    return {(c["goal"], c["m"]): c["value"] for c in nav_goal_checks(means, tuple(counts))
+            if "bound" in c}
+
+
+def _ordering_margins(data: dict[str, Any]) -> list[str]:
+    """How far each goal's mean over the sets is from holding on almost every set, beside the
+    paper's own value (:func:`agents.paper.ordering_seeds.goal_margins`)."""
+    from .ordering_seeds import HOLD_SHARE, format_margins, goal_margins
+
+    margins = goal_margins(data, _paper_goal_values(data["agents"]))
+    if not margins:
+        return []
+    share = f"{100 * HOLD_SHARE:.0f} %"
+    z_hold = statistics.NormalDist().inv_cdf(HOLD_SHARE)
+    clear = [g for g in margins if g["z"] >= z_hold]
+    with_paper = [g for g in margins if "paper" in g]
+
+    def on_side(value: float, g: dict[str, Any]) -> bool:  # value at least as good as needed
+        return value >= g["needed"] if g["at_least"] else value <= g["needed"]
+
+    paper_clear = [g for g in with_paper if on_side(g["paper"], g)]
+    paper_fail = [g for g in with_paper
+                  if (g["paper"] < g["bound"] if g["at_least"] else g["paper"] > g["bound"])]
+    names = "; ".join(f"{g['goal']} at m = {g['m']}" for g in clear) or "none"
+    paper_names = "; ".join(f"{g['goal']} at m = {g['m']}" for g in paper_clear) or "none"
+    return [
+        "**How much margin each goal has.** From set to set only the episodes change, so the "
+        "spread of a goal's value over the sets is what one set of "
+        f"{data['episodes']} episodes can move it by. The table gives each numeric goal's "
+        "mean and standard deviation over the sets and the margin of that mean over the "
+        "goal's bound in standard deviations; a normal spread with that mean and deviation "
+        "gives the sets expected to hold, beside the sets measured. The last columns give the "
+        f"mean a model must reach for the goal to hold on {share} of sets of this size (the "
+        f"bound plus {z_hold:.3f} standard deviations; for S the binomial spread, which "
+        "narrows towards 100 %) and, where the paper's table gives the goal's numbers, the "
+        "paper's own value, itself one model on one set of episodes.", "",
+        format_margins(margins), "",
+        f"Of these {len(margins)} goals, {len(clear)} "
+        f"{'holds' if len(clear) == 1 else 'hold'} with that margin for these "
+        f"models ({names}). The paper's own values reach the mean needed for "
+        f"{len(paper_clear)} of the {len(with_paper)} it gives ({paper_names})"
+        + (": a goal meant to hold on any set of evaluation episodes asks for a margin that "
+           "the paper's numbers, too, mostly lack." if 2 * len(paper_clear) < len(with_paper)
+           else ".")
+        + (f" On its own single set the paper's table misses {len(paper_fail)} of them "
+           "outright (" + "; ".join(f"{g['goal']} at m = {g['m']}: {_margin_value(g, 'paper')}"
+                                    for g in paper_fail) + ")." if paper_fail else ""), ""]
+
+
+def _margin_value(g: dict[str, Any], key: str) -> str:
+    """A goal's value as the margins table shows it."""
+    return f"{g[key]:.1f} %" if g["goal"].startswith("S(") else f"{g[key]:.3f}×"
 
 
 def _assignment_gap_section(out: Path) -> list[str]:
