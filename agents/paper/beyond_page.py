@@ -535,7 +535,7 @@ def _scale_section(exp: Experiment, models: dict[str, list[dict[str, Any]]], med
     if shown and _scale_figure(cells, shown, sorted(set(counts)), media / name):
         parts += [f"![{exp.name}: S and F against m]({(rel_media / name).as_posix()})", ""]
     video = media / "scale-fafr-100.mp4"
-    if video.is_file():
+    if video.is_file() and exp.name == "scale":
         parts += [f"A video of the seed-0 FA+FR model with 100 agents: "
                   f"[{(rel_media / video.name).as_posix()}]({(rel_media / video.name).as_posix()})"
                   " (`pymunk-fair render nav3 --checkpoint models/nav3-fafr.pt --agents 100 "
@@ -726,6 +726,7 @@ def _scale_unfinished(out: Path) -> list[str]:
 #: Sections by how an experiment is shown; experiments with grids use :func:`_grid_section`.
 SECTIONS: dict[str, Callable[[Experiment, dict[str, list[dict[str, Any]]], Path, Path],
                              list[str]]] = {"measures": _measures_section, "scale": _scale_section,
+                                              "scale-tuned": _scale_section,
                               "frontier": _frontier_section,
                               "leader": _tracking_section,
                               "hetero": _hetero_section}

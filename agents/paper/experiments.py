@@ -52,6 +52,9 @@ class RunSpec:
     """mappo (agents.train) or fen (agents.fen)."""
     overrides: tuple[tuple[str, object], ...] = ()
     """Dotted scenario overrides of the experiment (beside the variant's)."""
+    base: str | None = None
+    """Folder (under the sweep's output folder, like :attr:`folder`) of the run whose final
+    model this run starts from (``train.init_from``: fine-tuning); None: a random start."""
 
     @property
     def folder(self) -> PurePosixPath:
@@ -163,6 +166,9 @@ class Experiment:
     (the clean-trained nav models evaluated under noise), trained once for both."""
     reuse_label: str = "trained clean"
     """How the beyond page names reused runs whose experiment has no ``runs_label``."""
+    tunes: str | None = None
+    """An experiment whose run of the same variant and seed each of this one's runs starts
+    from (fine-tuning, :attr:`RunSpec.base`); the sweep trains that run first."""
 
     def runs(self, seeds: int, variants: tuple[str, ...] | None = None) -> list[RunSpec]:
         """The runs of seeds 0 .. seeds-1 (or the fixed seeds), optionally only ``variants``:
@@ -172,7 +178,14 @@ class Experiment:
         reused = [spec for name, kept in self.reuses
                   for spec in EXPERIMENTS[name].runs(seeds, kept)
                   if variants is None or spec.variant in variants]
-        return reused + [RunSpec(group, self.scenario, v, s, self.algorithm, self.overrides)
+        def base(variant: str, seed: int) -> str | None:
+            if self.tunes is None:
+                return None
+            tuned = EXPERIMENTS[self.tunes]
+            return str(RunSpec(tuned.group or tuned.name, tuned.scenario, variant, seed).folder)
+
+        return reused + [RunSpec(group, self.scenario, v, s, self.algorithm, self.overrides,
+                                 base(v, s))
                          for s in chosen for v in self.variants
                          if variants is None or v in variants]
 
@@ -233,6 +246,9 @@ SCALE_LARGEST = 200
 #: instead of growing with every entity.
 SCALE_MAX_NODES = 48
 SCALE_CAP = (("observation.max_nodes", SCALE_MAX_NODES),)
+#: The ``scale-tuned`` runs: agents (and goals) in the 3 x 3 arena, and env steps of tuning.
+SCALE_TUNING_AGENTS = 10
+SCALE_TUNING_STEPS = 480_000
 #: The ``frontier`` grid of the fairness reward's scale lambda and shift tau0. lambda = 0 is
 #: FA (the fairness term vanishes, whatever tau0) and (1, 5) is the paper's FA+FR: both are
 #: the nav runs, reused.
@@ -492,6 +508,38 @@ EXPERIMENTS: dict[str, Experiment] = {
                          batch_envs=25, timed=True, **PAPER,
                          overrides=SCALE_CAP),
                 # Twice the paper's 50 steps: how much of what large teams miss is time.
+                EvalSpec("scale-long", (100, SCALE_LARGEST), density_from=10, world_size=3.0,
+                         episode_length=100, batch_envs=25,
+                         overrides=SCALE_CAP),
+            ),
+            ships_models=False,
+            page="beyond",
+        ),
+        Experiment(
+            name="scale-tuned",
+            description="Scale after fine-tuning: the nav OA and FA+FR models (trained with 3 "
+                        f"agents) trained on with {SCALE_TUNING_AGENTS} agents in the paper's "
+                        f"3 x 3 arena and 50-step episodes ({SCALE_TUNING_STEPS:,} env steps "
+                        "from each nav run's final model), deployed as in scale",
+            scenario="nav3",
+            # Large teams lose their success on goals that several unfinished agents chase;
+            # 3 agents on 3 goals rarely meet such contests in training, 10 agents at the
+            # density the scale protocol keeps meet them in every episode.
+            variants=("OA", "FA+FR"),
+            overrides=(("agents.count", SCALE_TUNING_AGENTS),
+                       ("goals.count", SCALE_TUNING_AGENTS), ("world.size", 3.0),
+                       ("episode.length", 50), ("train.total_steps", SCALE_TUNING_STEPS)),
+            tunes="nav",
+            runs_label=f"fine-tuned with {SCALE_TUNING_AGENTS}",
+            reuses=(("nav", ("OA", "FA+FR")),),
+            reuse_label="trained with 3",
+            evals=(
+                BEYOND,
+                EvalSpec("scale", SCALE_COUNTS, density_from=10, timed=True, **PAPER,
+                         overrides=SCALE_CAP),
+                EvalSpec(f"scale-{SCALE_LARGEST}", (SCALE_LARGEST,), density_from=10,
+                         batch_envs=25, timed=True, **PAPER,
+                         overrides=SCALE_CAP),
                 EvalSpec("scale-long", (100, SCALE_LARGEST), density_from=10, world_size=3.0,
                          episode_length=100, batch_envs=25,
                          overrides=SCALE_CAP),

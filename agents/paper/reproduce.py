@@ -79,6 +79,9 @@ class RunPlan:
     folder: Path
     config: dict[str, Any]
     evals: list[EvalSpec]
+    needs: Path | None = None
+    """The final model this run starts from (its base run's ``final.pt``), None for none:
+    the sweep starts the run once that file exists."""
 
     @property
     def label(self) -> str:
@@ -94,14 +97,18 @@ class RunPlan:
         return self.trained() and not self.missing_evals()
 
 
-def _resolve(spec: RunSpec, sets: dict[str, Any], steps: int | None) -> dict[str, Any]:
-    """The run's scenario and train config as plain JSON (what ``run.json`` records)."""
+def _resolve(spec: RunSpec, sets: dict[str, Any], steps: int | None,
+             out: Path | None = None) -> dict[str, Any]:
+    """The run's scenario and train config as plain JSON (what ``run.json`` records); a run
+    with a base starts from ``out/BASE/final.pt`` (``train.init_from``)."""
     from pymunk_fair.scenario import apply_overrides, load_scenario
 
     scenario_sets = {k: v for k, v in sets.items() if not k.startswith("train.")}
     train_sets = {k[len("train."):]: v for k, v in sets.items() if k.startswith("train.")}
     sc = load_scenario(spec.scenario, **{**spec.scenario_overrides, **scenario_sets})
     train_sets["seed"] = spec.seed
+    if spec.base is not None:
+        train_sets["init_from"] = _base_model(spec, Path(out or ".")).as_posix()
     if steps is not None:
         train_sets["total_steps"] = steps
     if spec.algorithm == "fen":
@@ -122,6 +129,11 @@ def _resolve(spec: RunSpec, sets: dict[str, Any], steps: int | None) -> dict[str
     return {"spec": {"group": spec.group, "scenario": spec.scenario, "variant": spec.variant,
                      "seed": spec.seed, "algorithm": spec.algorithm},
             "scenario": sc.model_dump(mode="json"), "train": cfg.model_dump(mode="json")}
+
+
+def _base_model(spec: RunSpec, out: Path) -> Path:
+    """The final model of ``spec``'s base run in the sweep folder ``out``."""
+    return Path(out) / str(spec.base) / "final.pt"
 
 
 def plan_runs(
@@ -159,10 +171,16 @@ def plan_runs(
             key = str(spec.folder)
             if key not in plans:
                 folder = out / spec.folder
-                plans[key] = RunPlan(spec, folder, _resolve(spec, sets or {}, steps), [])
+                plans[key] = RunPlan(spec, folder, _resolve(spec, sets or {}, steps, out), [],
+                                     None if spec.base is None else _base_model(spec, out))
             known = {e.name for e in plans[key].evals}
             plans[key].evals.extend(e for e in evals if e.name not in known)
     for plan in plans.values():
+        if (plan.needs is not None and str(plan.spec.base) not in plans
+                and not plan.needs.is_file() and not plan.trained()):
+            raise ReproduceError(
+                f"{plan.label}: starts from {plan.needs}, which is not trained and not in this "
+                f"sweep; train {plan.spec.base} first (its experiment) or use another --out")
         recorded = plan.folder / "run.json"
         if recorded.is_file():
             old = json.loads(recorded.read_text())
@@ -572,7 +590,19 @@ def run_sweep(
         try:
             while todo or active:
                 while todo and len(active) < runs.capacity():
-                    plan = todo.pop(0)
+                    # The first run whose base model (if any) is there; a base still training
+                    # holds its fine-tuning runs back, a base that failed fails them.
+                    ready = [p for p in todo if p.needs is None or p.needs.is_file()
+                             or p.trained()]
+                    if not ready:
+                        if not active:
+                            for plan in todo:
+                                failures.append(f"{plan.label}: its base model {plan.needs} "
+                                                "was not trained")
+                            todo = []
+                        break
+                    plan = ready[0]
+                    todo.remove(plan)
                     plan.folder.mkdir(parents=True, exist_ok=True)
                     if not (plan.folder / "run.json").is_file():  # it records what was trained
                         _write_json(plan.folder / "run.json", plan.config)
