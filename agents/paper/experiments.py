@@ -246,6 +246,17 @@ SCALE_LARGEST = 200
 #: instead of growing with every entity.
 SCALE_MAX_NODES = 48
 SCALE_CAP = (("observation.max_nodes", SCALE_MAX_NODES),)
+#: The evaluations of ``scale`` and ``scale-tuned``: the small-team check, the timed large
+#: teams (arena grown to keep the density of 10), and the largest ones again in 100-step
+#: episodes, twice the paper's 50: how much of what large teams miss is time.
+SCALE_EVALS = (
+    BEYOND,
+    EvalSpec("scale", SCALE_COUNTS, density_from=10, timed=True, **PAPER, overrides=SCALE_CAP),
+    EvalSpec(f"scale-{SCALE_LARGEST}", (SCALE_LARGEST,), density_from=10, batch_envs=25,
+             timed=True, **PAPER, overrides=SCALE_CAP),
+    EvalSpec("scale-long", (100, SCALE_LARGEST), density_from=10, world_size=3.0,
+             episode_length=100, batch_envs=25, overrides=SCALE_CAP),
+)
 #: The ``scale-tuned`` runs: agents (and goals) in the 3 x 3 arena, and env steps of tuning.
 SCALE_TUNING_AGENTS = 10
 SCALE_TUNING_STEPS = 480_000
@@ -500,18 +511,7 @@ EXPERIMENTS: dict[str, Experiment] = {
             runs_label="slot 1 uncontested",
             reuses=(("nav", ("OA", "FA+FR")),),
             reuse_label="slot 1 nearest free",
-            evals=(
-                BEYOND,
-                EvalSpec("scale", SCALE_COUNTS, density_from=10, timed=True, **PAPER,
-                         overrides=SCALE_CAP),
-                EvalSpec(f"scale-{SCALE_LARGEST}", (SCALE_LARGEST,), density_from=10,
-                         batch_envs=25, timed=True, **PAPER,
-                         overrides=SCALE_CAP),
-                # Twice the paper's 50 steps: how much of what large teams miss is time.
-                EvalSpec("scale-long", (100, SCALE_LARGEST), density_from=10, world_size=3.0,
-                         episode_length=100, batch_envs=25,
-                         overrides=SCALE_CAP),
-            ),
+            evals=SCALE_EVALS,
             ships_models=False,
             page="beyond",
         ),
@@ -533,17 +533,7 @@ EXPERIMENTS: dict[str, Experiment] = {
             runs_label=f"fine-tuned with {SCALE_TUNING_AGENTS}",
             reuses=(("nav", ("OA", "FA+FR")),),
             reuse_label="trained with 3",
-            evals=(
-                BEYOND,
-                EvalSpec("scale", SCALE_COUNTS, density_from=10, timed=True, **PAPER,
-                         overrides=SCALE_CAP),
-                EvalSpec(f"scale-{SCALE_LARGEST}", (SCALE_LARGEST,), density_from=10,
-                         batch_envs=25, timed=True, **PAPER,
-                         overrides=SCALE_CAP),
-                EvalSpec("scale-long", (100, SCALE_LARGEST), density_from=10, world_size=3.0,
-                         episode_length=100, batch_envs=25,
-                         overrides=SCALE_CAP),
-            ),
+            evals=SCALE_EVALS,
             ships_models=False,
             page="beyond",
         ),
