@@ -93,3 +93,22 @@ def test_a_base_neither_trained_nor_planned_is_refused(tmp_path: Path, monkeypat
     (tmp_path / "nav" / "oa-s0" / "final.pt").write_bytes(b"")
     (plan,) = plan_runs(["scale-tuned"], tmp_path, 1, variants=("OA",))
     assert plan.label == "scale-tuned/oa-s0"
+
+
+def test_the_beyond_page_says_what_fine_tuning_changed() -> None:
+    from agents.paper.beyond_page import _tuning_change
+
+    exp = EXPERIMENTS["scale-tuned"]
+    models = {"OA, trained with 3": [], "OA, fine-tuned with 10": [],
+              "FA+FR, trained with 3": []}  # FA+FR has no tuned runs yet: no line for it
+    timed = {("OA, trained with 3", 100, "S %"): (89.6, 88.0, 91.0),
+             ("OA, fine-tuned with 10", 100, "S %"): (93.4, 92.0, 95.0),
+             ("OA, trained with 3", 100, "F"): (0.92, 0.9, 0.95),
+             ("OA, fine-tuned with 10", 100, "F"): (0.85, 0.8, 0.9),
+             ("OA, fine-tuned with 10", 100, "D"): (150.0, 140.0, 160.0)}
+    small = {("OA, trained with 3", 3, "S %"): (99.3, 98.0, 100.0),
+             ("OA, fine-tuned with 10", 3, "S %"): (99.7, 99.0, 100.0)}
+    text = "\n".join(_tuning_change(exp, models, [timed, small]))
+    assert "- OA: m = 3: S 99.3 → 99.7; m = 100: S 89.6 → 93.4, F 0.92 → 0.85." in text
+    assert "FA+FR:" not in text and "D " not in text.split("OA:")[1]
+    assert _tuning_change(exp, {"OA, trained with 3": []}, [timed]) == []

@@ -530,6 +530,8 @@ def _scale_section(exp: Experiment, models: dict[str, list[dict[str, Any]]], med
                                   f"{ratio:.3f}× | {'yes' if ratio >= f_goal else 'no'} |")
     if len(goal_lines) > 2:
         parts += ["Goals:", "", "\n".join(goal_lines), ""]
+    if exp.tunes is not None:
+        parts += _tuning_change(exp, models, [cells] + list(other_cells.values())[:len(before)])
     shown = [label for label in models if label.startswith(("OA", "FA+FR"))]
     name = f"{exp.name}-curves.png"
     if shown and _scale_figure(cells, shown, sorted(set(counts)), media / name):
@@ -542,6 +544,34 @@ def _scale_section(exp: Experiment, models: dict[str, list[dict[str, Any]]], med
                   "--set world.size=9.487 --set episode.length=50 --seed 100000 --out "
                   "docs/media/scale-fafr-100.mp4`).", ""]
     return parts
+
+
+def _tuning_change(exp: Experiment, models: dict[str, list[dict[str, Any]]],
+                   tables: list[dict[tuple[str, int, str], tuple[float, float, float]]]
+                   ) -> list[str]:
+    """What fine-tuning changed, model by model: S and F of the runs started from the reused
+    runs against those reused runs, at every m of the 50-step tables."""
+    lines = []
+    for variant in ("OA", "FA+FR"):
+        base, tuned = f"{variant}, {exp.reuse_label}", f"{variant}, {exp.runs_label}"
+        if base not in models or tuned not in models:
+            continue
+        found: dict[int, list[str]] = {}
+        for table in tables:
+            for (label, m, column), got in table.items():
+                if label == tuned and column in ("S %", "F") and (base, m, column) in table:
+                    was = table[(base, m, column)][0]
+                    digits = 1 if column == "S %" else 2
+                    found.setdefault(m, []).append(
+                        f"{column.split()[0]} {was:.{digits}f} → {got[0]:.{digits}f}")
+        if found:
+            lines.append(f"- {variant}: " + "; ".join(
+                f"m = {m}: {', '.join(found[m])}" for m in sorted(found)) + ".")
+    if not lines:
+        return []
+    return [f"What the runs {exp.runs_label} change against the runs they start from, "
+            f"{exp.reuse_label} (means over seeds from the 50-step tables above; S in %):", "",
+            *lines, ""]
 
 
 def _scale_figure(cells: dict[tuple[str, int, str], tuple[float, float, float]],
