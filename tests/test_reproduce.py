@@ -209,12 +209,17 @@ def test_results_page_from_a_fixture(tmp_path: Path) -> None:
     # The paper's m = 10 row is beside ours.
     assert "| 10 | OA | 2 | 1.53 [1.44, 1.62] | 1.05 |" in text
     # Goals computed from the means: F(FA+FR)/F(OA) = 2.1/1.7 = 1.235 -> met; D ratio 4.3/4.1.
-    assert "| F(FA+FR) ≥ 1.15·F(OA) | 3 | 1.235× | yes |" in text
-    assert "| D(FA+FR) ≤ 1.10·D(OA) | 3 | 1.049× | yes |" in text
-    assert "| D(FA+FR) ≤ 0.90·D(RA) | 3 | 0.827× | yes |" in text
-    assert "| S(RA) the lowest | 3 | lowest: RA | yes |" in text
-    assert "| S(FA+FR) ≥ 99 % | 3 | 99.5 % | yes |" in text
-    assert "| S(FA+FR) ≥ 96 % | 10 | 89.5 % | no |" in text
+    # Each numeric goal has its interval over seeds x episodes between the value and "met".
+    rows = {line.split(" | ")[0] + " | " + line.split(" | ")[1]: line
+            for line in text.splitlines() if line.startswith(("| F(FA+FR)", "| D(FA+FR)"))}
+    for goal, shown in (("| F(FA+FR) ≥ 1.15·F(OA) | 3", "1.235×"),
+                        ("| D(FA+FR) ≤ 1.10·D(OA) | 3", "1.049×"),
+                        ("| D(FA+FR) ≤ 0.90·D(RA) | 3", "0.827×")):
+        assert rows[goal].startswith(f"{goal} | {shown} | [") and rows[goal].endswith("| yes |")
+    assert "| S(RA) the lowest | 3 | lowest: RA |  | yes |" in text
+    assert "| S(FA+FR) ≥ 99 % | 3 | 99.5 % | [99.0 %, 100.0 %] | yes |" in text
+    assert "| S(FA+FR) ≥ 96 % | 10 | 89.5 % | [89.1 %, 90.0 %] | no |" in text
+    assert "Of the 1 numeric goal the means miss, none has the bound inside" in text
     assert "FA+FR vs OA (ours, mean over m = 3, 10): fairness +23.5" in text
     # RA at m=3: S 82 vs the paper's 87.7 -> -5.7 points; ...; F: mean of 8 relative gaps.
     gaps = [FIXTURE[v][0][0] / 2 + FIXTURE[v][1][0] / 2 for v in FIXTURE]

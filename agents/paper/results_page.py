@@ -607,13 +607,104 @@ def nav_goal_checks(means: dict[tuple, float], counts: tuple[int, ...],
     return checks
 
 
+#: The numeric navigation goals as (numerator model, denominator model or None, statistic):
+#: what :func:`goal_interval` resamples.
+_GOAL_PARTS = {"F(FA+FR)": ("FA+FR", "OA", "fairness_median"),
+               "D(FA+FR) ≤ 1.10·D(OA)": ("FA+FR", "OA", "distance_median"),
+               "D(FA+FR) ≤ 0.90·D(RA)": ("FA+FR", "RA", "distance_median"),
+               "S(FA+FR)": ("FA+FR", None, "success_mean")}
+
+
+def ratio_interval(num: list[list[float]], den: list[list[float]], reducer: str,
+                   resamples: int = BOOTSTRAP_RESAMPLES,
+                   seed: int = BOOTSTRAP_SEED) -> tuple[float, float, float]:
+    """The ratio of two cells (each the mean over its seeds of each seed's statistic) and a
+    95 % interval from the bootstrap of :func:`bootstrap_interval`, applied to both at once:
+    each resample draws each model's seeds with replacement (they trained independently) and
+    one set of episode indices for both (every model played the same episodes)."""
+    import numpy as np
+
+    a, b = np.asarray(num, dtype=np.float64), np.asarray(den, dtype=np.float64)
+    if a.shape[1] != b.shape[1]:
+        raise ValueError(f"episode counts differ: {a.shape[1]} and {b.shape[1]}")
+    reduce = np.median if reducer == "median" else np.mean
+    rng = np.random.default_rng(seed)
+    episodes = rng.integers(a.shape[1], size=(resamples, a.shape[1]))
+
+    def resampled(values: Any) -> Any:
+        seeds = rng.integers(values.shape[0], size=(resamples, values.shape[0]))
+        return reduce(values[seeds[..., None], episodes[:, None, :]], axis=2).mean(axis=1)
+
+    ratios = resampled(a) / resampled(b)
+    lo, hi = np.percentile(ratios, [2.5, 97.5])
+    value = _mean_of_statistics(a, reducer) / _mean_of_statistics(b, reducer)
+    return float(value), float(lo), float(hi)
+
+
+def goal_interval(check: dict[str, Any], by_variant: dict[str, list[dict[str, Any]]],
+                  eval_name: str) -> tuple[float, float] | None:
+    """The 95 % interval over seeds x episodes of a numeric goal's value (a ratio of two
+    models' cells, or FA+FR's S in percent), or None where the episodes are missing."""
+    parts = next((p for name, p in _GOAL_PARTS.items() if check["goal"].startswith(name)), None)
+    if parts is None or "bound" not in check:
+        return None
+    num, den, key = parts
+    metric, reducer = EPISODE_STAT[key]
+    a = _episode_values(by_variant.get(num, []), eval_name, check["m"], metric)
+    if den is None:
+        got = cell_interval(by_variant.get(num, []), eval_name, check["m"], key, 100.0)
+        return None if got is None else (got[1], got[2])
+    b = _episode_values(by_variant.get(den, []), eval_name, check["m"], metric)
+    if not a or not b or len({len(v) for v in a + b}) != 1:
+        return None
+    _, lo, hi = ratio_interval(a, b, reducer)
+    return lo, hi
+
+
 def _nav_goals(means: dict[tuple, float], counts: tuple[int, ...],
-               success_targets: bool = True) -> list[str]:
-    """:func:`nav_goal_checks` as the page's table."""
-    lines = ["| goal | m | ours | met |", "|---|---|---|---|"]
-    lines += [f"| {c['goal']} | {c['m']} | {c['shown']} | {'yes' if c['met'] else 'no'} |"
-              for c in nav_goal_checks(means, counts, success_targets)]
-    return lines if len(lines) > 2 else []
+               success_targets: bool = True,
+               by_variant: dict[str, list[dict[str, Any]]] | None = None,
+               eval_name: str = "paper") -> list[str]:
+    """:func:`nav_goal_checks` as the page's table; with ``by_variant`` (the runs, with their
+    episodes) also each numeric goal's 95 % interval and a line on the misses it explains."""
+    checks = nav_goal_checks(means, counts, success_targets)
+    if not checks:
+        return []
+    if by_variant is None:
+        lines = ["| goal | m | ours | met |", "|---|---|---|---|"]
+        return lines + [f"| {c['goal']} | {c['m']} | {c['shown']} | "
+                        f"{'yes' if c['met'] else 'no'} |" for c in checks]
+    lines = ["| goal | m | ours | 95 % interval | met |", "|---|---|---|---|---|"]
+    inside: dict[bool, list[str]] = {True: [], False: []}
+    for c in checks:
+        got = goal_interval(c, by_variant, eval_name)
+        shown = ""
+        if got is not None:
+            unit, digits = (" %", 1) if c["goal"].startswith("S(") else ("×", 3)
+            shown = f"[{got[0]:.{digits}f}{unit}, {got[1]:.{digits}f}{unit}]"
+            if got[0] <= c["bound"] <= got[1]:
+                inside[c["met"]].append(f"{c['goal']} at m = {c['m']}")
+        lines.append(f"| {c['goal']} | {c['m']} | {c['shown']} | {shown} | "
+                     f"{'yes' if c['met'] else 'no'} |")
+    missed = [c for c in checks if not c["met"] and "bound" in c]
+    if missed:
+        near = inside[False]
+        goals = f"{len(missed)} numeric goal{'s' if len(missed) != 1 else ''}"
+        if not near:
+            told = (f"Of the {goals} the means miss, none has the bound inside its interval: "
+                    "the miss is larger than what other training seeds and episodes move.")
+        else:
+            told = (f"Of the {goals} the means miss, {len(near)} "
+                    f"{'has' if len(near) == 1 else 'have'} the bound inside the interval "
+                    f"({'; '.join(near)}): another set of training seeds and episodes could "
+                    f"meet {'it' if len(near) == 1 else 'them'}.")
+        met = inside[True]
+        told += (f" Of the goals met, {len(met)} {'has' if len(met) == 1 else 'have'} the "
+                 "bound inside the interval" + (f" ({'; '.join(met)})" if met else "") + ".")
+        lines += ["", "Each interval comes from the bootstrap of the tables' intervals (over "
+                  "training seeds × episodes; each model's seeds drawn on their own, the "
+                  "episodes shared by all models). " + told]
+    return lines
 
 
 def _headlines(means: dict[tuple, float], counts: tuple[int, ...], a: str, b: str) -> str | None:
@@ -868,7 +959,8 @@ def _write_page(out: Path, page: Path, media: Path, models: Path) -> None:
                 parts += ["### Headline comparisons (paper protocol)", "", *heads, ""]
             goals = []
             if exp.name in ("nav", "walls"):
-                goals = _nav_goals(nav_means, counts, success_targets=exp.name == "nav")
+                goals = _nav_goals(nav_means, counts, success_targets=exp.name == "nav",
+                                   by_variant=by_variant)
             elif is_formation:
                 goals = _formation_goals(nav_means, shape_means, shape_keys, counts)
             if goals:
