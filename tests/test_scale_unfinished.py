@@ -64,3 +64,19 @@ def test_the_beyond_page_paragraph(tmp_path):
     assert "From 50 % unfinished after 10 steps the share falls to 10 % at the end" in text
     assert "60 % head for a free goal" in text
     assert "--agents 100 --episodes 10" in text
+
+
+def test_labels_name_the_rows_and_the_tuned_experiment_has_its_own_paragraph(tmp_path, capsys):
+    from agents.paper.beyond_page import _scale_unfinished
+
+    out = tmp_path / "scale-tuned-unfinished.json"
+    su.main(["models/nav3-oa.pt", "models/nav3-fafr.pt", "--agents", "12", "--episodes", "1",
+             "--label", "OA tuned,FA+FR tuned", "--out", str(out)])
+    assert "| 12 | OA tuned |" in capsys.readouterr().out
+    text = "\n".join(_scale_unfinished(tmp_path, "scale-tuned"))
+    assert "--label 'OA tuned,FA+FR tuned' --out" in text
+    assert "up to 9 other claimants" in text and "at most two other" not in text
+    assert _scale_unfinished(tmp_path) == []  # the scale experiment's file is another one
+    with pytest.raises(SystemExit):
+        su.main(["models/nav3-oa.pt", "--label", "a,b", "--out", str(out)])
+    assert "--label a,b: 2 labels for 1 checkpoint" in capsys.readouterr().err

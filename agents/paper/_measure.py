@@ -41,13 +41,16 @@ def models_parser(doc: str, agents: str, episodes: int) -> argparse.ArgumentPars
     parser.add_argument("--agents", default=agents, help="agent counts, comma-separated")
     parser.add_argument("--episodes", type=int, default=episodes, help="episodes per evaluation")
     parser.add_argument("--out", type=Path, required=True, help="JSON file to write")
+    parser.add_argument("--label", help="row labels, one per model, comma separated "
+                        "(default: the file names, as pymunk-fair eval names its rows)")
     return parser
 
 
 def parse_models(parser: argparse.ArgumentParser,
                  argv: list[str] | None) -> tuple[argparse.Namespace, list[int]]:
-    """The parsed arguments and the agent counts; a bad count list, ``--episodes`` below 1 or a
-    missing model file ends the command with one line naming it."""
+    """The parsed arguments (``labels``: the row label of each model) and the agent counts; a
+    bad count list, ``--episodes`` below 1, a missing model file or bad ``--label`` ends the
+    command with one line naming it."""
     args = parser.parse_args(argv)
     try:
         counts = [int(x) for x in args.agents.split(",")]
@@ -58,6 +61,12 @@ def parse_models(parser: argparse.ArgumentParser,
     for path in args.checkpoints:
         if not path.is_file():
             parser.error(f"{path}: no such model file")
+    from ..api import InputError, row_labels
+
+    try:
+        args.labels = row_labels(args.checkpoints, args.label)
+    except InputError as exc:
+        parser.error(str(exc))
     return args, counts
 
 

@@ -105,15 +105,17 @@ def finishing_goals(checkpoint: Path, n_agents: int, seed: int,
 
 
 def assignment_gap(checkpoints: Sequence[Path], counts: Sequence[int], sets: int = 20,
-                   play_sets: int = 5, episodes: int = 100) -> dict[str, Any]:
+                   play_sets: int = 5, episodes: int = 100,
+                   labels: Sequence[str] | None = None) -> dict[str, Any]:
     """Straight-line F on ``sets`` ordering sets and the finishing goals of every model on
-    the first ``play_sets`` of them, at every agent count."""
+    the first ``play_sets`` of them, at every agent count (models named ``labels``, by
+    default as ``pymunk-fair eval`` names them)."""
     from ..api import row_labels
 
     if not 1 <= play_sets <= sets:
         raise ValueError(f"play_sets {play_sets}: expected 1 to sets ({sets})")
     seeds = set_seeds(sets, episodes)
-    labels = row_labels(checkpoints, None)
+    labels = row_labels(checkpoints, labels)
     cells = []
     for m in counts:
         lines = [straight_line_fairness(m, s, episodes) for s in seeds]
@@ -174,7 +176,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     args, counts = parse_models(parser, argv)
     try:
         result = assignment_gap(args.checkpoints, counts, args.sets, args.play_sets,
-                                args.episodes)
+                                args.episodes, args.labels)
     except ValueError as exc:
         parser.error(str(exc))
     write_json(args.out, result)

@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from ..report import node_cap_summary
-from .experiments import EXPERIMENTS, EvalSpec, Experiment
+from .experiments import EXPERIMENTS, SCALE_TUNING_AGENTS, EvalSpec, Experiment
 from .results_page import (
     _compute_line,
     _episode_values,
@@ -708,12 +708,13 @@ def _frontier_figure(cells: dict[tuple[str, int, str], tuple[float, float, float
     return True
 
 
-def _scale_unfinished(out: Path) -> list[str]:
-    """Where large teams lose S: the unfinished agents of the seed-0 models
-    (``scale-unfinished.json``, written by ``python -m agents.paper.scale_unfinished``)."""
-    path = Path(out) / "scale-unfinished.json"
+def _scale_unfinished(out: Path, name: str = "scale") -> list[str]:
+    """Where large teams lose S: the unfinished agents of the seed-0 models of experiment
+    ``name`` (``NAME-unfinished.json``, written by ``python -m agents.paper.scale_unfinished``)."""
+    path = Path(out) / f"{name}-unfinished.json"
     if not path.is_file():
         return []
+    from ..api import row_labels
     from .scale_unfinished import format_unfinished
 
     data = json.loads(path.read_text())
@@ -721,9 +722,11 @@ def _scale_unfinished(out: Path) -> list[str]:
     if not rows:
         return []
     models = list(dict.fromkeys(r["model"] for r in rows))
+    labels = list(dict.fromkeys(r["label"] for r in rows))
     counts = list(dict.fromkeys(r["agents"] for r in rows))
+    named = "" if labels == row_labels(models, None) else f" --label '{','.join(labels)}'"
     command = (f"python -m agents.paper.scale_unfinished {' '.join(models)} --agents "
-               f"{','.join(map(str, counts))} --episodes {rows[0]['episodes']} --out "
+               f"{','.join(map(str, counts))} --episodes {rows[0]['episodes']}{named} --out "
                f"{path.as_posix()}")
     parts = ["**Where the success is lost.** The seed-0 models played episodes 0 to "
              f"{rows[0]['episodes'] - 1} of the 50-step protocol above: the share of agents "
@@ -747,9 +750,11 @@ def _scale_unfinished(out: Path) -> list[str]:
                   f"Of the agents unfinished at the end, "
                   f"{span(contested)} % head for a free goal that "
                   "another unfinished agent is nearer to: several agents chase the same last "
-                  "goals, and each that loses must then travel to one farther away. In "
-                  "training, with 3 agents and 3 goals, a goal has at most two other "
-                  "claimants.", ""]
+                  "goals, and each that loses must then travel to one farther away. "
+                  + ("In training, with 3 agents and 3 goals, a goal has at most two other "
+                     "claimants." if name == "scale" else
+                     f"These models trained on with {SCALE_TUNING_AGENTS} agents and goals, "
+                     f"where a goal has up to {SCALE_TUNING_AGENTS - 1} other claimants."), ""]
     return parts
 
 
@@ -817,8 +822,8 @@ def write_beyond_page(out: Path, page: Path, media: Path | None = None) -> Path:
             parts += ["No finished runs of its own yet for: " + ", ".join(absent) + ".", ""]
         section = SECTIONS.get(name, _grid_section)
         parts += section(exp, models, media, rel_media)
-        if name == "scale":
-            parts += _scale_unfinished(out)
+        if name in ("scale", "scale-tuned"):
+            parts += _scale_unfinished(out, name)
     if missing:
         parts += ["## Not run yet", "",
                   "No finished runs in this sweep for: " + ", ".join(f"`{n}`" for n in missing)

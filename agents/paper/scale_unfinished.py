@@ -106,11 +106,13 @@ def format_unfinished(result: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def measure(checkpoints: Sequence[Path], counts: Sequence[int], episodes: int) -> dict[str, Any]:
-    """:func:`unfinished_agents` of every checkpoint at every count."""
+def measure(checkpoints: Sequence[Path], counts: Sequence[int], episodes: int,
+            labels: Sequence[str] | None = None) -> dict[str, Any]:
+    """:func:`unfinished_agents` of every checkpoint at every count (rows named ``labels``,
+    by default as ``pymunk-fair eval`` names them)."""
     from ..api import row_labels
 
-    labels = row_labels(checkpoints, None)
+    labels = row_labels(checkpoints, labels)
     rows = [{"label": label, "model": Path(path).as_posix(),
              **unfinished_agents(Path(path), m, episodes)}
             for m in counts for label, path in zip(labels, checkpoints, strict=True)]
@@ -119,7 +121,7 @@ def measure(checkpoints: Sequence[Path], counts: Sequence[int], episodes: int) -
 
 def main(argv: list[str] | None = None) -> dict[str, Any]:
     args, counts = parse_models(models_parser(__doc__, "100,200", 50), argv)
-    result = measure(args.checkpoints, counts, args.episodes)
+    result = measure(args.checkpoints, counts, args.episodes, args.labels)
     write_json(args.out, result)
     print(format_unfinished(result))
     return result
