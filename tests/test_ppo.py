@@ -175,7 +175,7 @@ RECORDED_TRAIN = json.loads(
 #: Fields added to TrainConfig since RECORDED_TRAIN, each at its default, in the place the
 #: dump puts them. A record without them resumes (``config_conflict`` ignores keys one side
 #: lacks; ``average_last`` only picks the final model and may differ anyway).
-ADDED_SINCE = {"chunk_length": {"average_last": 3},
+ADDED_SINCE = {"chunk_length": {"init_from": None, "average_last": 3},
                "value_norm": {"learning_rate_final": None, "entropy_coef_final": None}}
 
 
