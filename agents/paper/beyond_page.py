@@ -531,7 +531,7 @@ def _scale_section(exp: Experiment, models: dict[str, list[dict[str, Any]]], med
     if len(goal_lines) > 2:
         parts += ["Goals:", "", "\n".join(goal_lines), ""]
     if exp.tunes is not None:
-        parts += _tuning_change(exp, models, [cells] + list(other_cells.values())[:len(before)])
+        parts += _tuning_change(exp, models, [cells] + [other_cells[ev.name] for ev in before])
     shown = [label for label in models if label.startswith(("OA", "FA+FR"))]
     name = f"{exp.name}-curves.png"
     if shown and _scale_figure(cells, shown, sorted(set(counts)), media / name):

@@ -32,7 +32,7 @@ from pathlib import Path
 from typing import Any
 
 from ..files import write_json
-from .results_page import nav_goal_checks
+from .results_page import goal_value, nav_goal_checks
 
 __all__ = ["FIRST_SET_SEED", "HOLD_SHARE", "evaluate_set", "format_margins", "format_ordering",
            "goal_margins", "means_of", "ordering_over_sets", "set_seeds"]
@@ -131,9 +131,7 @@ def format_ordering(result: dict[str, Any]) -> str:
             lowest = ", ".join(f"{v} {n}" for v, n in g["counts"].items())
             lines.append(f"| {g['goal']} | {g['m']} | {held} | lowest S: {lowest} | | |")
             continue
-        unit = " %" if g["goal"].startswith("S(") else "×"
-        digits = 1 if unit == " %" else 3
-        cells = " | ".join(f"{g[k]:.{digits}f}{unit}" for k in ("least", "median", "largest"))
+        cells = " | ".join(goal_value(g["goal"], g[k]) for k in ("least", "median", "largest"))
         lines.append(f"| {g['goal']} | {g['m']} | {held} | {cells} |")
     return "\n".join(lines)
 
@@ -204,10 +202,9 @@ def format_margins(margins: Sequence[dict[str, Any]]) -> str:
             + (" the paper's value |" if paper else ""))
     lines = [head, "|" + "---|" * (head.count("|") - 1)]
     for g in margins:
-        unit, digits = (" %", 1) if g["goal"].startswith("S(") else ("×", 3)
 
-        def show(x: float, unit: str = unit, digits: int = digits) -> str:
-            return f"{x:.{digits}f}{unit}"
+        def show(x: float, goal: str = g["goal"]) -> str:
+            return goal_value(goal, x)
 
         row = (f"| {g['goal']} | {g['m']} | {show(g['mean'])} | {show(g['sd'])} | "
                f"{g['z']:+.2f} | {g['expected']:.1f} of {g['sets']} | {g['met']} of {g['sets']} "

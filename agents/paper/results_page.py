@@ -576,10 +576,12 @@ def nav_goal_checks(means: dict[tuple, float], counts: tuple[int, ...],
         return means.get((m, v, k))
 
     def add(goal: str, m: int, value: Any, met: bool, shown: str,
-            bound: float | None = None, at_least: bool = True) -> None:
+            bound: float | None = None, at_least: bool = True,
+            parts: tuple[str, str | None, str] | None = None) -> None:
         check = {"goal": goal, "m": m, "value": value, "met": bool(met), "shown": shown}
         if bound is not None:  # a numeric goal: value >= bound (at_least) or value <= bound
-            check.update(bound=bound, at_least=at_least)
+            # parts: (numerator model, denominator model or None, statistic) of the value.
+            check.update(bound=bound, at_least=at_least, parts=parts)
         checks.append(check)
 
     for m in counts:
@@ -589,13 +591,15 @@ def nav_goal_checks(means: dict[tuple, float], counts: tuple[int, ...],
         if f_fr is not None and f_oa:  # no ratio to a zero median (a barely trained sweep)
             r = f_fr / f_oa
             add(f"F(FA+FR) ≥ {FAIRNESS_GAIN:g}·F(OA)", m, r, r >= FAIRNESS_GAIN, f"{r:.3f}×",
-                FAIRNESS_GAIN)
+                FAIRNESS_GAIN, parts=("FA+FR", "OA", "fairness_median"))
         if d_fr is not None and d_oa:
             r = d_fr / d_oa
-            add("D(FA+FR) ≤ 1.10·D(OA)", m, r, r <= 1.10, f"{r:.3f}×", 1.10, False)
+            add("D(FA+FR) ≤ 1.10·D(OA)", m, r, r <= 1.10, f"{r:.3f}×", 1.10, False,
+                ("FA+FR", "OA", "distance_median"))
         if d_fr is not None and d_ra:
             r = d_fr / d_ra
-            add("D(FA+FR) ≤ 0.90·D(RA)", m, r, r <= 0.90, f"{r:.3f}×", 0.90, False)
+            add("D(FA+FR) ≤ 0.90·D(RA)", m, r, r <= 0.90, f"{r:.3f}×", 0.90, False,
+                ("FA+FR", "RA", "distance_median"))
         s = {v: get(m, v, "success_mean") for v in ("RA", "OA", "FA", "FA+FR")}
         if all(x is not None for x in s.values()):
             lowest = min(s, key=lambda v: s[v])
@@ -603,16 +607,13 @@ def nav_goal_checks(means: dict[tuple, float], counts: tuple[int, ...],
         target = {3: 99.0, 10: 96.0}.get(m) if success_targets else None
         if target is not None and s.get("FA+FR") is not None:
             add(f"S(FA+FR) ≥ {target:g} %", m, s["FA+FR"], s["FA+FR"] >= target,
-                f"{s['FA+FR']:.1f} %", target)
+                f"{s['FA+FR']:.1f} %", target, parts=("FA+FR", None, "success_mean"))
     return checks
 
 
-#: The numeric navigation goals as (numerator model, denominator model or None, statistic):
-#: what :func:`goal_interval` resamples.
-_GOAL_PARTS = {"F(FA+FR)": ("FA+FR", "OA", "fairness_median"),
-               "D(FA+FR) ≤ 1.10·D(OA)": ("FA+FR", "OA", "distance_median"),
-               "D(FA+FR) ≤ 0.90·D(RA)": ("FA+FR", "RA", "distance_median"),
-               "S(FA+FR)": ("FA+FR", None, "success_mean")}
+def goal_value(goal: str, value: float) -> str:
+    """A numeric goal's value as the pages show it: S in percent, a ratio with a ×."""
+    return f"{value:.1f} %" if goal.startswith("S(") else f"{value:.3f}×"
 
 
 def ratio_interval(num: list[list[float]], den: list[list[float]], reducer: str,
@@ -645,15 +646,14 @@ def goal_interval(check: dict[str, Any], by_variant: dict[str, list[dict[str, An
                   eval_name: str) -> tuple[float, float] | None:
     """The 95 % interval over seeds x episodes of a numeric goal's value (a ratio of two
     models' cells, or FA+FR's S in percent), or None where the episodes are missing."""
-    parts = next((p for name, p in _GOAL_PARTS.items() if check["goal"].startswith(name)), None)
-    if parts is None or "bound" not in check:
+    if check.get("parts") is None:
         return None
-    num, den, key = parts
-    metric, reducer = EPISODE_STAT[key]
-    a = _episode_values(by_variant.get(num, []), eval_name, check["m"], metric)
+    num, den, key = check["parts"]
     if den is None:
         got = cell_interval(by_variant.get(num, []), eval_name, check["m"], key, 100.0)
         return None if got is None else (got[1], got[2])
+    metric, reducer = EPISODE_STAT[key]
+    a = _episode_values(by_variant.get(num, []), eval_name, check["m"], metric)
     b = _episode_values(by_variant.get(den, []), eval_name, check["m"], metric)
     if not a or not b or len({len(v) for v in a + b}) != 1:
         return None
@@ -680,8 +680,7 @@ def _nav_goals(means: dict[tuple, float], counts: tuple[int, ...],
         got = goal_interval(c, by_variant, eval_name)
         shown = ""
         if got is not None:
-            unit, digits = (" %", 1) if c["goal"].startswith("S(") else ("×", 3)
-            shown = f"[{got[0]:.{digits}f}{unit}, {got[1]:.{digits}f}{unit}]"
+            shown = f"[{goal_value(c['goal'], got[0])}, {goal_value(c['goal'], got[1])}]"
             if got[0] <= c["bound"] <= got[1]:
                 inside[c["met"]].append(f"{c['goal']} at m = {c['m']}")
         lines.append(f"| {c['goal']} | {c['m']} | {c['shown']} | {shown} | "
@@ -1215,13 +1214,9 @@ def _ordering_margins(data: dict[str, Any]) -> list[str]:
            "the paper's numbers, too, mostly lack." if 2 * len(paper_clear) < len(with_paper)
            else ".")
         + (f" On its own single set the paper's table misses {len(paper_fail)} of them "
-           "outright (" + "; ".join(f"{g['goal']} at m = {g['m']}: {_margin_value(g, 'paper')}"
+           "outright (" + "; ".join(f"{g['goal']} at m = {g['m']}: "
+                                    f"{goal_value(g['goal'], g['paper'])}"
                                     for g in paper_fail) + ")." if paper_fail else ""), ""]
-
-
-def _margin_value(g: dict[str, Any], key: str) -> str:
-    """A goal's value as the margins table shows it."""
-    return f"{g[key]:.1f} %" if g["goal"].startswith("S(") else f"{g[key]:.3f}×"
 
 
 def _assignment_gap_section(out: Path) -> list[str]:
