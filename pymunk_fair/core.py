@@ -588,8 +588,9 @@ class Core:
             reward = np.where(active, reward, 0.0)
 
         if any_new:
-            for k, i in zip(*np.nonzero(newly), strict=True):
-                self.worlds[k].freeze(int(i))  # zeroes the velocity row the observation shows
+            for k in np.flatnonzero(newly.any(axis=1)).tolist():
+                # zeroes the velocity rows the observation shows
+                self.worlds[k].freeze(*np.flatnonzero(newly[k]).tolist())
             self.finished |= newly
             self.arrival_step = np.where(newly, self.step_count[:, None], self.arrival_step)
             self.n_finished = _sum(self.finished, axis=1, dtype=np.int64)

@@ -93,6 +93,29 @@ def agent_features(
 FIRST_GOAL_RULES = ("nearest", "nearest_free", "uncontested")
 #: ``first_goal: uncontested``: how many of its nearest unoccupied targets an agent considers.
 UNCONTESTED_CANDIDATES = 4
+#: From this many entities on, a graph's node list partitions the distances before sorting the
+#: nearest (the same lists as one stable sort of all; only faster when few are in range).
+_PARTITION_FROM = 64
+
+
+def _stable_order(key: np.ndarray, k: int) -> np.ndarray:
+    """``key.argsort(axis=2, kind="stable")`` (B, N, G), or with many targets only its first
+    ``k`` columns (B, N, k), all the goal slots read.
+
+    The first k come from k passes of argmin, each masking its pick: argmin returns the
+    first of equal minima, the tie rule of the stable sort, so the columns are the sort's.
+    Masking with +inf needs finite keys; others take the full sort."""
+    g = key.shape[2]
+    if g < _PARTITION_FROM or k >= g or not np.isfinite(key).all():
+        return key.argsort(axis=2, kind="stable")
+    key = key.copy()
+    out = np.empty((*key.shape[:2], k), dtype=np.intp)
+    for j in range(k):
+        pick = key.argmin(axis=2)
+        out[..., j] = pick
+        if j + 1 < k:
+            np.put_along_axis(key, pick[..., None], np.inf, axis=2)
+    return out
 
 
 def EGO_FIELDS(ego_goals: int, agent_features: bool = False) -> tuple[str, ...]:  # noqa: N802
@@ -592,12 +615,12 @@ class ObservationBuilder:
             # nearest others (ties by target index).
             key = dist_at.copy()
             np.put_along_axis(key, first_target[..., None], -1.0, axis=2)
-            order_g = key.argsort(axis=2, kind="stable")
+            order_g = _stable_order(key, k)
         elif g and not any_held:
             # Nothing occupied: the nearest target is the nearest unoccupied one, already
             # first in the stable order (argmin and a stable sort agree on ties), so a
             # request would not move it.
-            order_g = dist_at.argsort(axis=2, kind="stable")
+            order_g = _stable_order(dist_at, k)
         elif g:
             free_dist = np.where(occupied[:, None, :], np.inf, dist_at)
             nearest_free_d = _min(free_dist, axis=2)
@@ -610,11 +633,11 @@ class ObservationBuilder:
                 key[rb, ri, free_dist[rb, ri].argmin(axis=1)] = -1.0  # the request goes first
             if any_held:
                 key[hb, hi, held[hb, hi]] = -2.0  # ... unless the agent holds a target
-            order_g = key.argsort(axis=2, kind="stable")  # ties by target index
+            order_g = _stable_order(key, k)  # ties by target index
         else:
             order_g = np.zeros((b, n, 0), dtype=np.int64)
         if k <= g:
-            slots = order_g[:, :, :k]
+            slots = order_g[:, :, :k]  # (the first k columns are all _stable_order gives)
         else:
             slots = np.full((b, n, k), -1, dtype=np.int64)
             slots[:, :, :g] = order_g
@@ -709,17 +732,30 @@ class ObservationBuilder:
         in_range = dist_e < radius
         key = np.where(in_range, dist_e, np.inf)
         key[:, self._agent_index, self._agent_index] = -1.0
-        order = key.argsort(axis=2, kind="stable")  # (B, N, E)
         counts = _sum(in_range, axis=2, dtype=np.intp)
+        cut = False
         if m < e:  # observation.max_nodes: the ego and the nearest m - 1 others
             over = counts > m
-            if over.any():
+            cut = bool(over.any())
+            if cut:
                 self.graphs_cut += int(over.sum())
                 np.minimum(counts, m, out=counts)
         node_mask = self._local < counts[..., None]
-        node_entity = np.where(node_mask, order[:, :, :m], -1)
         # Only the first mu = max(counts) nodes of any graph exist; the rest is padding.
         mu = int(counts.max())
+        if e >= _PARTITION_FROM and mu < e and not cut:
+            # Large teams: only the mu nearest entities of each row are read, and every row's
+            # entities in range are among them (a row has at most mu), so partition, then sort
+            # those by (distance, entity index): the stable full sort's first mu columns
+            # wherever they are read (beyond a row's count they are masked).
+            near = np.argpartition(key, mu - 1, axis=2)[:, :, :mu]
+            by = np.lexsort((near, np.take_along_axis(key, near, axis=2)), axis=-1)
+            order = np.take_along_axis(near, by, axis=2)  # (B, N, mu)
+            node_entity = np.full((b, n, m), -1, dtype=order.dtype)
+            np.copyto(node_entity[:, :, :mu], order, where=node_mask[:, :, :mu])
+        else:
+            order = key.argsort(axis=2, kind="stable")  # (B, N, E)
+            node_entity = np.where(node_mask, order[:, :, :m], -1)
         sel = order[:, :, :mu]
         if self.n_walls:  # a wall's row depends on the viewer
             sel = np.where(sel >= self.w0, sel + self._wall_offset, sel)

@@ -338,6 +338,13 @@ class World:
         self._leader_body = self.agent_bodies[self.leader_agent] if self.leader else None
         self._bodies = [self._static, *self.agent_bodies, *self.obstacle_bodies]
         self._shapes = [*self._agent_shapes, *self._obstacle_shapes, *self._wall_shapes]
+        # Body ids (fixed for a body's life) sorted, with the entity each is: agents 0..N-1,
+        # then moving obstacles. Reading ``Body.id`` is a Python call per body, so the lookup
+        # is made once here, not at every record refresh (one per frozen agent).
+        ids = np.array([b.id for b in (*self.agent_bodies, *self.obstacle_bodies)],
+                       dtype=np.uintp)
+        by_id = np.argsort(ids, kind="stable")
+        self._id_keys, self._id_entities = ids[by_id], by_id.astype(np.int64)
 
     def _place_bodies(self, agents: np.ndarray, obstacles: np.ndarray, moved: bool) -> None:
         """Move the bodies to this episode's places, in their new-body state, into the space
@@ -393,18 +400,20 @@ class World:
             self._update_bank()
             return
         ids = pmf.body_ids(self.space)
-        index = {b.id: i for i, b in enumerate(self.agent_bodies)}
-        index.update({b.id: self.n_agents + k for k, b in enumerate(self.obstacle_bodies)})
         # Records: the bodies of the space plus one for the static body.
         self._n_records = len(ids)
-        order = np.array([index.get(int(i), -1) for i in ids], dtype=np.int64)
+        # order[rec]: the entity of record rec (-1: the static body, no entity).
+        keys = self._id_keys
+        at = np.minimum(np.searchsorted(keys, ids), max(len(keys) - 1, 0))
+        order = (np.where(keys[at] == ids, self._id_entities[at], -1) if len(keys)
+                 else np.full(len(ids), -1, dtype=np.int64))
+        recs = np.arange(len(ids), dtype=np.int64)
         self._agent_rec = np.full(self.n_agents, -1, dtype=np.int64)
         self._obst_rec = np.full(len(self.obstacle_bodies), -1, dtype=np.int64)
-        for rec, who in enumerate(order):
-            if 0 <= who < self.n_agents:
-                self._agent_rec[who] = rec
-            elif who >= self.n_agents:
-                self._obst_rec[who - self.n_agents] = rec
+        agent = (order >= 0) & (order < self.n_agents)
+        self._agent_rec[order[agent]] = recs[agent]
+        obstacle = order >= self.n_agents
+        self._obst_rec[order[obstacle] - self.n_agents] = recs[obstacle]
         # Agents' records as a slice when they are consecutive and in order (the usual case
         # until an agent freezes): slicing is cheaper than fancy indexing, same values.
         first = int(self._agent_rec[0]) if self.n_agents else 0
@@ -542,15 +551,19 @@ class World:
             pmf.clear_bias(body)
             self.wall_guard_count += 1
 
-    def freeze(self, agent: int) -> None:
-        """Death masking: stop ``agent`` where it is; others cannot push it but still hit it."""
-        body = self.agent_bodies[agent]
-        body.body_type = pymunk.Body.KINEMATIC
-        body.velocity = (0.0, 0.0)
-        self.agent_vel[agent] = 0.0
-        self.frozen[agent] = True
-        self._any_frozen = True
-        self._refresh_order()
+    def freeze(self, *agents: int) -> None:
+        """Death masking: stop ``agents`` where they are; others cannot push them but still
+        hit them. The record order is refreshed once for all of them (a body that changes type
+        moves in the space's records)."""
+        for agent in agents:
+            body = self.agent_bodies[agent]
+            body.body_type = pymunk.Body.KINEMATIC
+            body.velocity = (0.0, 0.0)
+            self.agent_vel[agent] = 0.0
+            self.frozen[agent] = True
+        if agents:
+            self._any_frozen = True
+            self._refresh_order()
 
 
 def step_worlds(

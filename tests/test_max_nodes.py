@@ -167,3 +167,39 @@ def test_trim_padding_keeps_a_row_whose_mask_is_not_a_prefix():
     out = trim_padding(obs)
     assert out["nodes"].shape[1] == 5 and out["edge_mask"].shape[1] == 1
     assert out["ego"] is obs["ego"]
+
+
+@pytest.mark.parametrize("name, agents, cap", [("nav3", 80, None), ("nav3", 80, 48),
+                                               ("nav10-walls", 40, 12)])
+def test_large_teams_partition_their_node_lists_to_the_same_observations(
+        name, agents, cap, monkeypatch):
+    # From observation._PARTITION_FROM entities (targets) on, the node lists come from a
+    # partition of the distances and the goal slots from argmin passes: every array equals
+    # that of one stable sort of all of them, with a cap that binds (12: the sort) or not,
+    # walls, and agents finishing during the run (goals held).
+    import pymunk_fair.observation as observation
+
+    sc = load_scenario(name, **{"agents.count": agents, "goals.count": agents,
+                                "world.size": 3.0 * (agents / 10) ** 0.5,
+                                "observation.max_nodes": cap})
+    assert sc.n_agents * 2 > observation._PARTITION_FROM
+    policy, _ = load_policy(MODEL)
+
+    def run() -> tuple[VectorEnv, list[dict[str, np.ndarray]]]:
+        envs = VectorEnv(sc, 2, seed=4)
+        obs = envs.reset()
+        out = [obs]
+        policy.begin_episodes(2, sc.n_agents)
+        for _ in range(20):  # within the first episode (25 steps): no reset
+            flat = {k: v.reshape(-1, *v.shape[2:]) for k, v in obs.items()}
+            obs = envs.step(policy.act(flat).reshape(2, sc.n_agents)).obs
+            out.append(obs)
+        return envs, out
+
+    _, fast = run()
+    monkeypatch.setattr(observation, "_PARTITION_FROM", 10**9)
+    envs, full = run()
+    assert envs.core.finished.any()  # agents finished on the way
+    for step, (a, b) in enumerate(zip(fast, full, strict=True)):
+        for key in a:
+            np.testing.assert_array_equal(a[key], b[key], err_msg=f"{key} at step {step}")

@@ -203,3 +203,39 @@ def test_step_worlds_refuses_worlds_of_different_banks_and_unbuilt_worlds():
         w.build(place(sc, np.random.default_rng(0)), np.random.default_rng(0))
     with pytest.raises(ValueError, match="worlds must be those of one RecordBank"):
         step_worlds([a, b], zeros, zeros, zeros, np.zeros((2, 1), dtype=bool))
+
+
+@pytest.mark.parametrize("scenario", ["nav10", "nav5-walls"])
+def test_freezing_agents_together_equals_freezing_them_one_by_one(scenario):
+    # A step that finishes several agents of one env freezes them in one call, with one
+    # refresh of the record order; the records, and every later step, are those of freezing
+    # them one at a time.
+    from pymunk_fair.core import Core
+
+    def run(together: bool) -> list[np.ndarray]:
+        core = Core(load_scenario(scenario), num_envs=1)
+        core.reset_env(0, np.random.default_rng(7))
+        world = core.worlds[0]
+        rng = np.random.default_rng(3)
+        seen = []
+        for step in range(60):
+            if step == 10:
+                chosen = [0, 2] if core.n_agents > 2 else [0]
+                if together:
+                    world.freeze(*chosen)
+                else:
+                    for i in chosen:
+                        world.freeze(i)
+                core.finished[0, chosen] = True
+                core.any_finished = True
+            actions = rng.integers(0, 5, (1, core.n_agents))
+            core.step(core.force_table[np.where(core.finished, 0, actions)])
+            seen.append(np.concatenate([world._records.get_records.ravel(),
+                                        world._agent_rec.astype(float), core.pos.ravel(),
+                                        core.vel.ravel()]))
+        return seen
+
+    together, alone = run(True), run(False)
+    for step, (a, b) in enumerate(zip(together, alone, strict=True)):
+        np.testing.assert_array_equal(a, b, err_msg=f"step {step}")
+    assert not np.array_equal(together[0], together[-1])  # the bodies moved
