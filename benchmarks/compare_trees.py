@@ -8,9 +8,13 @@ Usage::
 Each workload runs in a fresh process whose ``PYTHONPATH`` points at one tree, so the two
 versions of ``pymunk_fair`` never meet in one interpreter; the trees alternate in every round
 so that a slow moment of the machine falls on both. A workload is either one env (random
-actions, resets included) or the vector env of B envs (``make_vector_env``, which every
-version has); the figure is env steps per second of CPU time, and the table shows the median
-over rounds and the ratio after / before.
+actions, resets included), the vector env of B envs (``make_vector_env``, which every
+version has), or a deployed team (``deployed:nav3:M``: the shipped nav3 FA+FR model playing
+4 episodes of the scale protocol with M agents and ``observation.max_nodes: 48``, policy
+inference included, as in ``benchmarks/scale_step.py``); the figure is env steps per second
+of CPU time, and the table shows the median over rounds and the ratio after / before. A
+deployed workload also compares the episodes both trees played: a change that only speeds the
+code up must leave them equal, and the table says whether they were.
 """
 
 from __future__ import annotations
@@ -29,10 +33,35 @@ WORKLOADS = [("single", "nav3", 3000), ("single", "nav10", 2000), ("batched", "n
              ("batched", "nav3", 128), ("batched", "nav10", 32)]
 
 
-def workload(kind: str, name: str, size: int) -> float:
-    """Env steps per CPU second of one workload (run inside the child process)."""
+def workload(kind: str, name: str, size: int) -> float | list:
+    """Env steps per CPU second of one workload (run inside the child process).
+
+    A deployed workload returns ``[steps per CPU second, digest of the episodes' metrics]``.
+    """
     import numpy as np
 
+    if kind == "deployed":
+        import hashlib
+
+        import torch
+
+        from agents.checkpoint import checkpoint_scenario
+        from agents.evaluate import evaluate_policy
+        from agents.policy import load_policy
+        from agents.protocols import density_world_size
+
+        torch.set_num_threads(1)
+        policy, payload = load_policy(Path("models") / f"{name}-fafr.pt")
+        scenario = checkpoint_scenario(payload).override(**{"observation.max_nodes": 48})
+        start = time.process_time()
+        out = evaluate_policy(policy, scenario, episodes=4, seed=100000, n_agents=size,
+                              world_size=density_world_size(3.0, size, 10), episode_length=50,
+                              batch_envs=4)
+        seconds = time.process_time() - start
+        steps = sum(e["episode_step"] for e in out["episodes"])
+        digest = hashlib.sha256(json.dumps(out["episodes"], sort_keys=True,
+                                           default=str).encode()).hexdigest()[:12]
+        return [steps / seconds, digest]
     if kind == "single":
         from pymunk_fair.env import parallel_env
 
@@ -57,7 +86,7 @@ def workload(kind: str, name: str, size: int) -> float:
     return steps * size / (time.process_time() - start)
 
 
-def _run(tree: Path, kind: str, name: str, size: int) -> float:
+def _run(tree: Path, kind: str, name: str, size: int) -> float | list:
     env = dict(os.environ, PYTHONPATH=str(tree), OMP_NUM_THREADS="1")
     out = subprocess.run([sys.executable, __file__, "--child", kind, name, str(size)], env=env,
                          cwd=tree, capture_output=True, text=True, check=True)
@@ -90,22 +119,28 @@ def main() -> None:
         workloads = []
         for item in args.workloads.split(","):
             kind, name, size = item.split(":")
-            if kind not in ("single", "batched"):
-                parser.error(f"--workloads {item}: KIND must be single or batched")
+            if kind not in ("single", "batched", "deployed"):
+                parser.error(f"--workloads {item}: KIND must be single, batched or deployed")
             workloads.append((kind, name, int(size)))
     speed: dict[tuple, dict[str, list[float]]] = {w: {"before": [], "after": []}
                                                   for w in workloads}
+    digests: dict[tuple, set[str]] = {w: set() for w in workloads}
     for r in range(args.rounds):
         for w in workloads:
             for tag in (("before", "after") if r % 2 else ("after", "before")):
-                speed[w][tag].append(_run(trees[tag], *w))
+                got = _run(trees[tag], *w)
+                if isinstance(got, list):
+                    got, digest = got
+                    digests[w].add(digest)
+                speed[w][tag].append(got)
     print(f"env steps per CPU second, median of {args.rounds} alternating rounds")
-    print("| workload | scenario | size | before | after | after / before |")
-    print("|---|---|---|---|---|---|")
+    print("| workload | scenario | size | before | after | after / before | same episodes |")
+    print("|---|---|---|---|---|---|---|")
     for (kind, name, size), s in speed.items():
         b, a = statistics.median(s["before"]), statistics.median(s["after"])
-        what = f"{size} steps" if kind == "single" else f"{size} envs"
-        print(f"| {kind} | {name} | {what} | {b:,.0f} | {a:,.0f} | {a / b:.2f}× |")
+        what = {"single": f"{size} steps", "batched": f"{size} envs"}.get(kind, f"{size} agents")
+        same = {0: "", 1: "yes"}.get(len(digests[(kind, name, size)]), "no")
+        print(f"| {kind} | {name} | {what} | {b:,.0f} | {a:,.0f} | {a / b:.2f}× | {same} |")
 
 
 if __name__ == "__main__":
