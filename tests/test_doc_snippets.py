@@ -99,6 +99,8 @@ BUDGETS: list[tuple[str, str, str, str]] = [
     ("python benchmarks/update_profile.py", "--set train.eval_episodes", "2",
      "the final greedy evaluation plays 100 episodes"),
     ("python benchmarks/overlap_speed.py", "--rounds", "1", "3 rounds of 2 training runs"),
+    ("python -m agents.paper.reward_slope", "--episodes", "2",
+     "50 episodes per model and agent count"),
     ("python benchmarks/overlap_speed.py", "--envs", "4", "3,200 env steps per update"),
     ("tensorboard", "--inspect", "", "serving TensorBoard never ends; --inspect reads the "
      "same logs, prints what they hold and exits"),

@@ -40,7 +40,7 @@ def test_matched_shift_is_the_nearest_slope():
 
 
 def test_the_command_and_its_refusals(tmp_path, capsys):
-    out = tmp_path / "rs.json"
+    out = tmp_path / "new folder" / "rs.json"  # --out's folder is made
     result = rs.main(["models/nav3-oa.pt", "--agents", "3", "--episodes", "2",
                       "--out", str(out)])
     assert json.loads(out.read_text()) == json.loads(json.dumps(result))

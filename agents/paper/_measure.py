@@ -33,6 +33,16 @@ def measurement_main(doc: str, inputs_help: str, run: Callable[[list[Path], int]
     return result
 
 
+def write_result(path: Path, result: Any) -> None:
+    """Write a measurement's ``result`` as JSON to ``path`` (atomically), making its folder
+    first: ``--out`` may name a folder that does not exist yet."""
+    from ..files import write_json
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    write_json(path, result)
+
+
 def models_parser(doc: str, agents: str, episodes: int) -> argparse.ArgumentParser:
     """A parser of model files, ``--agents`` (default ``agents``), ``--episodes`` (default
     ``episodes``) and ``--out FILE.json``; add options of your own, then :func:`parse_models`."""

@@ -27,9 +27,8 @@ from typing import Any
 
 import numpy as np
 
-from ..files import write_json
 from ..protocols import PAPER
-from ._measure import models_parser, nav_episodes, parse_models
+from ._measure import models_parser, nav_episodes, parse_models, write_result
 from .ordering_seeds import set_seeds
 
 __all__ = ["finishing_goals", "format_gap", "reset_assignments", "straight_line_fairness"]
@@ -179,7 +178,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
                                 args.episodes, args.labels)
     except ValueError as exc:
         parser.error(str(exc))
-    write_json(args.out, result)
+    write_result(args.out, result)
     print(format_gap(result))
     return result
 

@@ -28,8 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from ..files import write_json
-from ._measure import models_parser, parse_models
+from ._measure import models_parser, parse_models, write_result
 
 __all__ = ["SHIFTS", "format_slopes", "matched_shift", "reward_slopes"]
 
@@ -147,7 +146,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
                                          own.episode.length if length is None else length,
                                          args.episodes, args.seed)})
     result = {"rows": rows}
-    write_json(args.out, result)
+    write_result(args.out, result)
     print(format_slopes(result))
     return result
 

@@ -26,9 +26,8 @@ from typing import Any
 
 import numpy as np
 
-from ..files import write_json
 from ..protocols import paper_protocol
-from ._measure import models_parser, nav_episodes, parse_models
+from ._measure import models_parser, nav_episodes, parse_models, write_result
 from .experiments import EVAL_SEED, SCALE_MAX_NODES
 
 __all__ = ["format_unfinished", "unfinished_agents"]
@@ -122,7 +121,7 @@ def measure(checkpoints: Sequence[Path], counts: Sequence[int], episodes: int,
 def main(argv: list[str] | None = None) -> dict[str, Any]:
     args, counts = parse_models(models_parser(__doc__, "100,200", 50), argv)
     result = measure(args.checkpoints, counts, args.episodes, args.labels)
-    write_json(args.out, result)
+    write_result(args.out, result)
     print(format_unfinished(result))
     return result
 
