@@ -230,6 +230,41 @@ def test_measures_and_scale_sections_from_a_fixture(tmp_path: Path) -> None:
     assert "Each graph holds at most" not in scale  # these results record no cap
 
 
+def test_the_frontier_scale_section_compares_its_fafr_with_the_tuned_oa(tmp_path: Path) -> None:
+    """``scale-frontier`` has no OA runs: its goals set its FA+FR runs against the OA model it
+    names; its reused frontier part counts towards the frontier's compute, not its own."""
+    out = tmp_path / "sweep"
+    scale = {"scale": [_result(100, 0.9, 1.0, 10.0, timing=True)],
+             "scale-200": [_result(200, 0.85, 1.0, 20.0, timing=True)]}
+    _write_runs(out, "scale-tuned", "OA", scale, seeds=1)
+    _write_runs(out, "scale-tuned", "FA+FR", {
+        "scale": [_result(100, 0.88, 1.1, 10.0, timing=True)]}, seeds=1)
+    _write_runs(out, "frontier-l2-t7", "FA+FR", {
+        "scale": [_result(100, 0.87, 1.2, 10.0, timing=True)]}, seeds=1)
+    _write_runs(out, "scale-frontier", "FA+FR", {
+        "scale": [_result(100, 0.93, 1.2, 10.0, timing=True)],
+        "scale-200": [_result(200, 0.9, 1.1, 20.0, timing=True)]}, seeds=1)
+    for group in ("frontier-l2-t7", "scale-frontier"):
+        (out / group / "fafr-s0" / "result.json").write_text(json.dumps(
+            {"wall_time_s": 120.0, "env_steps": 1000}))
+    text = write_beyond_page(out, tmp_path / "beyond.md", tmp_path / "media").read_text()
+    section = text.split("## `scale-frontier`")[1].split("## `")[0]
+    own = "λ 2, τ0 7, fine-tuned with 10"
+    assert f"| S(FA+FR) ≥ 95 % | 100 | {own} (F against OA, fine-tuned with 10) | 93.0 % | no |" \
+        in section
+    assert (f"| F(FA+FR) ≥ 1.15·F(OA) | 100 | {own} (F against OA, fine-tuned with 10) | "
+            "1.200× | yes |") in section
+    assert f"| S(FA+FR) ≥ 90 % | 200 | {own} (F against OA, fine-tuned with 10) | 90.0 % | yes |" \
+        in section
+    # The trained-with-3 frontier model has no OA of its kind: no goal row of its own.
+    assert "| 100 | λ 2, τ0 7 |" not in section
+    assert (f"What the runs {own} change against the runs they start from, λ 2, τ0 7") in section
+    assert "- FA+FR: m = 100: S 87.0 → 93.0, F 1.20 → 1.20." in section
+    assert f"| 100 | 100 | FA+FR, {own} | 1 | 93.0 [93.0, 93.0] |" in section
+    # The compute line counts its own run only (the frontier part is the frontier's).
+    assert "Compute: 1 training run, 1,000 env steps in all (1,000 per run), 2 min" in section
+
+
 @pytest.mark.parametrize("cut", [0, 7])
 def test_the_scale_section_says_whether_the_node_cap_changed_a_result(tmp_path: Path,
                                                                       cut: int) -> None:

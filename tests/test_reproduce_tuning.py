@@ -112,3 +112,19 @@ def test_the_beyond_page_says_what_fine_tuning_changed() -> None:
     assert "- OA: m = 3: S 99.3 → 99.7; m = 100: S 89.6 → 93.4, F 0.92 → 0.85." in text
     assert "FA+FR:" not in text and "D " not in text.split("OA:")[1]
     assert _tuning_change(exp, {"OA, trained with 3": []}, [timed]) == []
+
+
+def test_the_frontier_reward_is_fine_tuned_under_its_own_reward(tmp_path: Path) -> None:
+    """``scale-frontier`` starts each run from the frontier part of the same seed and keeps
+    that part's fairness reward (fine-tuning under the paper's would change two things)."""
+    plans = {p.label: p for p in plan_runs(["scale-frontier"], tmp_path, 1)}
+    tuned = plans["scale-frontier/fafr-s0"]
+    assert tuned.needs == tmp_path / "frontier-l2-t7" / "fafr-s0" / "final.pt"
+    base = plans["frontier-l2-t7/fafr-s0"].config["scenario"]["reward"]
+    reward = tuned.config["scenario"]["reward"]
+    assert (reward["fairness_lambda"], reward["fairness_shift"]) == (2.0, 7.0)
+    assert {k: reward[k] for k in base} == base
+    assert tuned.config["scenario"]["agents"]["count"] == 10
+    assert tuned.config["train"]["total_steps"] == 480_000
+    # Its page compares the fine-tuned models with scale-tuned's, which it reuses.
+    assert {"scale-tuned/oa-s0", "scale-tuned/fafr-s0"} <= set(plans)

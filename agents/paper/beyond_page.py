@@ -509,15 +509,22 @@ def _scale_section(exp: Experiment, models: dict[str, list[dict[str, Any]]], med
                   ""]
     parts += tail
     # Goals, for each pair of OA and FA+FR models trained alike.
+    # An experiment without OA runs of its own compares its FA+FR runs with the OA model it
+    # names (exp.goal_reference).
     pairs = []
+    own_fafr = f"FA+FR, {exp.runs_label}" if exp.runs_label else "FA+FR"
     for label in models:
         if label.startswith("FA+FR"):
             oa = "OA" + label[len("FA+FR"):]
             if oa in models:
                 pairs.append((oa, label))
+            elif label == own_fafr and exp.goal_reference in models:
+                pairs.append((exp.goal_reference, label))
     goal_lines = ["| goal | m | models | ours | met |", "|---|---|---|---|---|"]
     for oa, fafr in pairs:
         kind = fafr.split(", ", 1)[1] if ", " in fafr else ""
+        if oa != "OA" + fafr[len("FA+FR"):]:
+            kind += f" (F against {oa})"
         for m, s_goal, f_goal in SCALE_GOALS:
             s_got = cells.get((fafr, m, "S %"))
             f_a, f_b = cells.get((fafr, m, "F")), cells.get((oa, m, "F"))
@@ -758,10 +765,17 @@ def _scale_unfinished(out: Path, name: str = "scale") -> list[str]:
     return parts
 
 
+def _part_owner(part: str) -> str | None:
+    """The first beyond-page experiment (in ``all`` order) that reuses the part ``part``."""
+    return next((name for name, exp in EXPERIMENTS.items()
+                 if exp.page == "beyond" and part in dict(exp.reuses)), None)
+
+
 #: Sections by how an experiment is shown; experiments with grids use :func:`_grid_section`.
 SECTIONS: dict[str, Callable[[Experiment, dict[str, list[dict[str, Any]]], Path, Path],
                              list[str]]] = {"measures": _measures_section, "scale": _scale_section,
                                               "scale-tuned": _scale_section,
+                                              "scale-frontier": _scale_section,
                               "frontier": _frontier_section,
                               "leader": _tracking_section,
                               "hetero": _hetero_section}
@@ -806,8 +820,9 @@ def write_beyond_page(out: Path, page: Path, media: Path | None = None) -> Path:
             continue
         parts += [f"## `{name}`: {exp.description}", ""]
         own = _runs_of(sweep, exp)
-        for reused, kept in exp.reuses:  # parts trained for this experiment alone
-            if EXPERIMENTS[reused].page == "part":
+        for reused, kept in exp.reuses:  # parts trained for this experiment
+            # A part reused by several experiments counts towards the first one's compute.
+            if EXPERIMENTS[reused].page == "part" and _part_owner(reused) == name:
                 for variant, entries in _runs_of(sweep, EXPERIMENTS[reused]).items():
                     if variant in kept:
                         own.setdefault(f"{reused}/{variant}", entries)

@@ -169,6 +169,9 @@ class Experiment:
     tunes: str | None = None
     """An experiment whose run of the same variant and seed each of this one's runs starts
     from (fine-tuning, :attr:`RunSpec.base`); the sweep trains that run first."""
+    goal_reference: str | None = None
+    """The model (a label of the beyond page) whose F the scale goals compare this
+    experiment's own FA+FR runs with when it has no OA runs of its own."""
 
     def runs(self, seeds: int, variants: tuple[str, ...] | None = None) -> list[RunSpec]:
         """The runs of seeds 0 .. seeds-1 (or the fixed seeds), optionally only ``variants``:
@@ -260,6 +263,12 @@ SCALE_EVALS = (
 #: The ``scale-tuned`` runs: agents (and goals) in the 3 x 3 arena, and env steps of tuning.
 SCALE_TUNING_AGENTS = 10
 SCALE_TUNING_STEPS = 480_000
+SCALE_TUNING_OVERRIDES: tuple[tuple[str, object], ...] = (
+    ("agents.count", SCALE_TUNING_AGENTS), ("goals.count", SCALE_TUNING_AGENTS),
+    ("world.size", 3.0), ("episode.length", 50), ("train.total_steps", SCALE_TUNING_STEPS))
+#: The fairness reward (lambda, tau0) of ``scale-frontier``: of the frontier's points, the
+#: one whose FA+FR models keep the highest S with 10 agents while gaining F over OA.
+SCALE_FRONTIER_REWARD = (2.0, 7.0)
 #: The ``frontier`` grid of the fairness reward's scale lambda and shift tau0. lambda = 0 is
 #: FA (the fairness term vanishes, whatever tau0) and (1, 5) is the paper's FA+FR: both are
 #: the nav runs, reused.
@@ -526,13 +535,36 @@ EXPERIMENTS: dict[str, Experiment] = {
             # 3 agents on 3 goals rarely meet such contests in training, 10 agents at the
             # density the scale protocol keeps meet them in every episode.
             variants=("OA", "FA+FR"),
-            overrides=(("agents.count", SCALE_TUNING_AGENTS),
-                       ("goals.count", SCALE_TUNING_AGENTS), ("world.size", 3.0),
-                       ("episode.length", 50), ("train.total_steps", SCALE_TUNING_STEPS)),
+            overrides=SCALE_TUNING_OVERRIDES,
             tunes="nav",
             runs_label=f"fine-tuned with {SCALE_TUNING_AGENTS}",
             reuses=(("nav", ("OA", "FA+FR")),),
             reuse_label="trained with 3",
+            evals=SCALE_EVALS,
+            ships_models=False,
+            page="beyond",
+        ),
+        Experiment(
+            name="scale-frontier",
+            description="Scale with the frontier's fairness reward λ "
+                        f"{SCALE_FRONTIER_REWARD[0]:g}, τ0 {SCALE_FRONTIER_REWARD[1]:g}: its "
+                        "FA+FR models (trained with 3 agents) fine-tuned under that reward as "
+                        "in scale-tuned, deployed as in scale beside the scale-tuned models",
+            scenario="nav3",
+            # On the frontier's m = 10 evaluations this reward keeps S above the paper's
+            # FA+FR and OA with F at least the paper's FA+FR: the candidate to carry F to
+            # large teams without giving up S.
+            variants=("FA+FR",),
+            overrides=(("reward.fairness_lambda", SCALE_FRONTIER_REWARD[0]),
+                       ("reward.fairness_shift", SCALE_FRONTIER_REWARD[1]),
+                       *SCALE_TUNING_OVERRIDES),
+            tunes=frontier_part(*SCALE_FRONTIER_REWARD),
+            runs_label=(f"λ {SCALE_FRONTIER_REWARD[0]:g}, τ0 {SCALE_FRONTIER_REWARD[1]:g}, "
+                        f"fine-tuned with {SCALE_TUNING_AGENTS}"),
+            reuses=((frontier_part(*SCALE_FRONTIER_REWARD), ("FA+FR",)),
+                    ("scale-tuned", ("OA", "FA+FR"))),
+            reuse_label=f"λ {SCALE_FRONTIER_REWARD[0]:g}, τ0 {SCALE_FRONTIER_REWARD[1]:g}",
+            goal_reference=f"OA, fine-tuned with {SCALE_TUNING_AGENTS}",
             evals=SCALE_EVALS,
             ships_models=False,
             page="beyond",
