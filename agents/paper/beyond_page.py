@@ -599,6 +599,9 @@ def _scale_figure(cells: dict[tuple[str, int, str], tuple[float, float, float]],
                             marker="o", capsize=3, label=label)
                 drew = True
         ax.set(xscale="log", xlabel="agents m", ylabel=column, title=column)
+        # Ticks at the counts played, in plain numbers (log-axis minor labels overlap).
+        ax.set_xticks(counts, [str(m) for m in counts])
+        ax.minorticks_off()
         ax.grid(alpha=0.3)
     if not drew:
         return False
