@@ -101,6 +101,9 @@ BUDGETS: list[tuple[str, str, str, str]] = [
     ("python benchmarks/overlap_speed.py", "--rounds", "1", "3 rounds of 2 training runs"),
     ("python -m agents.paper.reward_slope", "--episodes", "2",
      "50 episodes per model and agent count"),
+    ("python benchmarks/scale_step.py", "--agents", "20,50",
+     "teams of 100 and 200 padded to every entity take half a minute"),
+    ("python benchmarks/scale_step.py", "--episodes", "1", "4 episodes per agent count"),
     ("python benchmarks/overlap_speed.py", "--envs", "4", "3,200 env steps per update"),
     ("tensorboard", "--inspect", "", "serving TensorBoard never ends; --inspect reads the "
      "same logs, prints what they hold and exits"),
