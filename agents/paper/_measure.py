@@ -8,10 +8,11 @@ model files at several agent counts (``agents.paper.assignment_gap``,
 from __future__ import annotations
 
 import argparse
-import json
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
+
+from ..files import write_json
 
 
 def measurement_main(doc: str, inputs_help: str, run: Callable[[list[Path], int], Any],
@@ -27,20 +28,17 @@ def measurement_main(doc: str, inputs_help: str, run: Callable[[list[Path], int]
     if args.episodes < 1:
         parser.error(f"--episodes {args.episodes}: expected at least 1")
     result = run(args.inputs, args.episodes)
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(result, indent=1))
+    write_result(args.out, result, indent=1)
     print(table(result))
     return result
 
 
-def write_result(path: Path, result: Any) -> None:
+def write_result(path: Path, result: Any, indent: int = 2) -> None:
     """Write a measurement's ``result`` as JSON to ``path`` (atomically), making its folder
     first: ``--out`` may name a folder that does not exist yet."""
-    from ..files import write_json
-
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    write_json(path, result)
+    write_json(path, result, indent=indent)
 
 
 def models_parser(doc: str, agents: str, episodes: int) -> argparse.ArgumentParser:

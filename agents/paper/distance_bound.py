@@ -20,13 +20,13 @@ Run as ``python -m agents.paper.distance_bound --out FILE.json [--episodes 100]`
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from ..protocols import PAPER_FORMATION
+from ._measure import write_result
 from .experiments import EVAL_SEED
 
 __all__ = ["distance_bounds", "episode_bounds", "format_bounds"]
@@ -118,8 +118,7 @@ def main(argv: list[str] | None = None) -> None:
     if args.episodes < 1:
         parser.error(f"--episodes {args.episodes}: expected at least 1")
     result = distance_bounds(args.episodes)
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(result, indent=1))
+    write_result(args.out, result, indent=1)
     print(format_bounds(result))
 
 

@@ -32,6 +32,7 @@ from pathlib import Path
 from typing import Any
 
 from ..files import write_json
+from ._measure import write_result
 from .results_page import goal_value, nav_goal_checks
 
 __all__ = ["FIRST_SET_SEED", "HOLD_SHARE", "evaluate_set", "format_margins", "format_ordering",
@@ -239,8 +240,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     result = ordering_over_sets(per_set, counts)
     result["models"] = [str(c) for c in args.checkpoints]
     result["episodes"] = args.episodes
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(result, indent=1))
+    write_result(args.out, result, indent=1)
     print(format_ordering(result))
     print()
     print(format_margins(goal_margins(result)))
