@@ -52,6 +52,8 @@ def reward_slopes(checkpoint: Path, n_agents: int, world_size: float, episode_le
 
     if episodes < 1:
         raise ValueError(f"episodes {episodes}: expected at least 1")
+    # A policy loaded here starts its sampling generator afresh, so a row does not depend on
+    # which agent counts were measured before it (reusing one policy across counts would).
     policy, ckpt = load_policy(checkpoint, deterministic=False)
     sc = checkpoint_scenario(ckpt)
     over: dict[str, Any] = {**sc.agent_count_override(n_agents), "goals.count": n_agents,
