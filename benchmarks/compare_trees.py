@@ -44,19 +44,16 @@ def workload(kind: str, name: str, size: int) -> float | list:
         import hashlib
 
         import torch
+        from scale_step import play_scale  # this script's folder; agents from the tree's
 
         from agents.checkpoint import checkpoint_scenario
-        from agents.evaluate import evaluate_policy
         from agents.policy import load_policy
-        from agents.protocols import density_world_size
 
         torch.set_num_threads(1)
         policy, payload = load_policy(Path("models") / f"{name}-fafr.pt")
         scenario = checkpoint_scenario(payload).override(**{"observation.max_nodes": 48})
         start = time.process_time()
-        out = evaluate_policy(policy, scenario, episodes=4, seed=100000, n_agents=size,
-                              world_size=density_world_size(3.0, size, 10), episode_length=50,
-                              batch_envs=4)
+        out = play_scale(policy, scenario, size, 4)
         seconds = time.process_time() - start
         steps = sum(e["episode_step"] for e in out["episodes"])
         digest = hashlib.sha256(json.dumps(out["episodes"], sort_keys=True,

@@ -32,6 +32,14 @@ from agents.protocols import density_world_size
 MODEL = Path(__file__).resolve().parents[1] / "models" / "nav3-fafr.pt"
 
 
+def play_scale(policy, scenario, m: int, episodes: int) -> dict:
+    """``episodes`` episodes of the scale protocol with ``m`` agents (arena grown to keep the
+    density of 10 agents, 50 steps, greedy, all batched), as ``evaluate_policy`` returns them."""
+    return evaluate_policy(policy, scenario, episodes=episodes, seed=100000, n_agents=m,
+                           world_size=density_world_size(3.0, m, 10), episode_length=50,
+                           batch_envs=episodes)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--agents", default="20,50,100,200")
@@ -48,9 +56,7 @@ def main() -> None:
         for label, cap in (("all entities", None), (f"max_nodes {args.cap}", args.cap)):
             sc = base.override(**{"observation.max_nodes": cap})
             started = time.perf_counter()
-            out = evaluate_policy(policy, sc, episodes=args.episodes, seed=100000, n_agents=m,
-                                  world_size=density_world_size(3.0, m, 10), episode_length=50,
-                                  batch_envs=args.episodes)
+            out = play_scale(policy, sc, m, args.episodes)
             steps = sum(e["episode_step"] for e in out["episodes"])
             timings[label] = 1e3 * (time.perf_counter() - started) / steps
             results[label] = out
