@@ -8,6 +8,8 @@ field says so. Unknown keys are rejected.
 from __future__ import annotations
 
 import importlib.util
+import os
+import shutil
 from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
@@ -173,6 +175,12 @@ class TrainConfig(ScheduleFields, PpoLossFields, PpoOptimiserFields, RolloutFiel
     model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
 
     device: Literal["cpu", "cuda"] = Field("cpu", description="Torch device.")
+    compile: bool = Field(
+        False, description="Run the network's training passes under torch.compile (a "
+        "feed-forward policy; needs a C++ compiler on CPU): the learner 1.15x faster on nav3 "
+        "and 1.8x on nav10 after a first minibatch of 15 to 60 s; close to, not bit for bit "
+        "the weights of a run without it (docs/performance.md)."
+    )
     network: NetworkFields = Field(default_factory=NetworkFields, description="Policy sizes.")
 
     @property
@@ -269,3 +277,13 @@ def check_training_config(cfg: TrainConfig) -> None:
 
         if not torch.cuda.is_available():
             raise TrainingError("--device cuda: CUDA is not available on this machine")
+    if cfg.compile:
+        if cfg.network.recurrent:
+            raise TrainingError(
+                "train.compile with train.network.recurrent: a recurrent policy's training "
+                "pass loops over its steps, which torch.compile would unroll; set one to false")
+        if cfg.device == "cpu" and not (os.environ.get("CXX") or any(
+                shutil.which(c) for c in ("g++", "clang++", "c++"))):
+            raise TrainingError(
+                "train.compile: torch.compile needs a C++ compiler on CPU (g++, clang++ or "
+                "$CXX) and none was found; install one or set train.compile=false")

@@ -447,6 +447,9 @@ def _train(
     torch.manual_seed(cfg.seed)
     model = build_model(scenario, cfg).to(device)
     recurrent = model.recurrent
+    # The minibatch passes only: rollouts, evaluations and checkpoints use the module itself
+    # (the compiled wrapper shares its parameters).
+    learner = compiled_network(model) if cfg.compile else model
     optimizer = torch.optim.Adam(model.parameters(), lr=cfg.learning_rate, eps=cfg.adam_eps)
     value_norm = RunningMeanStd()
     updates_done, env_steps = 0, 0
@@ -565,12 +568,18 @@ def _train(
                 stats = run_epochs(
                     model, optimizer, cfg, cfg.epochs,
                     partial(minibatches, buf, samples, cfg, gen, device),
-                    partial(loss_inputs, model, samples, team=buf.shape[2]),
+                    partial(loss_inputs, learner, samples, team=buf.shape[2]),
                     entropy_coef if cfg.entropy_coef_final is not None else None)
             except NonFiniteLoss as exc:
                 raise TrainingError(
                     f"non-finite loss at update {updates_done + 1} ({exc}); last good "
                     f"checkpoint: {book.checkpoint_path}") from None
+            except Exception as exc:
+                if cfg.compile and _compile_failure(exc):
+                    raise TrainingError(f"train.compile: torch.compile failed "
+                                        f"({_compile_failure_line(exc)}); set "
+                                        "train.compile=false to train without it") from None
+                raise
             if cfg.learning_rate_final is not None or cfg.entropy_coef_final is not None:
                 stats["learning_rate"], stats["entropy_coef"] = learning_rate, entropy_coef
             stats["explained_variance"] = explained_variance(returns.reshape(-1)[valid],
@@ -607,6 +616,34 @@ def _train(
         final = book.checkpoint_path
     return finish_run(out_dir, env_steps, updates_done, wall, final, history,
                       (updates_at_start, steps_at_start) if resume else None)
+
+
+#: The backend of ``train.compile`` (the tests swap in one that generates no C++).
+COMPILE_BACKEND = "inductor"
+
+
+def compiled_network(model: torch.nn.Module) -> torch.nn.Module:
+    """``model`` under ``torch.compile`` with dynamic shapes: one compilation serves every
+    minibatch size and edge count (docs/performance.md, "Fewer, larger operations")."""
+    return torch.compile(model, dynamic=True, backend=COMPILE_BACKEND)
+
+
+def _compile_failure(exc: BaseException) -> bool:
+    """Whether ``exc`` came from torch.compile's tracing or code generation."""
+    dynamo_error = getattr(getattr(torch, "_dynamo", None), "exc", None)
+    base = getattr(dynamo_error, "TorchDynamoException", None)
+    return base is not None and isinstance(exc, base)
+
+
+def _compile_failure_line(exc: BaseException) -> str:
+    """What failed, on one line: torch's first line (which backend) and, where torch wraps
+    the backend's own error, that error's type and first line."""
+    first = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+    inner = getattr(exc, "inner_exception", None) or exc.__cause__
+    if inner is not None:
+        inner_first = (str(inner).strip().splitlines() or [""])[0]
+        first = f"{first} {type(inner).__name__}: {inner_first}".strip()
+    return first
 
 
 def scheduled(cfg: TrainConfig, update: int, total_updates: int) -> tuple[float, float]:
