@@ -10,12 +10,16 @@ Each RUN folder is a ``pymunk-fair train nav3`` run made with every checkpoint k
 * **S 95 %**: the first of the trainer's own greedy evaluations (every ``train.eval_every``
   updates, 100 episodes of the training scenario) with S >= 95 %, and its wall time.
 * **The paper's quality**: the first checkpoint of ``--every`` updates whose evaluation under
-  the paper protocol (``pymunk-fair eval --protocol paper``, 100 episodes seeded ``--seed``;
-  the default, 100000, is the results page's) has S >= 99 % at m = 3, S >= 96 % at m = 10
-  and median F at least the 5M-step recipe's (1.96 at m = 3, 1.24 at m = 10: the median
-  over its three seeds in docs/training.md). Its wall time is the trainer's at that update.
+  the paper protocol (``pymunk-fair eval --protocol paper``, ``--episodes`` episodes, 100 by
+  default, seeded ``--seed``; the default, 100000, is the results page's) has S >= 99 % at
+  m = 3, S >= 96 % at m = 10 and median F at least the 5M-step recipe's (1.96 at m = 3, 1.24
+  at m = 10: the median over its three seeds in docs/training.md). Its wall time is the
+  trainer's at that update. The run's final model (``average-UPDATE.pt``, the tail average of
+  its last checkpoints that the run hands over, or its last checkpoint when it made none) is
+  evaluated too and counts at the run's end.
 
-Each checkpoint's evaluation is cached as ``eval-paper-UPDATE.json`` in its run folder.
+Each evaluation is cached as ``eval-paper-UPDATE-seed-SEED-episodes-N.json`` (``UPDATE``
+``final`` for the final model) in its run folder.
 """
 
 from __future__ import annotations
@@ -27,15 +31,18 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from agents.checkpoint import final_model as final_model_of
+
 #: Median F of the 5M-step recipe over its three training seeds (docs/training.md).
 F_5M = {3: 1.96, 10: 1.24}
 
 
-def evaluate(ckpt: Path, out: Path, seed: int) -> dict[int, dict[str, float]]:
+def evaluate(ckpt: Path, out: Path, seed: int, episodes: int = 100
+             ) -> dict[int, dict[str, float]]:
     """Paper-protocol summaries at m = 3 and 10 of one checkpoint (cached in ``out``)."""
     if not out.is_file():
         subprocess.run([sys.executable, "-m", "agents.cli", "eval", str(ckpt), "--agents",
-                        "3,10", "--episodes", "100", "--seed", str(seed), "--protocol",
+                        "3,10", "--episodes", str(episodes), "--seed", str(seed), "--protocol",
                         "paper", "--quiet", "--json", str(out)], check=True,
                        capture_output=True)
     return {r["protocol"]["agents"]: r["summary"] for r in json.loads(out.read_text())}
@@ -47,7 +54,7 @@ def meets_paper(by_m: dict[int, dict[str, float]]) -> bool:
             and by_m[10]["fairness_median"] >= F_5M[10])
 
 
-def run_summary(run: Path, every: int, seed: int) -> dict[str, Any]:
+def run_summary(run: Path, every: int, seed: int, episodes: int = 100) -> dict[str, Any]:
     result = json.loads((run / "result.json").read_text())
     history = result["history"]
     wall_at = {h["updates"]: h["wall_time_s"] for h in history}
@@ -61,17 +68,30 @@ def run_summary(run: Path, every: int, seed: int) -> dict[str, Any]:
     for update in updates:
         ckpt = run / f"ckpt-{update:07d}.pt"
         if ckpt.is_file():
-            by_m = evaluate(ckpt, run / f"eval-paper-{update}.json", seed)
+            by_m = evaluate(ckpt, run / _cache(update, seed, episodes), seed, episodes)
             checkpoints.append({"updates": update, "minutes": wall_at.get(update, float("nan")) / 60,
                                 "paper": {str(m): s for m, s in by_m.items()}})
-    quality = next((c for c in checkpoints
+    # The model the run hands over: the tail average when it made one, else its last checkpoint.
+    final_model, final = None, final_model_of(run)
+    if final is not None:
+        name = "final" if final.name.startswith("average-") else final.stem.split("-")[-1]
+        by_m = evaluate(final, run / _cache(name if name == "final" else int(name), seed,
+                                            episodes), seed, episodes)
+        final_model = {"updates": result["updates"], "minutes": result["wall_time_s"] / 60,
+                       "paper": {str(m): s for m, s in by_m.items()}}
+    quality = next((c for c in [*checkpoints, *([final_model] if final_model else [])]
                     if meets_paper({int(m): s for m, s in c["paper"].items()})), None)
     return {"run": str(run), "seed": result.get("seed"), "env_steps": result["env_steps"],
             "minutes": result["wall_time_s"] / 60,
             "minutes_to_s95": s95["wall_time_s"] / 60 if s95 else None,
             "best_training_s": max((h["success_mean"] for h in history), default=0.0),
             "minutes_to_paper_quality": quality["minutes"] if quality else None,
-            "checkpoints": checkpoints}
+            "checkpoints": checkpoints, "final_model": final_model}
+
+
+def _cache(update: int | str, seed: int, episodes: int) -> str:
+    """The cache file of one evaluation; the seed and the episode count are in its name."""
+    return f"eval-paper-{update}-seed-{seed}-episodes-{episodes}.json"
 
 
 def _cell(s: dict[str, float] | None) -> str:
@@ -86,9 +106,10 @@ def main() -> None:
     ap.add_argument("runs", nargs="+", type=Path)
     ap.add_argument("--every", type=int, default=75, help="updates between checkpoints evaluated")
     ap.add_argument("--seed", type=int, default=100000, help="seed of the evaluation episodes")
+    ap.add_argument("--episodes", type=int, default=100, help="evaluation episodes per m")
     ap.add_argument("--json", type=Path)
     args = ap.parse_args()
-    rows = [run_summary(run, args.every, args.seed) for run in args.runs]
+    rows = [run_summary(run, args.every, args.seed, args.episodes) for run in args.runs]
     print("| run | minutes to S 95 % (training) | minutes to the paper's quality | final m=3 "
           "F / S % / T / D | final m=10 F / S % / T / D |")
     print("|---|---|---|---|---|")

@@ -76,3 +76,48 @@ def test_an_unknown_variant_is_one_line(tmp_path) -> None:
                           "baseline,epochs-3"], capture_output=True, text=True, cwd=ROOT)
     assert res.returncode == 2
     assert "--variants: unknown epochs-3; known: baseline" in res.stderr
+
+
+def test_the_final_model_counts_for_the_quality_at_the_runs_end(sweep, tmp_path) -> None:
+    """A run whose checkpoints miss the paper's quality and whose final model (the tail
+    average, ``average-UPDATE.pt``) meets it reaches it at the run's end; the goal table shows
+    the final model."""
+    import json
+
+    assert train_config(pymunk_fair.load_scenario("nav3"),
+                        total_steps=2_000_000).total_steps == 2_000_000
+    assert sweep.VARIANTS["steps-2m"] == ("train.total_steps=2000000",)
+    run = tmp_path / "baseline-s0"
+    run.mkdir()
+    history = [{"updates": 75, "wall_time_s": 60.0, "success_mean": 0.96},
+               {"updates": 150, "wall_time_s": 130.0, "success_mean": 0.97}]
+    (run / "result.json").write_text(json.dumps({
+        "history": history, "updates": 150, "env_steps": 480_000, "wall_time_s": 140.0,
+        "seed": 0}))
+
+    def summary(s3, f3, s10, f10):
+        return [{"protocol": {"agents": 3}, "summary": {
+                    "success_mean": s3, "fairness_median": f3, "time_median": 0.4,
+                    "distance_median": 4.0}},
+                {"protocol": {"agents": 10}, "summary": {
+                    "success_mean": s10, "fairness_median": f10, "time_median": 0.8,
+                    "distance_median": 10.5}}]
+
+    for update in (75, 150):  # cached evaluations: nothing is evaluated here
+        (run / f"ckpt-{update:07d}.pt").write_bytes(b"")
+        (run / f"eval-paper-{update}-seed-7-episodes-100.json").write_text(
+            json.dumps(summary(0.99, 1.97, 0.95, 1.25)))  # S at m = 10 short
+    (run / "average-0000150.pt").write_bytes(b"")  # the tail average: the final model
+    (run / "eval-paper-final-seed-7-episodes-100.json").write_text(json.dumps(summary(1.0, 2.0, 0.97, 1.3)))
+    (row,) = sweep.summarise(tmp_path, ["baseline"], 75, 7)
+    assert [c["updates"] for c in row["checkpoints"]] == [75, 150]
+    assert row["minutes_to_paper_quality"] == pytest.approx(140.0 / 60)
+    assert row["steps_to_paper_quality"] == 480_000
+    assert row["minutes_to_s95"] == pytest.approx(1.0)
+    table = sweep.final_model_table([row])
+    assert "| baseline | 0 | 2.3 | 1.0 | 2.3 | 2.00 / 100.0 / 0.40 / 4.00 | " \
+           "1.30 / 97.0 / 0.80 / 10.50 |" in table
+    # Another evaluation seed is another cache: seed 8 evaluates the (empty, so unreadable)
+    # checkpoints instead of reading the seed-7 files.
+    with pytest.raises(subprocess.CalledProcessError):
+        sweep.run_summary(run, 75, 8)
