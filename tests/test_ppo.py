@@ -176,7 +176,8 @@ RECORDED_TRAIN = json.loads(
 #: dump puts them. A record without them resumes (``config_conflict`` ignores keys one side
 #: lacks; ``average_last`` only picks the final model and may differ anyway).
 ADDED_SINCE = {"chunk_length": {"init_from": None, "average_last": 3},
-               "value_norm": {"learning_rate_final": None, "entropy_coef_final": None}}
+               "value_norm": {"learning_rate_final": None, "entropy_coef_final": None},
+               "device": {"compile": False}}
 
 
 def test_train_config_dump_is_the_recorded_one_in_order():
