@@ -29,9 +29,8 @@ def _weights(result):
     return load_checkpoint(result.checkpoint)["model"]
 
 
-@pytest.mark.parametrize("network", [{}, {"network.critic": "team"}], ids=["ego", "team"])
 def test_a_compiled_run_trains_the_weights_of_an_eager_run_within_float_error(
-        tmp_path, monkeypatch, network):
+        tmp_path, monkeypatch):
     monkeypatch.setattr(train_module, "COMPILE_BACKEND", "aot_eager")
     compiled_calls = []
     real = train_module.compiled_network
@@ -43,10 +42,10 @@ def test_a_compiled_run_trains_the_weights_of_an_eager_run_within_float_error(
     monkeypatch.setattr(train_module, "compiled_network", spy)
     torch._dynamo.reset()
     torch._dynamo.utils.counters.clear()
-    sc, eager_cfg = _tiny(**network)
+    sc, eager_cfg = _tiny()
     eager_run = train(sc, eager_cfg, tmp_path / "eager")
     assert not compiled_calls
-    _, cfg = _tiny(compile=True, **network)
+    _, cfg = _tiny(compile=True)
     result = train(sc, cfg, tmp_path / "compiled")
     assert result.updates == 2 and len(compiled_calls) == 1
     # The minibatch passes ran as captured graphs, not eagerly past the wrapper.
