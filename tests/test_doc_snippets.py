@@ -106,6 +106,8 @@ BUDGETS: list[tuple[str, str, str, str]] = [
     ("python benchmarks/recipe_sweep.py", "--set train.eval_episodes", "2",
      "the final greedy evaluation of every run plays 100 episodes"),
     ("python benchmarks/recipe_sweep.py", "--seeds", "0", "3 training seeds per variant"),
+    ("python benchmarks/recipe_sweep.py", "--variants", "baseline",
+     "steps-2m trains as baseline does until 1.2M steps: under the budget both runs are one"),
     ("python benchmarks/recipe_sweep.py", "--episodes", "2",
      "100 episodes at m = 3 and 10 for every checkpoint scored"),
     ("python benchmarks/recipe_sweep.py", "--threads", "1",
