@@ -177,9 +177,10 @@ class TrainConfig(ScheduleFields, PpoLossFields, PpoOptimiserFields, RolloutFiel
     device: Literal["cpu", "cuda"] = Field("cpu", description="Torch device.")
     compile: bool = Field(
         False, description="Run the network's training passes under torch.compile (a "
-        "feed-forward policy; needs a C++ compiler on CPU): the learner 1.15x faster on nav3 "
-        "and 1.8x on nav10 after a first minibatch of 15 to 60 s; close to, not bit for bit "
-        "the weights of a run without it (docs/performance.md)."
+        "feed-forward policy; needs a C++ compiler on CPU): a minibatch step 1.15-1.22x faster "
+        "on nav3 and 1.5-1.8x on nav10, but each process compiles first (14 to 61 s measured) "
+        "and runs of 1-2 minutes trained 0.80-1.01x as fast; the weights equal a run's without "
+        "it within float error, not bit for bit (docs/performance.md)."
     )
     network: NetworkFields = Field(default_factory=NetworkFields, description="Policy sizes.")
 
