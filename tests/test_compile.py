@@ -32,6 +32,7 @@ def _weights(result):
 def test_a_compiled_run_trains_the_weights_of_an_eager_run_within_float_error(
         tmp_path, monkeypatch):
     monkeypatch.setattr(train_module, "COMPILE_BACKEND", "aot_eager")
+    monkeypatch.setenv("CXX", "c++")  # aot_eager compiles no C++: pass the compiler check
     compiled_calls = []
     real = train_module.compiled_network
 
@@ -63,6 +64,7 @@ def test_a_failing_compile_is_one_line_naming_the_field(tmp_path, monkeypatch):
         raise RuntimeError("no code generator here\nsecond line")
 
     monkeypatch.setattr(train_module, "COMPILE_BACKEND", broken_backend)
+    monkeypatch.setenv("CXX", "c++")
     torch._dynamo.reset()
     sc, cfg = _tiny(compile=True)
     with pytest.raises(TrainingError) as err:
