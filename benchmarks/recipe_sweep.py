@@ -33,7 +33,7 @@ from pathlib import Path
 from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from time_to_quality import meets_paper, run_summary  # noqa: E402
+from time_to_quality import run_summary  # noqa: E402
 
 #: Variant name -> the ``--set`` overrides it adds to today's recipe.
 VARIANTS: dict[str, tuple[str, ...]] = {
@@ -88,11 +88,9 @@ def summarise(out: Path, names: list[str], every: int, seed: int,
                 row["variant"], row["seed"], row["sets"] = name, s, list(VARIANTS[name])
                 steps_per_update = row["env_steps"] / json.loads(
                     (folder / "result.json").read_text())["updates"]
-                final = [row["final_model"]] if row.get("final_model") else []
-                quality = next((c for c in [*row["checkpoints"], *final] if meets_paper(
-                    {int(m): v for m, v in c["paper"].items()})), None)
-                row["steps_to_paper_quality"] = (quality["updates"] * steps_per_update
-                                                 if quality else None)
+                updates = row["updates_to_paper_quality"]
+                row["steps_to_paper_quality"] = (updates * steps_per_update
+                                                 if updates is not None else None)
                 rows.append(row)
     return rows
 
@@ -123,8 +121,8 @@ def _full(s: dict[str, float]) -> str:
 
 
 def final_model_table(rows: list[dict[str, Any]]) -> str:
-    """One row per run: the issue's goal table, with each run's final model (``final.pt``)
-    under the paper protocol as F / S % / T / D."""
+    """One row per run: the goal's table, with each run's final model (its tail average, else
+    its last checkpoint) under the paper protocol as F / S % / T / D."""
     lines = ["| variant | seed | run (min) | min to S 95 % (training) | min to the paper's "
              "quality | final model m = 3 F / S % / T / D | final model m = 10 F / S % / T / D |",
              "|---|---|---|---|---|---|---|"]

@@ -74,9 +74,9 @@ def run_summary(run: Path, every: int, seed: int, episodes: int = 100) -> dict[s
     # The model the run hands over: the tail average when it made one, else its last checkpoint.
     final_model, final = None, final_model_of(run)
     if final is not None:
-        name = "final" if final.name.startswith("average-") else final.stem.split("-")[-1]
-        by_m = evaluate(final, run / _cache(name if name == "final" else int(name), seed,
-                                            episodes), seed, episodes)
+        # A last checkpoint shares the cache of its update's evaluation above.
+        key = "final" if final.name.startswith("average-") else int(final.stem.split("-")[-1])
+        by_m = evaluate(final, run / _cache(key, seed, episodes), seed, episodes)
         final_model = {"updates": result["updates"], "minutes": result["wall_time_s"] / 60,
                        "paper": {str(m): s for m, s in by_m.items()}}
     quality = next((c for c in [*checkpoints, *([final_model] if final_model else [])]
@@ -86,6 +86,7 @@ def run_summary(run: Path, every: int, seed: int, episodes: int = 100) -> dict[s
             "minutes_to_s95": s95["wall_time_s"] / 60 if s95 else None,
             "best_training_s": max((h["success_mean"] for h in history), default=0.0),
             "minutes_to_paper_quality": quality["minutes"] if quality else None,
+            "updates_to_paper_quality": quality["updates"] if quality else None,
             "checkpoints": checkpoints, "final_model": final_model}
 
 
