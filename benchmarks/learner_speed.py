@@ -42,6 +42,7 @@ from torch import Tensor
 from agents.networks import ActorCritic, NetworkConfig
 from agents.policy import load_policy
 from agents.rollout import collect_rollout
+from agents.train import compiled_network
 from pymunk_fair.vector import make_vector_env
 
 CONFIGS = {
@@ -97,7 +98,7 @@ def make_step(variant: str, cfg_name: str, mb: dict[str, Tensor]
     model = ActorCritic(NetworkConfig(**CONFIGS[cfg_name]))
     kind = {"foreach": {"foreach": True}, "fused": {"fused": True}}.get(variant, {})
     opt = torch.optim.Adam(model.parameters(), lr=1e-3, eps=1e-5, **kind)
-    net = torch.compile(model, dynamic=True) if variant == "compile" else model
+    net = compiled_network(model) if variant == "compile" else model  # train.compile's
     return model, learner_step(net, opt, mb, clip_foreach=True if variant == "foreach" else None)
 
 

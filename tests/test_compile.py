@@ -1,6 +1,6 @@
 """``train.compile``: the network's training passes under torch.compile.
 
-The default backend (inductor) generates and compiles C++ kernels, 15 to 60 s for the first
+The default backend (inductor) generates and compiles C++ kernels, 14 to 61 s for the first
 minibatch, so these tests swap in ``aot_eager``: the same capture of the network's forward
 and backward graphs by torch.compile (every operation of the policy has to trace), run by
 torch's own kernels. The inductor backend's speed and numbers are measured by

@@ -91,7 +91,7 @@ BUDGETS: list[tuple[str, str, str, str]] = [
     ("python benchmarks/learner_speed.py", "--scenarios", "nav3", "nav10 minibatches take seconds"),
     ("python benchmarks/learner_speed.py", "--configs", "trainer", "the 3-layer network is slower"),
     ("python benchmarks/learner_speed.py", "--variants", "eager,foreach,fused",
-     "compiling the network (the compile variant) takes 15 to 60 s"),
+     "compiling the network (the compile variant) takes 14 to 61 s"),
     ("python benchmarks/reset_speed.py", "--calls", "5", "200 calls per measurement"),
     ("python benchmarks/reset_speed.py", "--repeats", "1", "7 interleaved rounds"),
     ("python benchmarks/overlap_speed.py", "--updates", "1", "40 updates per training run"),
